@@ -1,0 +1,91 @@
+"""The thin shell every service node runs in.
+
+:func:`run_node` parses the common flags, sets up logging, opens the Zenoh session
+(always closed), declares health, installs SIGINT/SIGTERM handlers that set
+``ctx.stop`` and runs the service body. A node's body is wiring only: the service
+logic lives in its library core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from amber.common.errors import AmberError
+from amber.common.health import Health
+from amber.common.keys import Keys
+from amber.common.session import SessionOptions, add_session_args, open_session
+
+log = logging.getLogger("amber")
+
+
+@dataclass
+class NodeContext:
+    """What a node body gets: bus session, keys, health, parsed args and a stop event."""
+
+    service: str
+    session: zenoh.Session
+    keys: Keys
+    health: Health
+    args: argparse.Namespace
+    options: SessionOptions
+    stop: threading.Event
+    log: logging.Logger
+
+
+def setup_logging(service: str, level: str = "INFO") -> None:
+    """Log to stderr with sim-independent wall timestamps and the service name."""
+    logging.basicConfig(
+        level=getattr(logging, level.upper(), logging.INFO),
+        format=f"%(asctime)s {service} %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+        force=True,
+    )
+
+
+def run_node(
+    service: str,
+    argv: Sequence[str] | None,
+    body: Callable[[NodeContext], None],
+    *,
+    add_args: Callable[[argparse.ArgumentParser], None] | None = None,
+    description: str = "",
+) -> int:
+    """Run a service node; returns the process exit code (0 clean, 2 bad config, 1 crash)."""
+    parser = argparse.ArgumentParser(prog=f"amber service {service}", description=description)
+    add_session_args(parser)
+    parser.add_argument("--log-level", default="INFO")
+    if add_args is not None:
+        add_args(parser)
+    args = parser.parse_args(list(argv) if argv is not None else None)
+    setup_logging(service, args.log_level)
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        options = SessionOptions.from_args(args)
+        keys = Keys(options.robot)
+        with open_session(options) as session, Health(session, keys, service) as health:
+            ctx = NodeContext(service, session, keys, health, args, options, stop, logging.getLogger(f"amber.{service}"))
+            body(ctx)
+    except AmberError as exc:
+        log.error("%s: %s", exc.code, exc.message)
+        return 2
+    except Exception:
+        log.exception("%s crashed", service)
+        return 1
+    log.info("%s stopped", service)
+    return 0
