@@ -1,0 +1,155 @@
+"""AMBER's robot description shared by the sim and the planners.
+
+AMBER (KU Leuven ACRO, ARCHER project) is a UR5 on a powered wheelchair base. The
+numbers here are this project's model of it; every service that needs the robot's
+geometry reads it from this module so the sim and the planners agree exactly.
+
+Frames (REP-105): ``base_link`` lies on the floor under the midpoint of the drive
+axle, x forward, z up. The chassis is mid-wheel drive (drive wheels at x = 0, casters
+front and rear) so the base turns in place about ``base_link``.
+
+The UR5 kinematics and meshes come from the ``example-robot-data`` package; only its
+mounting pose on the base is defined here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from amber.common.errors import ConfigError
+
+ARM_JOINTS: tuple[str, ...] = (
+    "shoulder_pan_joint",
+    "shoulder_lift_joint",
+    "elbow_joint",
+    "wrist_1_joint",
+    "wrist_2_joint",
+    "wrist_3_joint",
+)
+"""UR5 joint names, base to wrist, as in the URDF."""
+
+ARM_VELOCITY_LIMIT = np.full(6, math.pi)
+"""Joint velocity limits used for planning and execution, rad/s (UR5 datasheet: 180 °/s)."""
+
+ARM_ACCELERATION_LIMIT = np.full(6, 4.0)
+"""Joint acceleration limits used for time parameterisation, rad/s² (conservative)."""
+
+ARM_HOME = np.array([0.0, -1.9, 2.2, -0.3, 1.5708, 0.0])
+"""Stowed configuration: tool tucked above the chassis, rad."""
+
+
+@dataclass(frozen=True)
+class BaseGeometry:
+    """Wheelchair chassis and drive, m / kg / m/s.
+
+    Attributes:
+        length, width: Chassis footprint (x, y), centred on ``base_link``.
+        chassis_bottom, chassis_top: Chassis body heights above the floor.
+        mass: Chassis mass including batteries and pedestal.
+        wheel_radius: Drive wheel radius.
+        wheel_separation: Distance between the drive wheels' contact points.
+        wheel_width: Drive wheel width.
+        caster_radius: Caster wheel radius (modelled as low-friction spheres).
+        caster_positions: (x, y) of the four casters.
+        max_linear_speed, max_angular_speed: Drive limits (m/s, rad/s).
+        max_linear_accel, max_angular_accel: Drive acceleration limits (m/s², rad/s²).
+    """
+
+    length: float = 0.90
+    width: float = 0.65
+    chassis_bottom: float = 0.12
+    chassis_top: float = 0.55
+    mass: float = 140.0
+    wheel_radius: float = 0.16
+    wheel_separation: float = 0.56
+    wheel_width: float = 0.06
+    wheel_mass: float = 4.0
+    caster_radius: float = 0.06
+    caster_positions: tuple[tuple[float, float], ...] = ((0.36, 0.22), (0.36, -0.22), (-0.36, 0.22), (-0.36, -0.22))
+    max_linear_speed: float = 0.6
+    max_angular_speed: float = 1.2
+    max_linear_accel: float = 0.8
+    max_angular_accel: float = 2.0
+
+    def footprint(self) -> list[tuple[float, float]]:
+        """Chassis outline in ``base_link`` (CCW rectangle), m."""
+        hx, hy = self.length / 2, self.width / 2
+        return [(hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)]
+
+    @property
+    def inscribed_radius(self) -> float:
+        """Radius of the largest circle inside the footprint, m."""
+        return min(self.length, self.width) / 2
+
+    @property
+    def circumscribed_radius(self) -> float:
+        """Radius of the smallest circle around the footprint, m."""
+        return math.hypot(self.length / 2, self.width / 2)
+
+
+@dataclass(frozen=True)
+class Mounts:
+    """Sensor and arm mounting poses in ``base_link``: (x, y, z) m and yaw/pitch rad."""
+
+    pedestal_size: tuple[float, float, float] = (0.25, 0.25, 0.30)
+    pedestal_xy: tuple[float, float] = (0.20, 0.0)
+    arm_base_xyz: tuple[float, float, float] = (0.20, 0.0, 0.85)
+    arm_base_yaw: float = 0.0
+    lidar_xyz: tuple[float, float, float] = (0.40, 0.0, 0.30)
+    lidar_yaw: float = 0.0
+    depth_xyz: tuple[float, float, float] = (0.30, 0.0, 1.10)
+    depth_pitch: float = 0.35
+    detector_offset: float = 0.10
+    detector_radius: float = 0.035
+
+
+BASE = BaseGeometry()
+MOUNTS = Mounts()
+
+
+def arm_base_transform() -> NDArray[np.float64]:
+    """4×4 pose of the UR5 ``base_link`` (URDF root) in the robot's ``base_link``."""
+    c, s = math.cos(MOUNTS.arm_base_yaw), math.sin(MOUNTS.arm_base_yaw)
+    out = np.eye(4)
+    out[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    out[:3, 3] = MOUNTS.arm_base_xyz
+    return out
+
+
+def detector_in_tool0() -> NDArray[np.float64]:
+    """4×4 pose of the ``detector`` frame in UR5 ``tool0``: +z along the tool axis, offset m."""
+    out = np.eye(4)
+    out[2, 3] = MOUNTS.detector_offset
+    return out
+
+
+def ur5_urdf_path() -> Path:
+    """Path of the UR5 URDF shipped by example-robot-data.
+
+    Raises:
+        ConfigError: if the package is not installed.
+    """
+    import sysconfig
+
+    candidates = [
+        Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf",
+        Path(sysconfig.get_paths()["platlib"]) / "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf",
+    ]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise ConfigError(
+        "UR5 URDF not found: is example-robot-data installed? "
+        "(looked for cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf)"
+    )
+
+
+def ur5_package_root() -> Path:
+    """Directory that holds the ``example-robot-data`` package, i.e. the root against which
+    the URDF's ``package://example-robot-data/...`` mesh URIs resolve."""
+    return ur5_urdf_path().parents[4]
