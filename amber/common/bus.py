@@ -31,13 +31,13 @@ import zenoh
 from amber.common.codec import decode, encode
 from amber.common.errors import AmberError, CodecError, RemoteError, ServiceUnavailable
 from amber.common.keys import ActionKeys
-from amber.common.messages.core import ErrorReply
 from amber.common.messages.actions import (
     ActionStatus,
     CancelRequest,
     GoalAccepted,
     ResultRequest,
 )
+from amber.common.messages.core import ErrorReply
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +65,9 @@ class TypedPublisher(Generic[M]):
     def put(self, message: M) -> None:
         """Encode and publish ``message``."""
         if not isinstance(message, self.message_type):
-            raise TypeError(f"{self.key} carries {self.message_type.__name__}, got {type(message).__name__}")
+            raise TypeError(
+                f"{self.key} carries {self.message_type.__name__}, got {type(message).__name__}"
+            )
         self._publisher.put(encode(message))
         self.count += 1
 
@@ -210,7 +212,9 @@ class QueryServer:
         except Exception as exc:
             self.errors += 1
             log.exception("handler for %s raised", self.key)
-            query.reply_err(encode(ErrorReply(code="internal_error", message=f"{type(exc).__name__}: {exc}")))
+            query.reply_err(
+                encode(ErrorReply(code="internal_error", message=f"{type(exc).__name__}: {exc}"))
+            )
 
 
 def call(
@@ -239,7 +243,7 @@ def call(
     for reply in replies:
         if reply.ok is not None:
             return decode(_payload_bytes(reply.ok.payload), reply_type)
-        raw = _payload_bytes(reply.err.payload)
+        raw = _payload_bytes(reply.err.payload if reply.err is not None else None)
         try:
             error = decode(raw, ErrorReply)
         except CodecError:
@@ -392,7 +396,9 @@ class ActionClient(Generic[Rep]):
         """Send ``goal``; returns its goal id. Raises :class:`RemoteError` if rejected."""
         return call(self.session, self.keys.goal, goal, GoalAccepted, timeout=timeout).goal_id
 
-    def status(self, goal_id: str, *, wait_s: float = 0.0, timeout: float = DEFAULT_TIMEOUT_S) -> ActionStatus:
+    def status(
+        self, goal_id: str, *, wait_s: float = 0.0, timeout: float = DEFAULT_TIMEOUT_S
+    ) -> ActionStatus:
         """Fetch the state of ``goal_id``, waiting up to ``wait_s`` on the server for it to end."""
         return call(
             self.session,
@@ -404,7 +410,13 @@ class ActionClient(Generic[Rep]):
 
     def cancel(self, goal_id: str, *, timeout: float = DEFAULT_TIMEOUT_S) -> ActionStatus:
         """Request cancellation of ``goal_id``."""
-        return call(self.session, self.keys.cancel, CancelRequest(goal_id=goal_id), ActionStatus, timeout=timeout)
+        return call(
+            self.session,
+            self.keys.cancel,
+            CancelRequest(goal_id=goal_id),
+            ActionStatus,
+            timeout=timeout,
+        )
 
     def result(self, status: ActionStatus) -> Rep:
         """Decode the result of a finished goal, raising :class:`RemoteError` if it failed."""

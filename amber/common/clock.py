@@ -68,7 +68,9 @@ class SimClock:
         """Wall seconds since the last update (inf before the first)."""
         return time.monotonic() - self._last_update_wall if self.started else float("inf")
 
-    def wait_for(self, predicate: Callable[[], bool], *, sim_timeout: float, wall_timeout: float = 60.0) -> None:
+    def wait_for(
+        self, predicate: Callable[[], bool], *, sim_timeout: float, wall_timeout: float = 60.0
+    ) -> None:
         """Wait until ``predicate()`` holds, re-checking on every clock tick.
 
         Raises:
@@ -98,7 +100,9 @@ class SimClock:
             while self._now < stamp:
                 remaining = wall_deadline - time.monotonic()
                 if remaining <= 0:
-                    raise TimeoutExpired(f"sim time did not reach {stamp:.3f} s within {wall_timeout:.1f} wall s")
+                    raise TimeoutExpired(
+                        f"sim time did not reach {stamp:.3f} s within {wall_timeout:.1f} wall s"
+                    )
                 self._cond.wait(remaining)
 
     def sleep(self, duration: float, *, wall_timeout: float = 60.0) -> None:
@@ -111,6 +115,7 @@ class SimClock:
 class Rate:
     """A loop rate in sim time: ``rate.sleep()`` waits for the next period boundary.
 
+    Boundaries are ``origin + k * period`` for integer k (no accumulated float drift).
     If the loop overran, the next boundary after now is used (no burst catch-up).
     """
 
@@ -119,16 +124,20 @@ class Rate:
             raise ValueError("rate must be positive")
         self.clock = clock
         self.period = 1.0 / hz
-        self._next = -1.0
+        # Boundaries count from construction (or from the first tick if the clock has not
+        # started yet), so a loop's phase does not depend on when its thread got scheduled.
+        self._origin = clock.now()
+        self._k = 0
 
     def sleep(self, *, wall_timeout: float = 60.0) -> float:
         """Wait for the next tick; returns the sim time at wake-up."""
         now = self.clock.now()
-        if self._next < 0:
-            self._next = now + self.period
-        elif self._next <= now:
-            missed = int((now - self._next) / self.period) + 1
-            self._next += missed * self.period
-        self.clock.sleep_until(self._next, wall_timeout=wall_timeout)
-        self._next += self.period
+        if self._origin < 0:
+            self._origin = now
+        self._k += 1
+        boundary = self._origin + self._k * self.period
+        if boundary < now - 1e-9:
+            self._k = int((now - self._origin) / self.period + 1e-9) + 1
+            boundary = self._origin + self._k * self.period
+        self.clock.sleep_until(boundary - 1e-9, wall_timeout=wall_timeout)
         return self.clock.now()

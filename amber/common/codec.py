@@ -9,7 +9,7 @@ Encoders/decoders are cached per type (msgspec builds a specialised decoder once
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from typing import Any, TypeVar
 
 import msgspec
@@ -24,7 +24,7 @@ MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
 _encoder = msgspec.msgpack.Encoder()
 
 
-@lru_cache(maxsize=None)
+@cache
 def _decoder(message_type: type[Any]) -> msgspec.msgpack.Decoder[Any]:
     return msgspec.msgpack.Decoder(message_type)
 
@@ -52,7 +52,7 @@ def decode(data: bytes | bytearray | memoryview, message_type: type[T]) -> T:
             f"{message_type.__name__}: payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}"
         )
     try:
-        return _decoder(message_type).decode(data)  # type: ignore[no-any-return]
+        return _decoder(message_type).decode(data)  # type: ignore[no-any-return,arg-type]
     except msgspec.ValidationError as exc:
         raise CodecError(f"{message_type.__name__}: {exc}") from exc
     except msgspec.DecodeError as exc:

@@ -162,14 +162,19 @@ def homogeneous(rotation: FloatArray, translation: FloatArray) -> FloatArray:
 def pose_to_matrix(pose: Pose) -> FloatArray:
     """4×4 transform of a ``Pose`` message."""
     q = pose.orientation
-    return homogeneous(quat_to_matrix(q.x, q.y, q.z, q.w), np.array([pose.position.x, pose.position.y, pose.position.z]))
+    return homogeneous(
+        quat_to_matrix(q.x, q.y, q.z, q.w),
+        np.array([pose.position.x, pose.position.y, pose.position.z]),
+    )
 
 
 def matrix_to_pose(transform: FloatArray) -> Pose:
     """``Pose`` message of a 4×4 transform."""
     x, y, z, w = matrix_to_quat(transform[:3, :3])
     t = transform[:3, 3]
-    return Pose(position=Vector3(float(t[0]), float(t[1]), float(t[2])), orientation=Quaternion(x, y, z, w))
+    return Pose(
+        position=Vector3(float(t[0]), float(t[1]), float(t[2])), orientation=Quaternion(x, y, z, w)
+    )
 
 
 def se2_to_matrix3d(pose: SE2, z: float = 0.0) -> FloatArray:

@@ -55,7 +55,9 @@ class Health:
     any time by the service.
     """
 
-    def __init__(self, session: zenoh.Session, keys: Keys, service: str, *, period_s: float = 1.0) -> None:
+    def __init__(
+        self, session: zenoh.Session, keys: Keys, service: str, *, period_s: float = 1.0
+    ) -> None:
         self.service = service
         self.state = "starting"
         self.last_error = ""

@@ -79,7 +79,16 @@ def run_node(
         options = SessionOptions.from_args(args)
         keys = Keys(options.robot)
         with open_session(options) as session, Health(session, keys, service) as health:
-            ctx = NodeContext(service, session, keys, health, args, options, stop, logging.getLogger(f"amber.{service}"))
+            ctx = NodeContext(
+                service,
+                session,
+                keys,
+                health,
+                args,
+                options,
+                stop,
+                logging.getLogger(f"amber.{service}"),
+            )
             body(ctx)
     except AmberError as exc:
         log.error("%s: %s", exc.code, exc.message)

@@ -70,7 +70,12 @@ class BaseGeometry:
     wheel_width: float = 0.06
     wheel_mass: float = 4.0
     caster_radius: float = 0.06
-    caster_positions: tuple[tuple[float, float], ...] = ((0.36, 0.22), (0.36, -0.22), (-0.36, 0.22), (-0.36, -0.22))
+    caster_positions: tuple[tuple[float, float], ...] = (
+        (0.36, 0.22),
+        (0.36, -0.22),
+        (-0.36, 0.22),
+        (-0.36, -0.22),
+    )
     max_linear_speed: float = 0.6
     max_angular_speed: float = 1.2
     max_linear_accel: float = 0.8
@@ -137,8 +142,10 @@ def ur5_urdf_path() -> Path:
     import sysconfig
 
     candidates = [
-        Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf",
-        Path(sysconfig.get_paths()["platlib"]) / "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf",
+        Path(sysconfig.get_paths()["purelib"])
+        / "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf",
+        Path(sysconfig.get_paths()["platlib"])
+        / "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf",
     ]
     for candidate in candidates:
         if candidate.is_file():
@@ -153,3 +160,25 @@ def ur5_package_root() -> Path:
     """Directory that holds the ``example-robot-data`` package, i.e. the root against which
     the URDF's ``package://example-robot-data/...`` mesh URIs resolve."""
     return ur5_urdf_path().parents[4]
+
+
+def lidar_transform() -> NDArray[np.float64]:
+    """4×4 pose of the ``lidar`` frame in ``base_link``: scan plane horizontal, x forward."""
+    c, s = math.cos(MOUNTS.lidar_yaw), math.sin(MOUNTS.lidar_yaw)
+    out = np.eye(4)
+    out[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    out[:3, 3] = MOUNTS.lidar_xyz
+    return out
+
+
+def depth_sensor_transform() -> NDArray[np.float64]:
+    """4×4 pose of the ``depth_sensor`` frame in ``base_link``.
+
+    x along the optical axis (forward), y left, z up, pitched down by
+    ``MOUNTS.depth_pitch`` (a positive rotation about y, REP-103).
+    """
+    c, s = math.cos(MOUNTS.depth_pitch), math.sin(MOUNTS.depth_pitch)
+    out = np.eye(4)
+    out[:3, :3] = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    out[:3, 3] = MOUNTS.depth_xyz
+    return out

@@ -94,8 +94,12 @@ def add_session_args(parser: argparse.ArgumentParser) -> None:
     """Add the common flags ``--config --connect --listen --mode --user --password --robot``."""
     group = parser.add_argument_group("zenoh")
     group.add_argument("--config", help="Zenoh JSON5 config file")
-    group.add_argument("--connect", action="append", metavar="ENDPOINT", help="endpoint to connect to (repeatable)")
-    group.add_argument("--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on (repeatable)")
+    group.add_argument(
+        "--connect", action="append", metavar="ENDPOINT", help="endpoint to connect to (repeatable)"
+    )
+    group.add_argument(
+        "--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on (repeatable)"
+    )
     group.add_argument("--mode", choices=["peer", "client", "router"], help="Zenoh session mode")
     group.add_argument("--user", help="user name for authentication")
     group.add_argument("--password", help="password (or set AMBER_PASSWORD)")

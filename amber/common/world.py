@@ -59,7 +59,10 @@ class Obstacle:
         cx, cy = self.center
         if self.shape == "cylinder":
             return [
-                (cx + self.radius * math.cos(2 * math.pi * k / segments), cy + self.radius * math.sin(2 * math.pi * k / segments))
+                (
+                    cx + self.radius * math.cos(2 * math.pi * k / segments),
+                    cy + self.radius * math.sin(2 * math.pi * k / segments),
+                )
                 for k in range(segments)
             ]
         hx, hy = self.size[0] / 2, self.size[1] / 2
@@ -143,7 +146,8 @@ def signed_area(polygon: tuple[Point2, ...] | list[Point2]) -> float:
     """Shoelace signed area, m² (> 0 for CCW)."""
     n = len(polygon)
     return 0.5 * sum(
-        polygon[i][0] * polygon[(i + 1) % n][1] - polygon[(i + 1) % n][0] * polygon[i][1] for i in range(n)
+        polygon[i][0] * polygon[(i + 1) % n][1] - polygon[(i + 1) % n][0] * polygon[i][1]
+        for i in range(n)
     )
 
 
@@ -181,7 +185,9 @@ class _Reader:
             return default
         return self.table[name]
 
-    def number(self, name: str, default: Any = ..., *, minimum: float | None = None, positive: bool = False) -> float:
+    def number(
+        self, name: str, default: Any = ..., *, minimum: float | None = None, positive: bool = False
+    ) -> float:
         value = self.raw(name, default)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise self.fail(name, f"must be a number, got {type(value).__name__}")
@@ -200,7 +206,11 @@ class _Reader:
             raise self.fail(name, f"must be a list of {length} numbers")
         out = []
         for i, item in enumerate(value):
-            if isinstance(item, bool) or not isinstance(item, int | float) or not math.isfinite(item):
+            if (
+                isinstance(item, bool)
+                or not isinstance(item, int | float)
+                or not math.isfinite(item)
+            ):
                 raise self.fail(f"{name}[{i}]", "must be a finite number")
             out.append(float(item))
         return tuple(out)
@@ -247,7 +257,10 @@ def parse_world(data: dict[str, Any], *, file: str = "<world>", path: Path | Non
         if (
             not isinstance(point, list)
             or len(point) != 2
-            or not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in point)
+            or not all(
+                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                for v in point
+            )
         ):
             raise room_reader.fail(f"outline[{i}]", "must be [x, y] with finite numbers")
         outline.append((float(point[0]), float(point[1])))
@@ -260,7 +273,9 @@ def parse_world(data: dict[str, Any], *, file: str = "<world>", path: Path | Non
             if i == 0 and j == n - 1:
                 continue
             if _segments_cross(outline[i], outline[(i + 1) % n], outline[j], outline[(j + 1) % n]):
-                raise room_reader.fail("outline", f"is not a simple polygon: edge {i} crosses edge {j}")
+                raise room_reader.fail(
+                    "outline", f"is not a simple polygon: edge {i} crosses edge {j}"
+                )
     if signed_area(outline) <= 0:
         raise room_reader.fail("outline", "must be counter-clockwise (inner wall faces, CCW)")
     room = Room(
@@ -285,7 +300,12 @@ def parse_world(data: dict[str, Any], *, file: str = "<world>", path: Path | Non
             size = reader.vector("size", 3)
             if min(size) <= 0:
                 raise reader.fail("size", "extents must be > 0")
-            obstacle = Obstacle("box", (center[0], center[1]), size=(size[0], size[1], size[2]), yaw=reader.number("yaw", 0.0))
+            obstacle = Obstacle(
+                "box",
+                (center[0], center[1]),
+                size=(size[0], size[1], size[2]),
+                yaw=reader.number("yaw", 0.0),
+            )
         elif shape == "cylinder":
             obstacle = Obstacle(
                 "cylinder",
@@ -315,9 +335,13 @@ def parse_world(data: dict[str, Any], *, file: str = "<world>", path: Path | Non
             depth=reader.number("depth", 0.0, minimum=0.0),
         )
         reader.finish()
-        distance = min(_point_segment_distance(position[:2], a, b) for a, b in room.walls())
+        distance = min(
+            _point_segment_distance((position[0], position[1]), a, b) for a, b in room.walls()
+        )
         if distance > 0.02:
-            raise reader.fail("position", f"must lie on a wall's inner face (it is {distance:.3f} m away)")
+            raise reader.fail(
+                "position", f"must lie on a wall's inner face (it is {distance:.3f} m away)"
+            )
         if not 0.0 <= position[2] <= room.wall_height:
             raise reader.fail("position", "height must be between 0 and wall_height")
         if source.depth > room.wall_thickness:

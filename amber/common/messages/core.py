@@ -120,9 +120,7 @@ class LaserScan(Stamped, kw_only=True):
     def __post_init__(self) -> None:
         expected = round((self.angle_max - self.angle_min) / self.angle_increment) + 1
         if self.ranges and abs(len(self.ranges) - expected) > 1:
-            raise ValueError(
-                f"ranges has {len(self.ranges)} values, angles imply {expected}"
-            )
+            raise ValueError(f"ranges has {len(self.ranges)} values, angles imply {expected}")
         if self.intensities and len(self.intensities) != len(self.ranges):
             raise ValueError("intensities and ranges differ in length")
 
@@ -189,14 +187,18 @@ class JointTrajectory(Stamped, kw_only=True):
     """
 
     joint_names: Annotated[list[Name], Meta(min_length=1, max_length=MAX_JOINTS)]
-    points: Annotated[list[JointTrajectoryPoint], Meta(min_length=1, max_length=MAX_TRAJECTORY_POINTS)]
+    points: Annotated[
+        list[JointTrajectoryPoint], Meta(min_length=1, max_length=MAX_TRAJECTORY_POINTS)
+    ]
 
     def __post_init__(self) -> None:
         n = len(self.joint_names)
         last = -1.0
         for i, point in enumerate(self.points):
             if len(point.positions) != n:
-                raise ValueError(f"points[{i}].positions has {len(point.positions)} values, expected {n}")
+                raise ValueError(
+                    f"points[{i}].positions has {len(point.positions)} values, expected {n}"
+                )
             if point.velocities and len(point.velocities) != n:
                 raise ValueError(f"points[{i}].velocities has the wrong length")
             if point.accelerations and len(point.accelerations) != n:
@@ -353,9 +355,7 @@ class Status(Stamped, kw_only=True):
     service: Name
     state: Literal["starting", "ok", "degraded", "error", "stopping"]
     last_error: Text = ""
-    rates: Annotated[dict[Name, Finite], Meta(max_length=64)] = msgspec.field(
-        default_factory=dict
-    )
+    rates: Annotated[dict[Name, Finite], Meta(max_length=64)] = msgspec.field(default_factory=dict)
     pid: Annotated[int, Meta(ge=0)] = 0
     wall_time: NonNegative = 0.0
 

@@ -1,0 +1,160 @@
+"""Request/reply messages of the arm planner (``<robot>/arm_planner/srv/*``).
+
+Poses are of the ``detector`` frame (+z along the detector axis) in ``frame_id``; the planner
+accepts ``base_link`` (or empty, meaning ``base_link``). Joint vectors are the six UR5 joints
+in :data:`amber.common.robot.ARM_JOINTS` order, rad.
+
+Error codes of these services: ``invalid_request``, ``ik_failed``, ``plan_failed``,
+``collision``, ``execution_failed``, ``timeout``.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import msgspec
+from msgspec import Meta
+
+from amber.common.messages._base import (
+    MAX_JOINTS,
+    Finite,
+    FrameId,
+    Message,
+    NonNegative,
+    Positive,
+    Stamp,
+    Text,
+)
+from amber.common.messages.core import JointTrajectory, Pose
+
+Joints = Annotated[list[Finite], Meta(max_length=MAX_JOINTS)]
+IkModeName = Literal["6dof", "5dof"]
+PlannerName = Literal["auto", "cartesian", "rrt_connect"]
+
+
+class IkRequest(Message, kw_only=True):
+    """``arm_planner/srv/ik``: solutions for a detector pose.
+
+    Attributes:
+        pose: Target pose of ``detector`` in ``frame_id``.
+        mode: ``6dof`` full pose, ``5dof`` position + detector axis (roll free).
+        seed: Rank solutions by distance from this configuration (default: current joints).
+        max_solutions: At most this many distinct solutions.
+    """
+
+    stamp: Stamp = 0.0
+    frame_id: FrameId = "base_link"
+    pose: Pose
+    mode: IkModeName = "5dof"
+    seed: Joints = msgspec.field(default_factory=list)
+    max_solutions: Annotated[int, Meta(ge=1, le=16)] = 4
+
+
+class IkSolutionMsg(msgspec.Struct, forbid_unknown_fields=True):
+    """One IK solution: joints (rad), residuals (m, rad) and distance from the seed (rad)."""
+
+    positions: Joints
+    position_error: NonNegative
+    angle_error: NonNegative
+    distance: NonNegative
+
+
+class IkReply(Message, kw_only=True):
+    """Solutions ranked by joint distance from the seed (nearest first)."""
+
+    joint_names: list[str]
+    solutions: Annotated[list[IkSolutionMsg], Meta(max_length=16)]
+
+
+class PlanRequest(Message, kw_only=True):
+    """``arm_planner/srv/plan``: a timed trajectory from ``start`` to a goal.
+
+    Give exactly one of ``goal_joints`` or ``goal_pose``.
+
+    Attributes:
+        start: Start joints (default: current joints).
+        goal_joints: Goal configuration.
+        goal_pose: Goal pose of ``detector`` in ``frame_id``.
+        planner: ``auto`` (Cartesian for nearby tool goals, else direct, else RRT-Connect),
+            ``cartesian`` or ``rrt_connect``.
+        mode: IK mode for a pose goal (and the Cartesian line).
+    """
+
+    stamp: Stamp = 0.0
+    frame_id: FrameId = "base_link"
+    start: Joints = msgspec.field(default_factory=list)
+    goal_joints: Joints = msgspec.field(default_factory=list)
+    goal_pose: Pose | None = None
+    planner: PlannerName = "auto"
+    mode: IkModeName = "5dof"
+
+
+class PlanReply(Message, kw_only=True):
+    """A validated, timed plan.
+
+    Attributes:
+        trajectory: Samples with positions, velocities, accelerations and times (s).
+        planner: What produced the path (``cartesian``, ``direct`` or ``rrt_connect``).
+        fraction: Fraction of the requested motion covered (1 for a returned plan).
+        path_length: Joint-space path length, rad.
+        straight_length: Joint-space distance start→goal, rad.
+        planning_time_s: Wall time spent planning, validating and timing, s.
+        duration_s: Trajectory duration, s.
+    """
+
+    trajectory: JointTrajectory
+    planner: Text
+    fraction: Annotated[float, Meta(ge=0.0, le=1.0)] = 1.0
+    path_length: NonNegative = 0.0
+    straight_length: NonNegative = 0.0
+    planning_time_s: NonNegative = 0.0
+    duration_s: NonNegative = 0.0
+
+
+class MoveGoal(Message, kw_only=True):
+    """``arm_planner/srv/move`` goal: plan (as :class:`PlanRequest`, from the current joints),
+    execute through the sim and confirm arrival from joint states.
+
+    Attributes:
+        position_tolerance: Largest joint error accepted at arrival, rad.
+        settle_timeout_s: Sim seconds allowed after the trajectory's end to arrive.
+    """
+
+    frame_id: FrameId = "base_link"
+    goal_joints: Joints = msgspec.field(default_factory=list)
+    goal_pose: Pose | None = None
+    planner: PlannerName = "auto"
+    mode: IkModeName = "5dof"
+    position_tolerance: Positive = 0.01
+    settle_timeout_s: Positive = 2.0
+
+
+class MoveResult(Message, kw_only=True):
+    """Outcome of a successful move.
+
+    Attributes:
+        positions: Joint positions measured at arrival, rad.
+        joint_error: Largest |measured − goal| joint error at arrival, rad.
+        stamp: Sim time of arrival, s.
+        planner: What produced the path.
+        duration_s: Planned trajectory duration, s.
+        detector_pose: Measured detector pose (from the arrival joints) in ``base_link``.
+    """
+
+    positions: Joints
+    joint_error: NonNegative
+    stamp: Stamp
+    planner: Text
+    duration_s: NonNegative
+    detector_pose: Pose
+
+
+__all__ = [
+    "IkReply",
+    "IkRequest",
+    "IkSolutionMsg",
+    "MoveGoal",
+    "MoveResult",
+    "PlanReply",
+    "PlanRequest",
+]

@@ -1,0 +1,99 @@
+"""The process list, as data (openpilot style).
+
+Each entry says how to start one service under the supervisor and what it needs
+alive first. ``amber up`` starts every entry whose node module exists, in order,
+each once its ``needs`` are alive.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from amber.common.world import World
+
+
+@dataclass(frozen=True)
+class LaunchContext:
+    """What a process entry may use to build its arguments."""
+
+    world: World
+    world_path: Path
+    map_path: Path
+    real_time_factor: float
+    seed: int
+    extra: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One supervised service.
+
+    Attributes:
+        name: Service name (also its liveliness token ``<robot>/<name>/alive``).
+        args: Builds the service's own arguments (after the common Zenoh flags).
+        needs: Services that must be alive before this one starts.
+    """
+
+    name: str
+    args: Callable[[LaunchContext], list[str]]
+    needs: tuple[str, ...] = ()
+
+    @property
+    def module(self) -> str:
+        """The node module that ``amber service NAME`` runs."""
+        return f"amber.services.{self.name}.node"
+
+    def available(self) -> bool:
+        """True if this service's node exists in this installation."""
+        try:
+            return importlib.util.find_spec(self.module) is not None
+        except ModuleNotFoundError:
+            return False
+
+
+def _sim_args(ctx: LaunchContext) -> list[str]:
+    return [
+        "--world",
+        str(ctx.world_path),
+        "--rtf",
+        f"{ctx.real_time_factor:g}",
+        "--seed",
+        str(ctx.seed),
+    ]
+
+
+def _localization_args(ctx: LaunchContext) -> list[str]:
+    x, y, yaw = ctx.world.start
+    # The operator's known start pose, as a user would give it to AMCL.
+    return ["--map", str(ctx.map_path), "--initial-pose", f"{x:g}", f"{y:g}", f"{yaw:g}"]
+
+
+def _map_args(ctx: LaunchContext) -> list[str]:
+    return ["--map", str(ctx.map_path)]
+
+
+def _no_args(_ctx: LaunchContext) -> list[str]:
+    return []
+
+
+PROCESSES: tuple[ProcessSpec, ...] = (
+    ProcessSpec("sim", _sim_args),
+    ProcessSpec("localization", _localization_args, needs=("sim",)),
+    ProcessSpec("base_planner", _map_args, needs=("localization",)),
+    ProcessSpec("arm_planner", _no_args, needs=("sim",)),
+    ProcessSpec("scan_mission", _no_args, needs=("localization", "base_planner", "arm_planner")),
+)
+"""Every service, in start order."""
+
+
+def available_processes() -> list[ProcessSpec]:
+    """The entries of :data:`PROCESSES` whose node exists, with needs pruned to those."""
+    present = [spec for spec in PROCESSES if spec.available()]
+    names = {spec.name for spec in present}
+    return [
+        ProcessSpec(spec.name, spec.args, tuple(n for n in spec.needs if n in names))
+        for spec in present
+    ]

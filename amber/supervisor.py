@@ -1,0 +1,230 @@
+"""Process supervisor behind ``amber up`` and ``amber demo``.
+
+Starts each service of the process list as its own OS process (never forked from a
+process that holds a Zenoh session — DESIGN §10 — but spawned with ``subprocess``),
+once the services it needs are alive; restarts a crashed service with exponential
+backoff; reports a crash loop; stops everything on request: SIGTERM to each process
+group, then SIGKILL after a deadline, so nothing is left behind. Each service logs to
+``<log_dir>/<name>.log`` (appended across restarts).
+
+The supervisor does not import Zenoh: liveliness is asked through the ``is_alive``
+callable it is given, so it is unit-testable.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from amber.processes import LaunchContext, ProcessSpec
+
+log = logging.getLogger("amber.supervisor")
+
+
+@dataclass
+class SupervisorOptions:
+    """Tuning of the supervisor (wall-clock seconds: it supervises OS processes).
+
+    Attributes:
+        log_dir: Directory of the per-service log files.
+        common_args: Zenoh flags passed to every service (``--connect ...``, ``--robot ...``).
+        backoff_initial_s, backoff_max_s: Restart delay doubles from initial up to max.
+        crash_loop_restarts, crash_loop_window_s: This many restarts within the window is
+            reported as a crash loop.
+        stop_deadline_s: After SIGTERM, SIGKILL whatever is still running after this long.
+        start_timeout_s: How long a dependency may take to become alive before the
+            dependant is started anyway (and the wait is reported).
+    """
+
+    log_dir: Path = Path("logs")
+    common_args: list[str] = field(default_factory=list)
+    backoff_initial_s: float = 1.0
+    backoff_max_s: float = 30.0
+    crash_loop_restarts: int = 5
+    crash_loop_window_s: float = 60.0
+    stop_deadline_s: float = 10.0
+    start_timeout_s: float = 120.0
+
+
+@dataclass
+class ManagedProcess:
+    """Supervisor state of one service."""
+
+    spec: ProcessSpec
+    popen: subprocess.Popen[bytes] | None = None
+    restarts: int = 0
+    restart_times: list[float] = field(default_factory=list)
+    next_start: float = 0.0
+    backoff_s: float = 1.0
+    crash_loop: bool = False
+    last_exit: int | None = None
+    started: bool = False
+
+
+class Supervisor:
+    """Runs and watches the services of a process list."""
+
+    def __init__(
+        self,
+        specs: Sequence[ProcessSpec],
+        context: LaunchContext,
+        options: SupervisorOptions,
+        is_alive: Callable[[str], bool],
+        python: str = sys.executable,
+    ) -> None:
+        self.context = context
+        self.options = options
+        self.is_alive = is_alive
+        self.python = python
+        self.processes = {
+            spec.name: ManagedProcess(spec, backoff_s=options.backoff_initial_s) for spec in specs
+        }
+        self.stopping = threading.Event()
+        self._waiting_since: dict[str, float] = {}
+        options.log_dir.mkdir(parents=True, exist_ok=True)
+
+    def command(self, spec: ProcessSpec) -> list[str]:
+        """The command line that starts ``spec``."""
+        return [
+            self.python,
+            "-m",
+            "amber.cli",
+            "service",
+            spec.name,
+            *self.options.common_args,
+            *spec.args(self.context),
+        ]
+
+    def _spawn(self, proc: ManagedProcess) -> None:
+        log_path = self.options.log_dir / f"{proc.spec.name}.log"
+        with log_path.open("ab") as log_file:
+            log_file.write(f"\n==== start {time.strftime('%Y-%m-%dT%H:%M:%S')} ====\n".encode())
+            log_file.flush()
+            proc.popen = subprocess.Popen(
+                self.command(proc.spec),
+                stdout=log_file,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                start_new_session=True,  # own process group: signals reach its children too
+            )
+        proc.started = True
+        log.info("started %s (pid %d), log %s", proc.spec.name, proc.popen.pid, log_path)
+
+    def _ready_to_start(self, proc: ManagedProcess, now: float) -> bool:
+        if now < proc.next_start:
+            return False
+        missing = [n for n in proc.spec.needs if n in self.processes and not self.is_alive(n)]
+        if not missing:
+            self._waiting_since.pop(proc.spec.name, None)
+            return True
+        since = self._waiting_since.setdefault(proc.spec.name, now)
+        if now - since > self.options.start_timeout_s:
+            log.warning(
+                "%s: %s not alive after %.0f s; starting anyway",
+                proc.spec.name,
+                ", ".join(missing),
+                now - since,
+            )
+            self._waiting_since.pop(proc.spec.name, None)
+            return True
+        return False
+
+    def poll(self) -> None:
+        """One supervision pass: start what may start, notice exits, schedule restarts."""
+        now = time.monotonic()
+        for proc in self.processes.values():
+            if self.stopping.is_set():
+                return
+            if proc.popen is None:
+                if self._ready_to_start(proc, now):
+                    self._spawn(proc)
+                continue
+            code = proc.popen.poll()
+            if code is None:
+                continue
+            proc.last_exit = code
+            proc.popen = None
+            proc.restarts += 1
+            proc.restart_times = [
+                t for t in proc.restart_times if now - t < self.options.crash_loop_window_s
+            ] + [now]
+            if len(proc.restart_times) >= self.options.crash_loop_restarts and not proc.crash_loop:
+                proc.crash_loop = True
+                log.error(
+                    "%s is crash-looping: %d exits in %.0f s (last exit code %d); see its log",
+                    proc.spec.name,
+                    len(proc.restart_times),
+                    self.options.crash_loop_window_s,
+                    code,
+                )
+            proc.next_start = now + proc.backoff_s
+            log.warning(
+                "%s exited with %d; restart in %.1f s", proc.spec.name, code, proc.backoff_s
+            )
+            proc.backoff_s = min(proc.backoff_s * 2, self.options.backoff_max_s)
+
+    def mark_healthy(self, name: str) -> None:
+        """Reset ``name``'s backoff once it has run well (called when it is alive)."""
+        proc = self.processes[name]
+        proc.backoff_s = self.options.backoff_initial_s
+        proc.crash_loop = False
+
+    def run(self, until: Callable[[], bool] | None = None, period_s: float = 0.2) -> None:
+        """Supervise until :meth:`stop` is called or ``until()`` returns True."""
+        healthy_since: dict[str, float] = {}
+        while not self.stopping.is_set():
+            self.poll()
+            now = time.monotonic()
+            for name, proc in self.processes.items():
+                if proc.popen is not None and self.is_alive(name):
+                    first = healthy_since.setdefault(name, now)
+                    if now - first > self.options.crash_loop_window_s:
+                        self.mark_healthy(name)
+                else:
+                    healthy_since.pop(name, None)
+            if until is not None and until():
+                return
+            self.stopping.wait(period_s)
+
+    def all_alive(self) -> bool:
+        """True when every supervised service's liveliness token is visible."""
+        return all(self.is_alive(name) for name in self.processes)
+
+    def stop(self) -> None:
+        """SIGTERM every service (reverse order), SIGKILL stragglers after the deadline."""
+        self.stopping.set()
+        running = [
+            p
+            for p in reversed(list(self.processes.values()))
+            if p.popen is not None and p.popen.poll() is None
+        ]
+        for proc in running:
+            assert proc.popen is not None
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.popen.pid, signal.SIGTERM)
+        deadline = time.monotonic() + self.options.stop_deadline_s
+        for proc in running:
+            assert proc.popen is not None
+            try:
+                proc.popen.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning(
+                    "%s ignored SIGTERM for %.0f s; killing",
+                    proc.spec.name,
+                    self.options.stop_deadline_s,
+                )
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.popen.pid, signal.SIGKILL)
+                proc.popen.wait(5)
+            log.info("stopped %s (exit %s)", proc.spec.name, proc.popen.returncode)
+            proc.popen = None
