@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import msgpack
@@ -103,10 +104,8 @@ def test_wrong_types_are_rejected(value: object) -> None:
 @settings(max_examples=50, deadline=None)
 @given(junk=st.binary(max_size=200))
 def test_random_bytes_never_escape_as_other_errors(junk: bytes) -> None:
-    try:
+    with contextlib.suppress(CodecError):
         decode(junk, JointTrajectory)
-    except CodecError:
-        pass
 
 
 def test_oversized_arrays_are_rejected() -> None:

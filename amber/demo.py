@@ -1,0 +1,153 @@
+"""``amber demo``: start everything, run the demo mission, write results, stop everything.
+
+The stack runs under the same supervisor as ``amber up``, behind a Zenoh router that
+this process hosts on a free loopback port (so a demo never collides with a running
+``amber up``). When the scan-mission service is installed the demo runs a whole-room
+mission and writes the results; otherwise it shows what the running services publish.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from amber.cli import LivelinessView, ensure_map, map_path_for
+from amber.common.errors import AmberError
+from amber.common.node import setup_logging
+from amber.common.session import SessionOptions, open_session
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Flags of ``amber demo``."""
+    parser = argparse.ArgumentParser(prog="amber demo", description=__doc__)
+    parser.add_argument("--world", type=Path, default=Path("worlds/default_room.toml"))
+    parser.add_argument(
+        "--walls", default="all", help='"all", comma-separated wall ids, or "x,y,yaw"'
+    )
+    parser.add_argument("--spacing", type=float, default=None, help="scan point spacing, m")
+    parser.add_argument("--out", type=Path, default=Path("results"), help="results directory")
+    parser.add_argument(
+        "--rtf", type=float, default=4.0, help="sim real-time factor (0 = as fast as possible)"
+    )
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--log-dir", type=Path, default=Path("logs"))
+    parser.add_argument(
+        "--observe-s", type=float, default=10.0, help="sim seconds to observe without a mission"
+    )
+    parser.add_argument("--robot", default="amber")
+    return parser
+
+
+def observe(session: Any, robot: str, sim_seconds: float) -> dict[str, int]:
+    """Count what the sim publishes for ``sim_seconds`` of sim time and print a summary."""
+    from amber.common.bus import Latest, subscribe
+    from amber.common.clock import SimClock
+    from amber.common.keys import Keys
+    from amber.common.messages import JointState, LaserScan, Odometry, PointCloud, RadiationReading
+
+    keys = Keys(robot)
+    clock, _clock_sub = SimClock.attach(session, keys)
+    streams: dict[str, tuple[str, type[Any]]] = {
+        "scan": (keys.sim_scan, LaserScan),
+        "odom": (keys.sim_odom, Odometry),
+        "joint_states": (keys.sim_joint_states, JointState),
+        "radiation": (keys.sim_radiation, RadiationReading),
+        "points": (keys.sim_points, PointCloud),
+        "ground_truth": (keys.sim_ground_truth, Odometry),
+    }
+    latest: dict[str, Latest[Any]] = {name: Latest() for name in streams}
+    subscribers = [
+        subscribe(session, key, kind, latest[name]) for name, (key, kind) in streams.items()
+    ]
+    clock.wait_for(lambda: True, sim_timeout=0.0, wall_timeout=60.0)
+    start_sim = clock.now()
+    counts0 = {name: latest[name].count for name in streams}
+    clock.sleep(sim_seconds, wall_timeout=sim_seconds * 20 + 30)
+    elapsed = max(clock.now() - start_sim, 1e-9)
+    counts = {name: latest[name].count - counts0[name] for name in streams}
+    print(f"sim published over {elapsed:.1f} sim s:")
+    for name in streams:
+        message = latest[name].get()
+        detail = ""
+        if isinstance(message, LaserScan):
+            finite = [r for r in message.ranges if r != float("inf")]
+            detail = f"{len(message.ranges)} beams, min {min(finite, default=0):.2f} m"
+        elif isinstance(message, Odometry):
+            p = message.pose.pose.position
+            detail = f"{message.frame_id} x={p.x:.3f} y={p.y:.3f}"
+        elif isinstance(message, RadiationReading):
+            detail = f"{message.dose_rate_usv_h:.3f} µSv/h, {message.counts} counts / {message.dwell_s} s"
+        elif isinstance(message, PointCloud):
+            detail = f"{message.width * message.height} points"
+        elif isinstance(message, JointState):
+            detail = f"{len(message.name)} joints"
+        print(f"  {name:13s} {counts[name] / elapsed:7.1f} Hz  {detail}")
+    del subscribers
+    return counts
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the demo; returns 0 on a completed mission (or a healthy observation)."""
+    from amber.common.world import load_world
+    from amber.processes import LaunchContext, available_processes
+    from amber.supervisor import Supervisor, SupervisorOptions
+
+    args = build_parser().parse_args(list(argv) if argv is not None else None)
+    setup_logging("demo")
+    world_path = (
+        args.world if args.world.exists() else Path(__file__).resolve().parents[1] / args.world
+    )
+    world = load_world(world_path)
+    specs = available_processes()
+    map_path = ensure_map(world_path, world.name) if len(specs) > 1 else map_path_for(world.name)
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    context = LaunchContext(
+        world=world,
+        world_path=world_path,
+        map_path=map_path,
+        real_time_factor=args.rtf,
+        seed=args.seed,
+    )
+    child = SessionOptions(robot=args.robot, connect=[endpoint])
+    with open_session(
+        SessionOptions(mode="router", listen=[endpoint], robot=args.robot)
+    ) as session:
+        view = LivelinessView(session, args.robot)
+        supervisor = Supervisor(
+            specs,
+            context,
+            SupervisorOptions(log_dir=args.log_dir, common_args=child.to_args()),
+            view.is_alive,
+        )
+        print(
+            f"amber demo: starting {', '.join(s.name for s in specs)} on {world.name} (logs in {args.log_dir}/)",
+            file=sys.stderr,
+        )
+        try:
+            deadline = time.monotonic() + 180.0
+            supervisor.run(until=lambda: supervisor.all_alive() or time.monotonic() > deadline)
+            if not supervisor.all_alive():
+                missing = [s.name for s in specs if not view.is_alive(s.name)]
+                raise AmberError(
+                    f"services not alive after 180 s: {', '.join(missing)}; see {args.log_dir}/",
+                    code="startup_failed",
+                )
+            if any(s.name == "scan_mission" for s in specs):
+                from amber.services.scan_mission.demo import run_demo_mission
+
+                return int(run_demo_mission(session, args, world, supervisor))
+            observe(session, args.robot, args.observe_s)
+            return 0
+        finally:
+            supervisor.stop()
