@@ -134,7 +134,7 @@ def matrix_to_quat(rotation: FloatArray) -> tuple[float, float, float, float]:
         y, z = (m[1, 2] + m[2, 1]) / s, 0.25 * s
     if w < 0:
         x, y, z, w = -x, -y, -z, -w
-    return (x, y, z, w)
+    return (float(x), float(y), float(z), float(w))
 
 
 def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> FloatArray:

@@ -271,6 +271,81 @@ def dose_rate(
     return total
 
 
+def mean_inverse_square_scalar(distance: float, radius: float) -> float:
+    """Scalar :func:`mean_inverse_square` (same formula; for one detector position)."""
+    d = abs(distance)
+    a = radius
+    if a <= 0.0:
+        return math.inf if d == 0.0 else 1.0 / (d * d)
+    if d > 20.0 * a:
+        return (1.0 + a * a / (5.0 * d * d)) / (d * d)
+    if d < 1e-9 * a:
+        return 3.0 / (a * a)
+    gap = abs(d - a)
+    log_term = math.log((d + a) / gap) if gap > 0.0 else 0.0
+    return 3.0 / (2.0 * a**3 * d) * (a * d + 0.5 * (a * a - d * d) * log_term)
+
+
+def path_length_in_slabs_scalar(
+    point: Sequence[float], target: Sequence[float], slabs: Sequence[WallSlab]
+) -> float:
+    """Scalar :func:`path_lengths_in_slabs` for one segment ``point → target`` (m)."""
+    px, py, pz = point
+    qx, qy, qz = target
+    dx, dy, dz = qx - px, qy - py, qz - pz
+    intervals = []
+    for slab in slabs:
+        c, s = math.cos(slab.yaw), math.sin(slab.yaw)
+        rx, ry, rz = px - slab.center[0], py - slab.center[1], pz - slab.height / 2.0
+        origin = (c * rx + s * ry, -s * rx + c * ry, rz)
+        velocity = (c * dx + s * dy, -s * dx + c * dy, dz)
+        half = (slab.length / 2.0, slab.thickness / 2.0, slab.height / 2.0)
+        lo, hi = 0.0, 1.0
+        for o, v, h in zip(origin, velocity, half):
+            if abs(v) < 1e-15:
+                if abs(o) > h:
+                    lo, hi = 1.0, 0.0
+                    break
+                continue
+            t1, t2 = (-h - o) / v, (h - o) / v
+            if t1 > t2:
+                t1, t2 = t2, t1
+            lo, hi = max(lo, t1), min(hi, t2)
+            if hi <= lo:
+                break
+        if hi > lo:
+            intervals.append((lo, hi))
+    covered = 0.0
+    end = -math.inf
+    for lo, hi in sorted(intervals):
+        if hi > end:
+            covered += hi - max(lo, end)
+            end = hi
+    return covered * math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+def dose_rate_at(
+    point: Sequence[float],
+    sources: Sequence[PointSource],
+    *,
+    slabs: Sequence[WallSlab] = (),
+    attenuation_per_m: float = 0.0,
+    background: float = 0.0,
+    detector_radius: float = 0.0,
+) -> float:
+    """:func:`dose_rate` at one detector centre, in plain Python (≈10× faster for one point)."""
+    total = float(background)
+    for source in sources:
+        distance = math.dist(point, source.position)
+        rate = source.dose_rate_1m * mean_inverse_square_scalar(distance, detector_radius)
+        if attenuation_per_m > 0.0 and slabs:
+            rate *= math.exp(
+                -attenuation_per_m * path_length_in_slabs_scalar(point, source.position, slabs)
+            )
+        total += rate
+    return total
+
+
 def world_dose_rate(world: World, points: ArrayLike, *, detector_radius: float = 0.0) -> FloatArray:
     """:func:`dose_rate` for every source of ``world`` through its walls, with its background."""
     return dose_rate(

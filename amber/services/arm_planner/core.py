@@ -1,0 +1,286 @@
+"""The arm planner's library core: IK, planning, dense re-validation and timing, no bus.
+
+:class:`ArmPlanner` owns the model, the collision model (fed with joint states and depth
+clouds), the IK solver, the planners (by name) and the time parameterisation. Every path a
+planner returns is re-validated densely: the timed samples that will actually be executed
+are checked with no joint moving more than ``validation_resolution`` rad between checked
+states (for the stop-at-waypoints profile those samples lie on the path's segments, so this
+is the dense check of the path itself); a failure is a ``plan_failed`` error, never a
+returned trajectory.
+
+Thread safety: one lock serialises planning, IK and environment updates (the node serves
+queries and the move action from several threads; Pinocchio/coal data are not shareable);
+joint-state updates take only a small lock of their own.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from amber.common.robot import ARM_JOINTS
+from amber.services.arm_planner.collision import (
+    CollisionModel,
+    EnvironmentStats,
+    depth_sensor_transform,
+)
+from amber.services.arm_planner.ik import IkMode, IkSolution, LevenbergMarquardtIK
+from amber.services.arm_planner.model import ArmModel, FloatArray
+from amber.services.arm_planner.planners import (
+    AutoPlanner,
+    CartesianPlanner,
+    CollisionError,
+    IkFailed,
+    InvalidRequest,
+    PathPlanner,
+    PlanFailed,
+    PlannedPath,
+    PlanningProblem,
+    RrtConnectPlanner,
+)
+from amber.services.arm_planner.timing import (
+    TimedTrajectory,
+    TimeOptimalParameterization,
+    TimeParameterization,
+    ToppraParameterization,
+    TrapezoidalParameterization,
+    limit_ratio,
+)
+
+PLANNERS = ("auto", "cartesian", "rrt_connect")
+"""Planner names accepted by :meth:`ArmPlanner.plan`."""
+
+
+@dataclass
+class ArmPlannerConfig:
+    """Tunables (m, rad, s).
+
+    Attributes:
+        environment_padding: Margin kept from the environment and the floor, m.
+        self_padding: Margin between robot bodies, m.
+        voxel_size: Octree leaf size of the depth environment, m.
+        robot_filter_margin: Depth points this close to the robot are the robot itself, m.
+        validation_resolution: Joint step of the dense re-validation, rad.
+        rrt_time_limit_s: Budget of one RRT-Connect solve, wall s.
+        rrt_attempts: RRT-Connect solves tried before ``plan_failed``.
+        cartesian_max_distance: ``auto`` tries a Cartesian line for tool goals this close, m.
+        time_parameterization: ``topp`` (own time-optimal, default), ``toppra`` (the
+            package) or ``trapezoidal`` (stop at every waypoint).
+        sample_dt: Trajectory sample period, s.
+    """
+
+    environment_padding: float = 0.01
+    self_padding: float = 0.005
+    voxel_size: float = 0.04
+    robot_filter_margin: float = 0.05
+    validation_resolution: float = 0.01
+    rrt_time_limit_s: float = 1.0
+    rrt_attempts: int = 3
+    cartesian_max_distance: float = 0.25
+    time_parameterization: str = "topp"
+    sample_dt: float = 0.02
+
+
+@dataclass
+class PlanResult:
+    """A validated, timed plan."""
+
+    path: PlannedPath
+    trajectory: TimedTrajectory
+    goal_q: FloatArray
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+class ArmPlanner:
+    """IK, planning and timing for the mounted UR5 (see module docstring)."""
+
+    def __init__(self, config: ArmPlannerConfig | None = None, *, seed: int = 0) -> None:
+        self.config = config or ArmPlannerConfig()
+        c = self.config
+        self.arm = ArmModel.load()
+        self.collision = CollisionModel(
+            self.arm, environment_padding=c.environment_padding, self_padding=c.self_padding
+        )
+        self.ik = LevenbergMarquardtIK(self.arm, self.collision, seed_rng=seed)
+        self.cartesian = CartesianPlanner(self.arm, self.collision, self.ik)
+        self.rrt = RrtConnectPlanner(
+            self.arm, self.collision, self.ik, time_limit_s=c.rrt_time_limit_s, seed=seed + 1
+        )
+        self.planners: dict[str, PathPlanner] = {
+            "cartesian": self.cartesian,
+            "rrt_connect": self.rrt,
+            "auto": AutoPlanner(
+                self.cartesian, self.rrt, cartesian_max_distance=c.cartesian_max_distance
+            ),
+        }
+        limits = (self.arm.velocity_limit, self.arm.acceleration_limit)
+        self.trapezoidal = TrapezoidalParameterization(*limits, dt=c.sample_dt)
+        smooth: dict[str, TimeParameterization] = {
+            "topp": TimeOptimalParameterization(*limits, dt=c.sample_dt),
+            "toppra": ToppraParameterization(*limits, dt=c.sample_dt),
+        }
+        if c.time_parameterization not in (*smooth, "trapezoidal"):
+            raise InvalidRequest(f"unknown time parameterisation {c.time_parameterization!r}")
+        self.smooth: TimeParameterization | None = smooth.get(c.time_parameterization)
+        self.lock = threading.RLock()
+        # Joint states arrive on a Zenoh callback thread, which must never wait for a plan:
+        # they take only this small lock.
+        self._joints_lock = threading.Lock()
+        self.joint_positions: FloatArray | None = None
+        self.joint_stamp = -1.0
+        self.environment_stamp = -1.0
+
+    # -- inputs -----------------------------------------------------------------------
+
+    def update_joints(self, names: list[str], positions: list[float], stamp: float) -> None:
+        """Feed a joint state (names may be in any order and include other joints)."""
+        index = {n: i for i, n in enumerate(names)}
+        if not all(j in index for j in ARM_JOINTS):
+            return
+        q = np.array([positions[index[j]] for j in ARM_JOINTS])
+        with self._joints_lock:
+            self.joint_positions = q
+            self.joint_stamp = stamp
+
+    def update_environment(
+        self, points_sensor: FloatArray, stamp: float, q_at_capture: FloatArray | None = None
+    ) -> EnvironmentStats:
+        """Rebuild the environment from depth points ((N, 3) in ``depth_sensor``, m)."""
+        transform = depth_sensor_transform()
+        points = np.asarray(points_sensor, dtype=np.float64).reshape(-1, 3)
+        points_base = points @ transform[:3, :3].T + transform[:3, 3]
+        with self.lock:
+            q = q_at_capture if q_at_capture is not None else self.current()
+            stats = self.collision.set_environment(
+                points_base,
+                q,
+                resolution=self.config.voxel_size,
+                robot_margin=self.config.robot_filter_margin,
+            )
+            self.environment_stamp = stamp
+        return stats
+
+    def current(self) -> FloatArray:
+        """Latest joint positions (home before the first joint state), rad."""
+        with self._joints_lock:
+            q = self.joint_positions
+        return q.copy() if q is not None else self.arm.home.copy()
+
+    # -- work -------------------------------------------------------------------------
+
+    def solve_ik(
+        self,
+        target: FloatArray,
+        seed: FloatArray | None = None,
+        *,
+        mode: IkMode = "5dof",
+        max_solutions: int = 4,
+        max_attempts: int = 24,
+    ) -> list[IkSolution]:
+        """Collision-free IK solutions for ``target`` (4×4 in ``base_link``) ranked by distance
+        from ``seed`` (default: current joints).
+
+        Raises:
+            IkFailed: if none was found.
+        """
+        with self.lock:
+            seed_q = self.current() if seed is None else np.asarray(seed, dtype=np.float64)
+            solutions = self.ik.solve(
+                target, seed_q, mode=mode, max_solutions=max_solutions, max_attempts=max_attempts
+            )
+        if not solutions:
+            raise IkFailed(f"no collision-free IK solution ({mode}) after {max_attempts} attempts")
+        return solutions
+
+    def plan(
+        self,
+        *,
+        goal_q: FloatArray | None = None,
+        goal_pose: FloatArray | None = None,
+        start: FloatArray | None = None,
+        planner: str = "auto",
+        mode: IkMode = "5dof",
+    ) -> PlanResult:
+        """Plan, re-validate densely and time a motion from ``start`` (default: current).
+
+        Raises:
+            InvalidRequest, CollisionError, IkFailed, PlanFailed (see :mod:`.planners`).
+        """
+        if planner not in self.planners:
+            raise InvalidRequest(f"unknown planner {planner!r}; known: {', '.join(PLANNERS)}")
+        if (goal_q is None) == (goal_pose is None):
+            raise InvalidRequest("give exactly one of goal joints or goal pose")
+        if goal_q is not None and np.asarray(goal_q).shape != (6,):
+            raise InvalidRequest(f"goal joints must have 6 values, got {np.asarray(goal_q).size}")
+        with self.lock:
+            start_q = self.current() if start is None else np.asarray(start, dtype=np.float64)
+            if start_q.shape != (6,):
+                raise InvalidRequest(f"start must have 6 values, got {start_q.size}")
+            if not self.arm.within_limits(start_q):
+                raise CollisionError("start configuration is outside the joint limits")
+            began = time.perf_counter()
+            problem = PlanningProblem(
+                start=start_q,
+                goal_q=None if goal_q is None else np.asarray(goal_q, dtype=np.float64),
+                goal_pose=goal_pose,
+                mode=mode,
+            )
+            path, trajectory, timings = self._plan_validated(
+                self.planners[planner], problem, planner
+            )
+            timings["total_s"] = time.perf_counter() - began
+        return PlanResult(
+            path=path, trajectory=trajectory, goal_q=path.waypoints[-1].copy(), timings=timings
+        )
+
+    def _plan_validated(
+        self, planner: PathPlanner, problem: PlanningProblem, name: str
+    ) -> tuple[PlannedPath, TimedTrajectory, dict[str, float]]:
+        """Plan, time, and densely re-validate what will be executed; replan (RRT) on failure."""
+        attempts = self.config.rrt_attempts if name != "cartesian" else 1
+        last_error = "no attempt"
+        timings = {"plan_s": 0.0, "timing_s": 0.0}
+        for _ in range(attempts):
+            t0 = time.perf_counter()
+            path = planner.plan(problem)
+            t1 = time.perf_counter()
+            timings["plan_s"] += t1 - t0
+            if path.fraction < 1.0:
+                raise PlanFailed(f"cartesian path achieved only {path.fraction:.0%} of the line")
+            trajectory = self._timed(path.waypoints)
+            timings["timing_s"] += time.perf_counter() - t1
+            if trajectory is not None:
+                return path, trajectory, timings
+            # A contact between the planner's coarser checks: plan again (RRT draws a new tree).
+            last_error = f"{path.planner} path failed dense re-validation"
+        raise PlanFailed(last_error)
+
+    def _timed(self, waypoints: FloatArray) -> TimedTrajectory | None:
+        """The timed trajectory, densely validated, or None if the path itself is invalid.
+
+        Validation runs on the samples that will be executed, interpolated so no joint moves
+        more than ``validation_resolution`` between checked states. The time-optimal samples
+        (a spline that cuts corners by a few mrad) are used if they pass and respect the limits;
+        otherwise the stop-at-waypoints profile, whose samples lie on the path's segments and
+        include every waypoint, so checking them is the dense check of the path itself.
+        """
+        limits = (self.arm.velocity_limit, self.arm.acceleration_limit)
+        resolution = self.config.validation_resolution
+        if self.smooth is not None:
+            try:
+                trajectory: TimedTrajectory | None = self.smooth.parameterize(waypoints)
+            except Exception:  # the spline was declared infeasible: use the exact profile
+                trajectory = None
+            if (
+                trajectory is not None
+                and limit_ratio(trajectory, *limits) <= 1.0 + 1e-9
+                and self.collision.first_invalid(trajectory.positions, resolution) is None
+            ):
+                return trajectory
+        exact = self.trapezoidal.parameterize(waypoints)
+        if self.collision.first_invalid(exact.positions, resolution) is not None:
+            return None
+        return exact

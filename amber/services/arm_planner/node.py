@@ -1,0 +1,382 @@
+"""``amber service arm_planner``: the arm planner on the bus.
+
+Subscribes ``sim/joint_states`` and ``sim/points``; serves ``arm_planner/srv/ik``,
+``arm_planner/srv/plan`` and the ``arm_planner/srv/move`` action. The move action plans from
+the measured joints, sends the trajectory to ``sim/cmd/arm_trajectory`` (a query, so the
+sim's rejection comes back as an error), and confirms arrival from joint states within the
+goal's tolerance, with deadlines in sim time.
+
+The environment octree is rebuilt from the newest depth cloud lazily, in the request that
+needs it (never in a Zenoh callback), with the joint state nearest the cloud's stamp so the
+arm is removed from the cloud where it was when the cloud was taken.
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import threading
+from collections import deque
+from collections.abc import Callable
+
+import msgspec
+import numpy as np
+
+from amber.common.bus import ActionServer, GoalHandle, Latest, QueryServer, call, subscribe
+from amber.common.clock import SimClock
+from amber.common.errors import AmberError, RemoteError, ServiceUnavailable, TimeoutExpired
+from amber.common.geometry import matrix_to_pose, pose_to_matrix
+from amber.common.messages.actions import Progress
+from amber.common.messages.arm_planner import (
+    IkReply,
+    IkRequest,
+    IkSolutionMsg,
+    MoveGoal,
+    MoveResult,
+    PlanReply,
+    PlanRequest,
+)
+from amber.common.messages.core import (
+    Ack,
+    JointState,
+    JointTrajectory,
+    JointTrajectoryPoint,
+    PointCloud,
+    Pose,
+)
+from amber.common.node import NodeContext, run_node
+from amber.common.robot import ARM_JOINTS
+from amber.services.arm_planner.core import ArmPlanner, ArmPlannerConfig, PlanResult
+from amber.services.arm_planner.planners import ArmPlannerError, InvalidRequest
+from amber.services.arm_planner.timing import TimedTrajectory
+
+ACCEPTED_FRAMES = ("", "base_link")
+
+
+class ExecutionFailed(ArmPlannerError):
+    """The sim rejected the trajectory or the arm did not arrive."""
+
+    code = "execution_failed"
+
+
+def trajectory_message(trajectory: TimedTrajectory, stamp: float = 0.0) -> JointTrajectory:
+    """A ``JointTrajectory`` of the samples (``stamp`` 0: start on receipt)."""
+    points = [
+        JointTrajectoryPoint(
+            positions=[float(x) for x in trajectory.positions[i]],
+            velocities=[float(x) for x in trajectory.velocities[i]],
+            accelerations=[float(x) for x in trajectory.accelerations[i]],
+            time_from_start=float(trajectory.times[i]),
+        )
+        for i in range(len(trajectory.times))
+    ]
+    return JointTrajectory(
+        stamp=stamp, frame_id="base_link", joint_names=list(ARM_JOINTS), points=points
+    )
+
+
+def _pose_goal(frame_id: str, pose: Pose | None) -> np.ndarray | None:
+    if pose is None:
+        return None
+    if frame_id not in ACCEPTED_FRAMES:
+        raise InvalidRequest(f"poses must be in base_link, got frame {frame_id!r}")
+    return pose_to_matrix(pose)
+
+
+def _joints(values: list[float], what: str) -> np.ndarray | None:
+    if not values:
+        return None
+    if len(values) != len(ARM_JOINTS):
+        raise InvalidRequest(f"{what} needs {len(ARM_JOINTS)} joint values, got {len(values)}")
+    return np.array(values, dtype=np.float64)
+
+
+class JointHistory:
+    """Recent joint states by stamp (to find the arm's pose when a cloud was taken)."""
+
+    def __init__(self, capacity: int = 400) -> None:
+        self._stamps: deque[float] = deque(maxlen=capacity)
+        self._positions: deque[np.ndarray] = deque(maxlen=capacity)
+        self._lock = threading.Lock()
+
+    def add(self, stamp: float, q: np.ndarray) -> None:
+        """Append; a stamp going backwards (sim reset) clears the history."""
+        with self._lock:
+            if self._stamps and stamp < self._stamps[-1]:
+                self._stamps.clear()
+                self._positions.clear()
+            self._stamps.append(stamp)
+            self._positions.append(q)
+
+    def nearest(self, stamp: float) -> np.ndarray | None:
+        """Joints at the stamp nearest ``stamp``, or None if empty."""
+        with self._lock:
+            if not self._stamps:
+                return None
+            stamps = list(self._stamps)
+            i = bisect.bisect_left(stamps, stamp)
+            candidates = [k for k in (i - 1, i) if 0 <= k < len(stamps)]
+            best = min(candidates, key=lambda k: abs(stamps[k] - stamp))
+            return self._positions[best]
+
+
+class ArmPlannerNode:
+    """Wiring between the bus and :class:`ArmPlanner`."""
+
+    def __init__(self, ctx: NodeContext, planner: ArmPlanner) -> None:
+        self.ctx = ctx
+        self.planner = planner
+        self.history = JointHistory()
+        self.joint_states: Latest[JointState] = Latest()
+        self.points: Latest[PointCloud] = Latest()
+        self._points_used = 0
+        self.clock, self._clock_sub = SimClock.attach(ctx.session, ctx.keys)
+        self._subs = [
+            subscribe(ctx.session, ctx.keys.sim_joint_states, JointState, self._on_joints),
+            subscribe(ctx.session, ctx.keys.sim_points, PointCloud, self._on_points),
+        ]
+
+    def _on_joints(self, message: JointState) -> None:
+        self.ctx.health.meter("joint_states").tick()
+        self.planner.update_joints(list(message.name), list(message.position), message.stamp)
+        index = {n: i for i, n in enumerate(message.name)}
+        if all(j in index for j in ARM_JOINTS):
+            self.history.add(
+                message.stamp, np.array([message.position[index[j]] for j in ARM_JOINTS])
+            )
+        self.joint_states(message)
+
+    def _on_points(self, message: PointCloud) -> None:
+        self.ctx.health.meter("points").tick()
+        self.points(message)
+
+    def refresh_environment(self) -> None:
+        """Rebuild the octree if a new depth cloud arrived since the last build."""
+        count = self.points.count
+        cloud = self.points.get()
+        if cloud is None or count == self._points_used:
+            return
+        xyz = np.frombuffer(cloud.data, dtype="<f4").reshape(-1, 3).astype(np.float64)
+        q = self.history.nearest(cloud.stamp)
+        stats = self.planner.update_environment(xyz, cloud.stamp, q)
+        self._points_used = count
+        self.ctx.log.debug("environment: %s", stats)
+
+    # -- services ---------------------------------------------------------------------
+
+    def on_ik(self, request: IkRequest) -> IkReply:
+        """``srv/ik``."""
+        target = _pose_goal(request.frame_id, request.pose)
+        assert target is not None
+        self.refresh_environment()
+        seed = _joints(request.seed, "seed")
+        solutions = self.planner.solve_ik(
+            target, seed, mode=request.mode, max_solutions=request.max_solutions
+        )
+        return IkReply(
+            joint_names=list(ARM_JOINTS),
+            solutions=[
+                IkSolutionMsg(
+                    positions=[float(x) for x in s.q],
+                    position_error=s.position_error,
+                    angle_error=s.angle_error,
+                    distance=s.distance,
+                )
+                for s in solutions
+            ],
+        )
+
+    def _plan(self, request: PlanRequest | MoveGoal, start: np.ndarray | None) -> PlanResult:
+        self.refresh_environment()
+        return self.planner.plan(
+            goal_q=_joints(request.goal_joints, "goal_joints"),
+            goal_pose=_pose_goal(request.frame_id, request.goal_pose),
+            start=start,
+            planner=request.planner,
+            mode=request.mode,
+        )
+
+    def on_plan(self, request: PlanRequest) -> PlanReply:
+        """``srv/plan``."""
+        result = self._plan(request, _joints(request.start, "start"))
+        return self._reply(result)
+
+    @staticmethod
+    def _reply(result: PlanResult) -> PlanReply:
+        waypoints = result.path.waypoints
+        return PlanReply(
+            trajectory=trajectory_message(result.trajectory),
+            planner=result.path.planner,
+            fraction=result.path.fraction,
+            path_length=result.path.length,
+            straight_length=float(np.linalg.norm(waypoints[-1] - waypoints[0])),
+            planning_time_s=result.timings["total_s"],
+            duration_s=result.trajectory.duration,
+        )
+
+    def validate_move(self, goal: MoveGoal) -> None:
+        """Reject malformed goals at once (before a goal id is handed out)."""
+        if (not goal.goal_joints) == (goal.goal_pose is None):
+            raise InvalidRequest("give exactly one of goal_joints or goal_pose")
+        _joints(goal.goal_joints, "goal_joints")
+        _pose_goal(goal.frame_id, goal.goal_pose)
+
+    def execute_move(
+        self, handle: GoalHandle, feedback: Callable[[msgspec.Struct], None]
+    ) -> MoveResult:
+        """``srv/move``: plan from the measured joints, execute, confirm arrival."""
+        goal: MoveGoal = handle.goal
+        try:
+            self.joint_states.wait(timeout=10.0)
+        except ServiceUnavailable as exc:
+            raise ExecutionFailed("no joint states from the sim") from exc
+        latest = self.joint_states.get()
+        assert latest is not None
+        index = {n: i for i, n in enumerate(latest.name)}
+        start = np.array([latest.position[index[j]] for j in ARM_JOINTS])
+        result = self._plan(goal, start)
+        target = result.goal_q
+        feedback(
+            Progress(
+                goal_id=handle.goal_id,
+                stamp=max(0.0, self.clock.now()),
+                fraction=0.0,
+                detail=f"planned ({result.path.planner})",
+            )
+        )
+        try:
+            ack = call(
+                self.ctx.session,
+                self.ctx.keys.sim_cmd_arm_trajectory,
+                trajectory_message(result.trajectory),
+                Ack,
+                timeout=5.0,
+            )
+        except RemoteError as exc:
+            raise ExecutionFailed(
+                f"sim rejected the trajectory: {exc.code}: {exc.message}"
+            ) from exc
+        except ServiceUnavailable as exc:
+            raise ExecutionFailed("sim did not answer the trajectory command") from exc
+        if not ack.ok:
+            raise ExecutionFailed(f"sim refused the trajectory: {ack.detail}")
+        sent_at = self.clock.now()
+        duration = result.trajectory.duration
+        state: dict[str, float] = {"error": float("inf"), "stamp": 0.0}
+
+        def arrived() -> bool:
+            if handle.cancel_requested.is_set():
+                return True
+            message = self.joint_states.get()
+            if message is None or message.stamp < sent_at + duration:
+                return False
+            q = np.array([message.position[index[j]] for j in ARM_JOINTS])
+            state["error"] = float(np.max(np.abs(q - target)))
+            state["stamp"] = message.stamp
+            return state["error"] <= goal.position_tolerance
+
+        try:
+            self.clock.wait_for(
+                arrived,
+                sim_timeout=duration + goal.settle_timeout_s,
+                wall_timeout=max(60.0, 10 * duration),
+            )
+        except TimeoutExpired as exc:
+            raise ExecutionFailed(
+                f"arm did not arrive within {goal.position_tolerance} rad "
+                f"(last error {state['error']:.4f} rad) by {goal.settle_timeout_s} s after the trajectory end"
+            ) from exc
+        if handle.cancel_requested.is_set():
+            self._hold()
+            raise AmberError("move canceled", code="canceled")
+        message = self.joint_states.get()
+        assert message is not None
+        q = np.array([message.position[index[j]] for j in ARM_JOINTS])
+        feedback(
+            Progress(
+                goal_id=handle.goal_id,
+                stamp=max(0.0, message.stamp),
+                fraction=1.0,
+                detail="arrived",
+            )
+        )
+        return MoveResult(
+            positions=[float(x) for x in q],
+            joint_error=state["error"],
+            stamp=message.stamp,
+            planner=result.path.planner,
+            duration_s=duration,
+            detector_pose=matrix_to_pose(self.planner.arm.frame_pose(q)),
+        )
+
+    def _hold(self) -> None:
+        """Stop the arm where it is (a one-point trajectory at the measured joints)."""
+        message = self.joint_states.get()
+        if message is None:
+            return
+        index = {n: i for i, n in enumerate(message.name)}
+        hold = JointTrajectory(
+            joint_names=list(ARM_JOINTS),
+            points=[
+                JointTrajectoryPoint(
+                    positions=[float(message.position[index[j]]) for j in ARM_JOINTS],
+                    time_from_start=0.0,
+                )
+            ],
+        )
+        try:
+            call(self.ctx.session, self.ctx.keys.sim_cmd_arm_trajectory, hold, Ack, timeout=2.0)
+        except AmberError as exc:
+            self.ctx.log.warning("could not stop the arm: %s", exc)
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    """Planner options."""
+    parser.add_argument(
+        "--voxel-size",
+        type=float,
+        default=0.04,
+        help="octree leaf size of the depth environment, m",
+    )
+    parser.add_argument(
+        "--time-parameterization", choices=("topp", "toppra", "trapezoidal"), default="topp"
+    )
+    parser.add_argument(
+        "--rrt-time-limit", type=float, default=1.0, help="RRT-Connect budget per attempt, wall s"
+    )
+
+
+def body(ctx: NodeContext) -> None:
+    """Build the planner, serve until stopped."""
+    config = ArmPlannerConfig(
+        voxel_size=ctx.args.voxel_size,
+        time_parameterization=ctx.args.time_parameterization,
+        rrt_time_limit_s=ctx.args.rrt_time_limit,
+    )
+    planner = ArmPlanner(config)
+    if planner.smooth is not None:  # pay the imports now, not in the first request
+        planner.smooth.parameterize(np.array([planner.arm.home, planner.arm.home + 0.1]))
+    node = ArmPlannerNode(ctx, planner)
+    keys = ctx.keys
+    servers = [
+        QueryServer(ctx.session, keys.arm_planner_srv_ik, IkRequest, node.on_ik),
+        QueryServer(ctx.session, keys.arm_planner_srv_plan, PlanRequest, node.on_plan),
+    ]
+    action = ActionServer(
+        ctx.session,
+        keys.arm_planner_move,
+        MoveGoal,
+        Progress,
+        node.execute_move,
+        node.validate_move,
+    )
+    ctx.health.state = "ok"
+    ctx.log.info("arm planner ready")
+    while not ctx.stop.wait(0.5):
+        ctx.health.sim_time = max(0.0, node.clock.now())
+    del servers, action
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``amber service arm_planner``."""
+    return run_node("arm_planner", argv, body, add_args=add_args, description=__doc__ or "")

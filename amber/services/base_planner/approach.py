@@ -1,0 +1,238 @@
+"""Final approach: slow down, stop inside the xy tolerance, rotate in place to the goal
+yaw — with latches and hysteresis so the base never oscillates around the goal.
+
+The seed's base oscillated at goals because position and heading were servoed at the
+same time with a tolerance tighter than its control could hold. Here the phases are
+separated and each ends in a latch:
+
+1. ``translate``: when the base faces roughly along the goal yaw (the global plan
+   ends on a straight lead-in along it), it tracks the goal's heading line —
+   a desired heading ``−atan(k_y·y)`` makes the lateral error ``y`` decay by
+   ``exp(−k_y)`` per metre driven — with a speed profile ``min(v_max, k·s, √(2·a·s))`` on the distance ``s`` left
+   along the line (never more than it can stop from), forward or backward; if it ends
+   off the line by more than the stop radius it backs up and tries again (at most
+   ``max_retries``). Otherwise it steers at the goal point, and within
+   ``near_distance`` (where the bearing of the point is ill-conditioned for steering
+   while driving) it turns in place to face the point, forward or backward, then drives
+   straight at it. The xy latch closes when the distance falls below
+   ``xy_stop_fraction · xy_tolerance``, and opens again only if the distance exceeds
+   ``xy_unlatch_factor · xy_tolerance`` (hysteresis).
+2. ``rotate``: turn in place with ``min(ω_max, k·|e|, √(2·α·|e|))``, never below
+   ``min_yaw_rate``. The turn direction is chosen once; an overshoot that is already
+   inside the yaw tolerance ends the phase instead of turning back, and a larger one
+   (only possible under a disturbance) allows a reversal at half speed.
+3. ``done``: zero command, held until the pose drifts beyond the unlatch thresholds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from amber.common.geometry import wrap_angle
+
+Phase = Literal["translate", "rotate", "done"]
+
+
+@dataclass(frozen=True)
+class ApproachConfig:
+    """Final-approach parameters (m, s, rad)."""
+
+    max_speed: float = 0.20
+    linear_gain: float = 1.2
+    linear_decel: float = 0.35
+    min_speed: float = 0.01
+    heading_gain: float = 2.0
+    near_distance: float = 0.12
+    near_yaw_rate: float = 0.15
+    near_turn_angle: float = 0.25
+    near_turn_release: float = 0.05
+    max_yaw_rate: float = 0.6
+    yaw_gain: float = 2.0
+    yaw_decel: float = 1.0
+    min_yaw_rate: float = 0.02
+    xy_stop_fraction: float = 0.15
+    xy_unlatch_factor: float = 2.5
+    yaw_stop_fraction: float = 0.25
+    yaw_unlatch_factor: float = 3.0
+    along_stop: float = 0.002
+    line_heading_limit: float = 1.6
+    align_angle: float = 0.6
+    align_release: float = 0.1
+    line_heading_gain: float = 3.0
+    line_lateral_gain: float = 10.0
+    retry_distance: float = 0.25
+    retry_speed: float = 0.1
+    max_retries: int = 2
+    retry_fraction: float = 0.33
+
+
+@dataclass
+class FinalApproach:
+    """Final-approach state machine for one goal (see module docstring).
+
+    Attributes:
+        goal: (x, y, yaw) in ``map``.
+        xy_tolerance, yaw_tolerance: Goal tolerances, m and rad.
+        reversals: Sign changes of the commanded yaw rate during ``rotate``.
+    """
+
+    goal: tuple[float, float, float]
+    xy_tolerance: float
+    yaw_tolerance: float
+    config: ApproachConfig = field(default_factory=ApproachConfig)
+    phase: Phase = "translate"
+    reversals: int = 0
+    retries: int = 0
+    _backing_up: bool = False
+    _aligning: bool = False
+    _near_turning: bool = False
+    _turn_sign: float = 0.0
+    _last_w_sign: float = 0.0
+    _yaw_rate_scale: float = 1.0
+
+    def errors(self, pose: tuple[float, float, float]) -> tuple[float, float]:
+        """(distance to the goal point m, signed yaw error rad) at ``pose``."""
+        return (
+            math.hypot(self.goal[0] - pose[0], self.goal[1] - pose[1]),
+            wrap_angle(self.goal[2] - pose[2]),
+        )
+
+    def step(self, pose: tuple[float, float, float]) -> tuple[float, float]:
+        """Command (v m/s, ω rad/s) for the robot at ``pose`` (map)."""
+        c = self.config
+        dist, yaw_err = self.errors(pose)
+        # hysteresis: re-open latches only on a clear disturbance
+        if self.phase != "translate" and dist > c.xy_unlatch_factor * self.xy_tolerance:
+            self.phase = "translate"
+            self._turn_sign = 0.0
+        if self.phase == "done" and abs(yaw_err) > c.yaw_unlatch_factor * self.yaw_tolerance:
+            self.phase = "rotate"
+            self._turn_sign = 0.0
+        if self.phase == "translate":
+            if dist <= c.xy_stop_fraction * self.xy_tolerance:
+                self.phase = "rotate"
+            else:
+                v, w = self._translate(pose, dist)
+                if v == 0.0 and w == 0.0:
+                    self.phase = "rotate"
+                else:
+                    return v, w
+        if self.phase == "rotate":
+            w = self._rotate(yaw_err)
+            if w == 0.0:
+                self.phase = "done"
+            return 0.0, w
+        return 0.0, 0.0
+
+    def _translate(self, pose: tuple[float, float, float], dist: float) -> tuple[float, float]:
+        c = self.config
+        gx, gy, gyaw = self.goal
+        cg, sg = math.cos(gyaw), math.sin(gyaw)
+        # robot in the goal frame: s = distance still to go along the goal heading,
+        # lateral = offset from the goal's heading line, heading = yaw relative to it
+        rx, ry = pose[0] - gx, pose[1] - gy
+        s = -(cg * rx + sg * ry)
+        lateral = -sg * rx + cg * ry
+        heading = wrap_angle(pose[2] - gyaw)
+        if self._backing_up:
+            if s >= c.retry_distance or abs(heading) > c.line_heading_limit:
+                self._backing_up = False
+            else:
+                return -c.retry_speed, 0.0
+        if abs(heading) < c.line_heading_limit and s > -c.near_distance:
+            desired = -math.atan(c.line_lateral_gain * lateral)
+            align_err = wrap_angle(desired - heading)
+            # far off the line's heading: turn in place onto it first (with hysteresis)
+            limit = c.align_release if self._aligning else c.align_angle
+            self._aligning = abs(align_err) > limit and s > c.near_distance
+            if self._aligning:
+                rate = min(c.max_yaw_rate, c.yaw_gain * abs(align_err))
+                return 0.0, math.copysign(max(rate, c.min_yaw_rate), align_err)
+            return self._track_line(s, lateral, heading)
+        return self._seek_point(pose, dist)
+
+    def _track_line(self, s: float, lateral: float, heading: float) -> tuple[float, float]:
+        """Follow the goal's heading line to the goal.
+
+        The desired heading ``θ_d = −sign(v)·atan(k_y·y)`` makes the lateral error ``y``
+        decay by ``exp(−k_y)`` per metre driven, whatever the speed; ``ω = k_θ·(θ_d − θ)``
+        tracks it. The speed profile stops at s = 0.
+        """
+        c = self.config
+        if abs(s) <= c.along_stop:
+            if abs(lateral) > c.retry_fraction * self.xy_tolerance and self.retries < c.max_retries:
+                self.retries += 1
+                self._backing_up = True  # too far off the line: back up and try again
+                return -c.retry_speed, 0.0
+            return 0.0, 0.0
+        speed = min(c.max_speed, c.linear_gain * abs(s), math.sqrt(2.0 * c.linear_decel * abs(s)))
+        speed = max(speed, c.min_speed)
+        speed = min(speed, abs(s) / 0.05)  # never step past the goal in one 50 ms period
+        v = math.copysign(speed, s)
+        desired = -math.copysign(1.0, v) * math.atan(c.line_lateral_gain * lateral)
+        w = c.line_heading_gain * wrap_angle(desired - heading)
+        w = max(-c.max_yaw_rate, min(c.max_yaw_rate, w))
+        return v, w
+
+    def _seek_point(self, pose: tuple[float, float, float], dist: float) -> tuple[float, float]:
+        """Steer at the goal point (used when arriving far from the goal heading)."""
+        c = self.config
+        dx, dy = self.goal[0] - pose[0], self.goal[1] - pose[1]
+        cos_y, sin_y = math.cos(pose[2]), math.sin(pose[2])
+        along = cos_y * dx + sin_y * dy
+        lateral = -sin_y * dx + cos_y * dy
+        speed = min(c.max_speed, c.linear_gain * dist, math.sqrt(2.0 * c.linear_decel * dist))
+        if dist > c.near_distance:
+            bearing = math.atan2(lateral, along)
+            backward = abs(bearing) > math.pi / 2 and dist < 2 * c.near_distance
+            if backward:  # overshoot: back up rather than turn around
+                bearing = wrap_angle(bearing - math.pi)
+            w = max(-c.max_yaw_rate, min(c.max_yaw_rate, c.heading_gain * bearing))
+            v = speed * max(0.0, math.cos(bearing)) ** 2
+            return (-v if backward else v), w
+        # near: turn-drive — face the point (or its reverse) in place, then drive
+        # straight at it; steering while driving this close is ill-conditioned
+        if dist <= c.xy_stop_fraction * self.xy_tolerance:
+            return 0.0, 0.0
+        bearing = math.atan2(lateral, along)
+        backward = abs(bearing) > math.pi / 2
+        if backward:
+            bearing = wrap_angle(bearing - math.pi)
+        limit = c.near_turn_release if self._near_turning else c.near_turn_angle
+        self._near_turning = abs(bearing) > limit
+        if self._near_turning:
+            rate = min(c.max_yaw_rate, c.yaw_gain * abs(bearing))
+            return 0.0, math.copysign(max(rate, c.min_yaw_rate), bearing)
+        v = min(speed, c.linear_gain * dist)
+        v = max(v, c.min_speed)
+        v = min(v, dist / 0.05)
+        w = max(-c.near_yaw_rate, min(c.near_yaw_rate, c.heading_gain * bearing))
+        return (-v if backward else v), w
+
+    def _rotate(self, yaw_err: float) -> float:
+        c = self.config
+        mag = abs(yaw_err)
+        if mag <= c.yaw_stop_fraction * self.yaw_tolerance:
+            return 0.0
+        sign = 1.0 if yaw_err > 0 else -1.0
+        if self._turn_sign == 0.0:
+            self._turn_sign = sign
+        elif sign != self._turn_sign:
+            if mag <= self.yaw_tolerance:
+                return 0.0  # overshot into the tolerance: stop, do not turn back
+            self._turn_sign = sign
+            self._yaw_rate_scale *= 0.5
+        rate = min(
+            c.max_yaw_rate * self._yaw_rate_scale,
+            c.yaw_gain * mag,
+            math.sqrt(2.0 * c.yaw_decel * mag),
+        )
+        rate = max(rate, c.min_yaw_rate)
+        w = self._turn_sign * rate
+        w_sign = 1.0 if w > 0 else -1.0
+        if self._last_w_sign != 0.0 and w_sign != self._last_w_sign:
+            self.reversals += 1
+        self._last_w_sign = w_sign
+        return w

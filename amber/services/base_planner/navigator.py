@@ -1,0 +1,596 @@
+"""The navigate-to-pose core: global plan, DWA following, final approach, progress and
+stuck detection with recoveries. No bus: the node (or a benchmark) feeds it poses and
+scans with their sim stamps and applies the commands it returns.
+
+State machine (one :meth:`Navigator.step` per control period, in sim time):
+
+``follow`` (DWA on the local costmap along the global path) → ``approach`` (the
+latched :class:`FinalApproach`) → ``succeeded``. While following, a progress checker
+requires the remaining path length to shrink by ``progress_distance`` every
+``progress_window`` sim s and DWA to find an admissible command; otherwise recoveries run
+in turn — clear the local costmap and replan, rotate in place, back up — and after
+``max_recoveries`` without progress the goal aborts with ``stuck``. A pose older than
+``pose_timeout`` sim s stops the base at once; after ``pose_abort`` s the goal aborts.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from amber.common.geometry import SE2, wrap_angle
+from amber.common.messages.core import LaserScan
+from amber.common.robot import BASE, MOUNTS
+from amber.services.base_planner.approach import ApproachConfig, FinalApproach
+from amber.services.base_planner.astar import AStarPlanner, GridPlanner, smooth_path
+from amber.services.base_planner.costmap import (
+    Costmap,
+    InflationConfig,
+    LocalCostmap,
+    LocalCostmapConfig,
+    build_global_costmap,
+)
+from amber.services.base_planner.dwa import DwaConfig, DwaController
+from amber.services.base_planner.errors import (
+    BasePlannerError,
+    InObstacle,
+    NavigationTimeout,
+    NoPose,
+    OffMap,
+    Stuck,
+)
+from amber.services.base_planner.footprint import Footprint
+from amber.services.base_planner.grid import GridMap
+
+State = Literal[
+    "idle", "follow", "approach", "recovery", "waiting_for_pose", "succeeded", "aborted"
+]
+Pose2 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class NavigatorConfig:
+    """Navigation parameters (m, s, rad); defaults from ``amber.common.robot.BASE``."""
+
+    inflation: InflationConfig = field(
+        default_factory=lambda: InflationConfig(BASE.inscribed_radius, BASE.circumscribed_radius)
+    )
+    local: LocalCostmapConfig = field(default_factory=LocalCostmapConfig)
+    dwa: DwaConfig = field(
+        default_factory=lambda: DwaConfig(
+            max_speed=BASE.max_linear_speed,
+            max_yaw_rate=BASE.max_angular_speed,
+            max_accel=BASE.max_linear_accel,
+            max_yaw_accel=BASE.max_angular_accel,
+        )
+    )
+    approach: ApproachConfig = field(default_factory=ApproachConfig)
+    cost_weight: float = 3.0
+    footprint_margin: float = 0.02
+    path_spacing: float = 0.05
+    pregoal_distance: float = 1.0
+    approach_radius: float = 0.60
+    approach_close: float = 0.30
+    max_approach_attempts: int = 3
+    slowdown_decel: float = 0.3
+    approach_entry_speed: float = 0.18
+    local_path_length: float = 2.5
+    replan_deviation: float = 0.5
+    pose_timeout: float = 0.5
+    pose_abort: float = 5.0
+    progress_window: float = 8.0
+    progress_distance: float = 0.10
+    blocked_time: float = 1.5
+    max_recoveries: int = 5
+    recovery_rotate: float = math.pi / 2
+    recovery_backup: float = 0.25
+    shim_angle: float = 1.0
+    shim_release: float = 0.35
+    shim_lookahead: float = 0.4
+
+
+@dataclass
+class PlannedPath:
+    """A global plan: resampled poses (N, 3) in ``map`` and its grid cost (m)."""
+
+    poses: NDArray[np.float64]
+    cost: float
+    length: float
+    leadin: float = 0.0
+
+
+@dataclass
+class StepOutput:
+    """What one control step decided.
+
+    Attributes:
+        linear, angular: Command, m/s and rad/s.
+        state: Navigator state after the step.
+        error: Set when the goal aborted.
+        distance_remaining: Remaining path length, m.
+    """
+
+    linear: float
+    angular: float
+    state: State
+    error: BasePlannerError | None = None
+    distance_remaining: float = 0.0
+
+
+@dataclass
+class _Recovery:
+    kind: Literal["clear_replan", "rotate", "back_up"]
+    start_pose: Pose2
+    start_time: float
+    target_yaw: float = 0.0
+
+
+RECOVERY_ORDER: tuple[Literal["clear_replan", "rotate", "back_up"], ...] = (
+    "clear_replan",
+    "rotate",
+    "back_up",
+)
+
+
+class Navigator:
+    """Plans and drives to one goal at a time (see module docstring)."""
+
+    def __init__(
+        self,
+        grid: GridMap,
+        config: NavigatorConfig | None = None,
+        planner: GridPlanner | None = None,
+    ) -> None:
+        self.config = config or NavigatorConfig()
+        c = self.config
+        self.grid = grid
+        self.costmap: Costmap = build_global_costmap(grid, c.inflation)
+        self.planner: GridPlanner = planner or AStarPlanner(cost_weight=c.cost_weight)
+        if isinstance(self.planner, AStarPlanner):
+            self.planner.prepare(self.costmap)
+        self.footprint = Footprint(
+            BASE.footprint(),
+            BASE.inscribed_radius,
+            BASE.circumscribed_radius,
+            margin=c.footprint_margin,
+        )
+        self.local = LocalCostmap(c.local, self.costmap)
+        self.dwa = DwaController(c.dwa, self.footprint)
+        self.state: State = "idle"
+        self.path: PlannedPath | None = None
+        self.goal: Pose2 = (0.0, 0.0, 0.0)
+        self.approach: FinalApproach | None = None
+        self.recoveries = 0
+        self._local_costmap: Costmap | None = None
+        self._reset_goal_state(0.0)
+
+    # ------------------------------------------------------------------ planning
+    def plan(self, start: Pose2, goal: Pose2) -> PlannedPath:
+        """Global plan from ``start`` to ``goal`` (map, m/rad), smoothed and resampled.
+
+        When the footprint fits there, the plan goes through a pre-goal pose
+        ``pregoal_distance`` behind the goal along its yaw, so the base arrives already
+        facing the goal yaw and the final in-place rotation is small.
+
+        Raises:
+            StartOffMap, OffMap, StartInObstacle, InObstacle, Unreachable.
+        """
+        cm = self.costmap
+        self.check_goal(goal)
+        start_cell = cm.world_to_cell(start[0], start[1])
+        goal_cell = cm.world_to_cell(goal[0], goal[1])
+        planner = self.planner
+        if isinstance(planner, AStarPlanner):
+            planner.check_endpoints(cm, start_cell, goal_cell)
+        target_cell, tail = goal_cell, None
+        pre = self._pregoal(goal)
+        leadin = 0.0
+        if pre is not None:
+            pre_cell = cm.world_to_cell(pre[0], pre[1])
+            if (
+                cm.contains(*pre_cell)
+                and cm.labels()[pre_cell[1], pre_cell[0]] == cm.labels()[goal_cell[1], goal_cell[0]]
+            ):
+                target_cell, tail = pre_cell, np.array([[goal[0], goal[1]]])
+                leadin = math.hypot(goal[0] - pre[0], goal[1] - pre[1])
+        grid_path = planner.plan(cm, start_cell, target_cell)
+        vertices = smooth_path(cm, grid_path.cells, self.config.cost_weight)
+        xy = np.array([cm.cell_to_world(c, r) for c, r in vertices])
+        xy[0] = start[:2]
+        if tail is not None:
+            xy = np.vstack([xy, tail])
+        else:
+            xy[-1] = goal[:2]
+        poses = _resample(xy, self.config.path_spacing, goal[2])
+        length = (
+            float(np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T))) if len(poses) > 1 else 0.0
+        )
+        return PlannedPath(poses=poses, cost=grid_path.cost, length=length, leadin=leadin)
+
+    def _pregoal(self, goal: Pose2) -> Pose2 | None:
+        """The start of a straight lead-in to the goal along its yaw: the farthest pose up
+        to ``pregoal_distance`` behind the goal such that the footprint stays free along
+        the lead-in and the base can turn in place at its start (centre clearance above
+        the circumscribed radius). None if no lead-in of at least 0.2 m qualifies."""
+        d = self.config.pregoal_distance
+        if d <= 0:
+            return None
+        c, s = math.cos(goal[2]), math.sin(goal[2])
+        samples = np.arange(0.0, d + 1e-9, 0.05)
+        poses = np.stack(
+            [goal[0] - c * samples, goal[1] - s * samples, np.full_like(samples, goal[2])], axis=1
+        )
+        free = ~self.footprint.collides(self.costmap, poses)
+        n_free = len(free) if bool(np.all(free)) else int(np.argmin(free))
+        turn_ok = self.costmap.distance_at(poses[:, :2]) > (
+            self.footprint.circumscribed_radius + self.footprint.threshold + 0.03
+        )
+        for i in range(n_free - 1, 3, -1):
+            if turn_ok[i]:
+                return (float(poses[i, 0]), float(poses[i, 1]), goal[2])
+        return None
+
+    def check_goal(self, goal: Pose2) -> None:
+        """Raise if the footprint at ``goal`` (map) touches a static obstacle.
+
+        Raises:
+            OffMap, InObstacle.
+        """
+        cm = self.costmap
+        cell = cm.world_to_cell(goal[0], goal[1])
+        if not cm.contains(*cell):
+            raise OffMap(f"goal ({goal[0]:.2f}, {goal[1]:.2f}) is outside the map")
+        if bool(self.footprint.collides(cm, np.array([goal]))[0]):
+            raise InObstacle(
+                f"the footprint at goal ({goal[0]:.2f}, {goal[1]:.2f}, {goal[2]:.2f}) touches an obstacle"
+            )
+
+    # ----------------------------------------------------------------- sensing
+    def update_scan(self, scan: LaserScan, pose: Pose2) -> None:
+        """Mark/clear the local costmap with ``scan`` taken at robot ``pose`` (map)."""
+        lidar = SE2(*pose) * SE2(MOUNTS.lidar_xyz[0], MOUNTS.lidar_xyz[1], MOUNTS.lidar_yaw)
+        self.local.move_to(pose[0], pose[1])
+        angles = scan.angle_min + scan.angle_increment * np.arange(len(scan.ranges), dtype=np.float64)
+        self.local.update(
+            (lidar.x, lidar.y), lidar.yaw, angles, np.asarray(scan.ranges), scan.range_max
+        )
+        self._local_costmap = None
+
+    def local_costmap(self, pose: Pose2) -> Costmap:
+        """The current inflated local window (rolled to ``pose``)."""
+        before = (self.local.origin_col, self.local.origin_row)
+        self.local.move_to(pose[0], pose[1])
+        if self._local_costmap is None or before != (self.local.origin_col, self.local.origin_row):
+            self._local_costmap = self.local.costmap(self.config.inflation)
+        return self._local_costmap
+
+    # ------------------------------------------------------------------ goals
+    def _reset_goal_state(self, now: float) -> None:
+        self.recoveries = 0
+        self._path_index = 0
+        self._command: tuple[float, float] = (0.0, 0.0)
+        self._progress_best = math.inf
+        self._progress_time = now
+        self._blocked_since: float | None = None
+        self._recovery: _Recovery | None = None
+        self._recovery_index = 0
+        self._pose_ok_time = now
+        self.start_time = now
+        self.travelled = 0.0
+        self._last_pose: Pose2 | None = None
+        self._shim_active = False
+        self._approach_attempts = 0
+
+    def start(
+        self,
+        goal: Pose2,
+        xy_tolerance: float,
+        yaw_tolerance: float,
+        pose: Pose2,
+        now: float,
+        timeout: float = 0.0,
+    ) -> PlannedPath:
+        """Begin navigating to ``goal`` from ``pose`` at sim time ``now``; returns the plan.
+
+        Raises:
+            The planning errors of :meth:`plan` (the goal is then not started).
+        """
+        path = self.plan(pose, goal)
+        self.path = path
+        self.goal = goal
+        self.xy_tolerance = xy_tolerance
+        self.yaw_tolerance = yaw_tolerance
+        self.timeout = timeout
+        self.approach = FinalApproach(goal, xy_tolerance, yaw_tolerance, self.config.approach)
+        self._reset_goal_state(now)
+        self.state = "follow"
+        return path
+
+    def cancel(self) -> StepOutput:
+        """Stop: the caller must send the returned zero command."""
+        self.state = "idle"
+        self._command = (0.0, 0.0)
+        return StepOutput(0.0, 0.0, "idle")
+
+    # ------------------------------------------------------------------- control
+    def step(self, now: float, pose: Pose2 | None, pose_stamp: float) -> StepOutput:
+        """One control step at sim time ``now`` with the latest localised ``pose``."""
+        c = self.config
+        if self.state in ("idle", "succeeded", "aborted"):
+            return StepOutput(0.0, 0.0, self.state)
+        if self.timeout > 0 and now - self.start_time > self.timeout:
+            return self._abort(
+                NavigationTimeout(f"goal not reached within {self.timeout:.1f} sim s")
+            )
+        if pose is None or now - pose_stamp > c.pose_timeout:
+            if now - self._pose_ok_time > c.pose_abort:
+                return self._abort(
+                    NoPose(f"no localised pose for {now - self._pose_ok_time:.1f} sim s")
+                )
+            self._command = (0.0, 0.0)
+            self._progress_time = now  # do not count the wait as lack of progress
+            return StepOutput(
+                0.0, 0.0, "waiting_for_pose", distance_remaining=self._remaining(pose)
+            )
+        self._pose_ok_time = now
+        if self._last_pose is not None:
+            self.travelled += math.hypot(pose[0] - self._last_pose[0], pose[1] - self._last_pose[1])
+        self._last_pose = pose
+        assert self.approach is not None
+        dist_goal, _ = self.approach.errors(pose)
+        if self.state == "recovery":
+            return self._recover(now, pose)
+        if self.state == "follow" and (
+            self._remaining(pose) < c.approach_radius or dist_goal < c.approach_close
+        ):
+            self.state = "approach"
+        if self.state == "approach":
+            if dist_goal > c.approach_radius * 2.0:
+                self.state = "follow"  # pushed away: follow the path again
+            else:
+                return self._final_approach(now, pose, dist_goal)
+        return self._follow(now, pose, dist_goal)
+
+    def _remaining(self, pose: Pose2 | None) -> float:
+        if self.path is None:
+            return 0.0
+        pts = self.path.poses[self._path_index :, :2]
+        if len(pts) < 2:
+            return (
+                0.0 if pose is None else math.hypot(self.goal[0] - pose[0], self.goal[1] - pose[1])
+            )
+        rest = float(np.sum(np.hypot(*np.diff(pts, axis=0).T)))
+        if pose is not None:
+            rest += math.hypot(pts[0, 0] - pose[0], pts[0, 1] - pose[1])
+        return rest
+
+    def _follow(self, now: float, pose: Pose2, dist_goal: float) -> StepOutput:
+        c = self.config
+        assert self.path is not None
+        pts = self.path.poses[:, :2]
+        window = pts[self._path_index : self._path_index + 80]
+        nearest = int(np.argmin(np.hypot(window[:, 0] - pose[0], window[:, 1] - pose[1])))
+        self._path_index += nearest
+        deviation = math.hypot(*(pts[self._path_index] - pose[:2]))
+        if deviation > c.replan_deviation:
+            try:
+                self.path = self.plan(pose, self.goal)
+                self._path_index = 0
+            except BasePlannerError:
+                pass  # keep the old path; the progress checker decides
+        remaining = self._remaining(pose)
+        if remaining < self._progress_best - c.progress_distance:
+            self._progress_best = remaining
+            self._progress_time = now
+            self._recovery_index = 0
+        if now - self._progress_time > c.progress_window:
+            return self._begin_recovery(now, pose, remaining)
+        n_local = max(2, int(c.local_path_length / c.path_spacing))
+        local_path = self.path.poses[self._path_index : self._path_index + n_local, :2]
+        shim = self._rotate_to_path(now, pose, local_path)
+        if shim is not None:
+            return StepOutput(shim[0], shim[1], "follow", distance_remaining=remaining)
+        # slow down before the goal so the final approach starts at a gentle speed
+        limit = math.sqrt(
+            c.approach_entry_speed**2
+            + 2.0 * c.slowdown_decel * max(0.0, remaining - c.approach_radius)
+        )
+        cmd = self.dwa.command(
+            pose, self._command, local_path, self.local_costmap(pose), speed_limit=limit
+        )
+        if not cmd.valid or (cmd.linear == 0.0 and abs(cmd.angular) < 1e-3):
+            if self._blocked_since is None:
+                self._blocked_since = now
+            elif now - self._blocked_since > c.blocked_time:
+                return self._begin_recovery(now, pose, remaining)
+        else:
+            self._blocked_since = None
+        self._command = (cmd.linear, cmd.angular)
+        return StepOutput(cmd.linear, cmd.angular, "follow", distance_remaining=remaining)
+
+    def _rotate_to_path(
+        self, now: float, pose: Pose2, local_path: NDArray[np.float64]
+    ) -> tuple[float, float] | None:
+        """Rotation shim (as Nav2's RotationShimController): if the path leaves at more
+        than ``shim_angle`` from the heading, turn in place toward it first (when the
+        footprint can turn there); DWA scores a large heading error poorly against the
+        clearance it costs and would otherwise creep."""
+        c = self.config
+        if len(local_path) < 2:
+            return None
+        ahead = local_path[min(len(local_path) - 1, int(c.shim_lookahead / c.path_spacing))]
+        if math.hypot(ahead[0] - pose[0], ahead[1] - pose[1]) < 0.1:
+            return None
+        err = wrap_angle(math.atan2(ahead[1] - pose[1], ahead[0] - pose[0]) - pose[2])
+        threshold = c.shim_angle if not self._shim_active else c.shim_release
+        if abs(err) < threshold:
+            self._shim_active = False
+            return None
+        probe = np.array([[pose[0], pose[1], pose[2] + math.copysign(0.15, err)]])
+        if bool(self.footprint.collides(self.local_costmap(pose), probe)[0]):
+            self._shim_active = False
+            return None
+        self._shim_active = True
+        v0 = self._command[0]
+        v = max(0.0, abs(v0) - c.dwa.max_accel * c.dwa.control_period) * (1.0 if v0 >= 0 else -1.0)
+        w = math.copysign(min(c.dwa.max_yaw_rate * 0.6, 2.0 * abs(err)), err)
+        self._command = (v, w)
+        self._progress_time = max(self._progress_time, now - c.progress_window / 2)
+        return v, w
+
+    def _final_approach(self, now: float, pose: Pose2, dist_goal: float) -> StepOutput:
+        assert self.approach is not None
+        v, w = self.approach.step(pose)
+        # safety: the footprint a short time ahead must stay free
+        ahead = np.array(
+            [
+                [
+                    pose[0] + 0.3 * v * math.cos(pose[2]),
+                    pose[1] + 0.3 * v * math.sin(pose[2]),
+                    pose[2] + 0.3 * w,
+                ]
+            ]
+        )
+        if (v != 0.0 or w != 0.0) and bool(
+            self.footprint.collides(self.local_costmap(pose), ahead)[0]
+        ):
+            v, w = 0.0, 0.0
+            if self._blocked_since is None:
+                self._blocked_since = now
+            elif now - self._blocked_since > self.config.blocked_time:
+                self.approach = FinalApproach(
+                    self.goal, self.xy_tolerance, self.yaw_tolerance, self.config.approach
+                )
+                return self._begin_recovery(now, pose, dist_goal, first="back_up")
+        else:
+            self._blocked_since = None
+        self._command = (v, w)
+        if self.approach.phase == "done":
+            self._command = (0.0, 0.0)
+            dist, yaw_err = self.approach.errors(pose)
+            if (dist > self.xy_tolerance or abs(yaw_err) > self.yaw_tolerance) and (
+                self._approach_attempts < self.config.max_approach_attempts
+            ):
+                # latched outside the tolerance (e.g. the pose estimate moved): approach again
+                self._approach_attempts += 1
+                self.approach = FinalApproach(
+                    self.goal, self.xy_tolerance, self.yaw_tolerance, self.config.approach
+                )
+                return StepOutput(0.0, 0.0, "approach", distance_remaining=dist_goal)
+            self.state = "succeeded"
+            return StepOutput(0.0, 0.0, "succeeded", distance_remaining=dist_goal)
+        return StepOutput(v, w, "approach", distance_remaining=dist_goal)
+
+    # --------------------------------------------------------------- recoveries
+    def _begin_recovery(
+        self,
+        now: float,
+        pose: Pose2,
+        remaining: float,
+        first: Literal["clear_replan", "rotate", "back_up"] | None = None,
+    ) -> StepOutput:
+        if self.recoveries >= self.config.max_recoveries:
+            return self._abort(
+                Stuck(f"no progress after {self.recoveries} recoveries ({remaining:.2f} m left)")
+            )
+        if first is not None:
+            kind = first
+        else:
+            kind = RECOVERY_ORDER[self._recovery_index % len(RECOVERY_ORDER)]
+            self._recovery_index += 1
+        self.recoveries += 1
+        self._recovery = _Recovery(
+            kind, pose, now, target_yaw=wrap_angle(pose[2] + self.config.recovery_rotate)
+        )
+        self.state = "recovery"
+        self._blocked_since = None
+        return self._recover(now, pose)
+
+    def _end_recovery(self, now: float) -> None:
+        self._recovery = None
+        self.state = "follow"
+        self._progress_time = now
+        self._blocked_since = None
+        # keep the best remaining distance so only real progress resets the recovery order
+
+    def _recover(self, now: float, pose: Pose2) -> StepOutput:
+        rec = self._recovery
+        assert rec is not None
+        c = self.config
+        if rec.kind == "clear_replan":
+            self.local.clear()
+            self._local_costmap = None
+            try:
+                self.path = self.plan(pose, self.goal)
+                self._path_index = 0
+            except BasePlannerError as exc:
+                return self._abort(exc)
+            self._end_recovery(now)
+            return StepOutput(0.0, 0.0, "recovery")
+        costmap = self.local_costmap(pose)
+        if rec.kind == "rotate":
+            err = wrap_angle(rec.target_yaw - pose[2])
+            if abs(err) < 0.05 or now - rec.start_time > 6.0:
+                self._end_recovery(now)
+                return StepOutput(0.0, 0.0, "recovery")
+            if self._touches(costmap, pose, 0.0, math.copysign(0.15, err)):
+                # blocked this way: try the other way round once, else give up
+                if abs(err) <= math.pi and not self._touches(
+                    costmap, pose, 0.0, -math.copysign(0.15, err)
+                ):
+                    rec.target_yaw = wrap_angle(
+                        pose[2] - math.copysign(2 * math.pi - abs(err), err)
+                    )
+                    err = -math.copysign(2 * math.pi - abs(err), err)
+                else:
+                    self._end_recovery(now)
+                    return StepOutput(0.0, 0.0, "recovery")
+            w = math.copysign(min(0.6, 1.5 * abs(err)), err)
+            self._command = (0.0, w)
+            return StepOutput(0.0, w, "recovery")
+        moved = math.hypot(pose[0] - rec.start_pose[0], pose[1] - rec.start_pose[1])
+        if (
+            moved >= c.recovery_backup
+            or now - rec.start_time > 5.0
+            or self._touches(costmap, pose, -0.1, 0.0)
+        ):
+            self._end_recovery(now)
+            return StepOutput(0.0, 0.0, "recovery")
+        self._command = (-0.1, 0.0)
+        return StepOutput(-0.1, 0.0, "recovery")
+
+    def _touches(self, costmap: Costmap, pose: Pose2, forward: float, turn: float) -> bool:
+        """True if the footprint moved by ``forward`` m and turned by ``turn`` rad touches an
+        obstacle (no margin: recoveries may move within the margin, never into contact)."""
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        probe = np.array([[pose[0] + forward * c, pose[1] + forward * s, pose[2] + turn]])
+        return bool(self.footprint.clearance(costmap, probe, 0.1)[0] <= 0.0)
+
+    def _abort(self, error: BasePlannerError) -> StepOutput:
+        self.state = "aborted"
+        self._command = (0.0, 0.0)
+        return StepOutput(0.0, 0.0, "aborted", error=error)
+
+
+def _resample(xy: NDArray[np.float64], spacing: float, final_yaw: float) -> NDArray[np.float64]:
+    """Poses (N, 3) every ≤ ``spacing`` m along polyline ``xy``; yaw along the segments,
+    the goal yaw at the end."""
+    out = [xy[0]]
+    for a, b in itertools.pairwise(xy):
+        length = float(np.hypot(*(b - a)))
+        n = max(1, math.ceil(length / spacing))
+        t = (np.arange(1, n + 1) / n)[:, None]
+        out.extend(a[None, :] + t * (b - a)[None, :])
+    pts = np.asarray(out)
+    if len(pts) == 1:
+        return np.array([[pts[0, 0], pts[0, 1], final_yaw]])
+    d = np.diff(pts, axis=0)
+    yaw = np.arctan2(d[:, 1], d[:, 0])
+    yaw = np.concatenate([yaw, [final_yaw]])
+    keep = np.concatenate([[True], np.hypot(d[:, 0], d[:, 1]) > 1e-9])
+    return np.column_stack([pts, yaw])[keep]

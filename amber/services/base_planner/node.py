@@ -1,0 +1,259 @@
+"""``amber service base_planner``: the base planner node (wiring only).
+
+Subscribes ``localization/pose`` (the localised base pose in ``map``), ``sim/scan``
+(local costmap) and ``sim/clock``; serves ``base_planner/srv/plan`` and the
+``base_planner/srv/navigate`` action; publishes ``base_planner/path`` and, while a goal
+runs, ``sim/cmd/base_velocity`` at ``--rate`` Hz of sim time. Every goal ends — success,
+abort, cancel or preemption — with a zero velocity command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import threading
+from collections.abc import Callable, Sequence
+from pathlib import Path as FsPath
+
+import msgspec
+
+from amber.common.bus import (
+    ActionServer,
+    GoalHandle,
+    Latest,
+    QueryServer,
+    TypedPublisher,
+    subscribe,
+)
+from amber.common.clock import Rate, SimClock
+from amber.common.errors import ConfigError, TimeoutExpired
+from amber.common.geometry import SE2
+from amber.common.messages.base_planner import (
+    NavigateFeedback,
+    NavigateGoal,
+    NavigateResult,
+    PlanRequest,
+)
+from amber.common.messages.core import LaserScan, Path, Pose, PoseWithCovariance, Twist
+from amber.common.node import NodeContext, run_node
+from amber.services.base_planner.errors import BasePlannerError, Canceled, NoPose
+from amber.services.base_planner.grid import load_map_yaml
+from amber.services.base_planner.navigator import Navigator, PlannedPath
+
+SERVICE = "base_planner"
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    """Node options."""
+    parser.add_argument(
+        "--map", default="maps/default_room.yaml", help="map_server YAML of the static map"
+    )
+    parser.add_argument("--rate", type=float, default=20.0, help="control rate, Hz of sim time")
+    parser.add_argument("--feedback-period", type=float, default=0.5, help="feedback period, sim s")
+
+
+def path_message(path: PlannedPath, stamp: float) -> Path:
+    """``nav_msgs/Path`` in ``map`` of a planned path."""
+    return Path(
+        stamp=stamp,
+        frame_id="map",
+        poses=[SE2(float(x), float(y), float(t)).to_pose() for x, y, t in path.poses],
+    )
+
+
+def _pose2(message: PoseWithCovariance) -> tuple[float, float, float]:
+    p = SE2.from_pose(message.pose.pose)
+    return (p.x, p.y, p.yaw)
+
+
+def _check_frame(frame_id: str) -> None:
+    if frame_id not in ("", "map"):
+        raise BasePlannerError(
+            f"poses must be in frame 'map', got {frame_id!r}", code="invalid_frame"
+        )
+
+
+class BasePlannerNode:
+    """State shared by the query, action and subscription handlers."""
+
+    def __init__(self, ctx: NodeContext) -> None:
+        args = ctx.args
+        map_path = FsPath(args.map)
+        if not map_path.is_file():
+            raise ConfigError(f"map file {map_path} not found")
+        if args.rate <= 0:
+            raise ConfigError("--rate must be > 0")
+        self.ctx = ctx
+        self.navigator = Navigator(load_map_yaml(map_path))
+        self.lock = threading.Lock()
+        keys = ctx.keys
+        self.clock, self._clock_sub = SimClock.attach(ctx.session, keys)
+        self.pose: Latest[PoseWithCovariance] = Latest()
+        self._pose_sub = subscribe(
+            ctx.session, keys.localization_pose, PoseWithCovariance, self.pose
+        )
+        self.scan: Latest[LaserScan] = Latest()
+        self._scan_sub = subscribe(ctx.session, keys.sim_scan, LaserScan, self.scan)
+        self.cmd = TypedPublisher(ctx.session, keys.sim_cmd_base_velocity, Twist)
+        self.path_pub = TypedPublisher(ctx.session, keys.base_planner_path, Path)
+        self.rate_hz = float(args.rate)
+        self.feedback_period = float(args.feedback_period)
+        self.control_meter = ctx.health.meter("control")
+        self.plan_server = QueryServer(
+            ctx.session, keys.base_planner_srv_plan, PlanRequest, self.on_plan
+        )
+        self.action = ActionServer(
+            ctx.session,
+            keys.base_planner_navigate,
+            NavigateGoal,
+            NavigateFeedback,
+            self.execute,
+            self.validate,
+        )
+        self._scans_used = 0
+
+    # --------------------------------------------------------------- plan
+    def current_pose(self) -> tuple[float, float, float]:
+        """The latest localised pose; raises :class:`NoPose` if none or stale (sim time)."""
+        message = self.pose.get()
+        if message is None:
+            raise NoPose("no localised pose received yet")
+        if (
+            self.clock.started
+            and self.clock.now() - message.stamp > self.navigator.config.pose_timeout
+        ):
+            raise NoPose(f"localised pose is {self.clock.now() - message.stamp:.2f} sim s old")
+        return _pose2(message)
+
+    def on_plan(self, request: PlanRequest) -> Path:
+        """The ``plan`` queryable."""
+        _check_frame(request.frame_id)
+        start = (
+            self.current_pose()
+            if request.start is None
+            else SE2.from_pose(request.start).as_tuple()
+        )
+        goal = SE2.from_pose(request.goal).as_tuple()
+        path = self.navigator.plan(start, goal)
+        message = path_message(path, max(self.clock.now(), 0.0))
+        self.path_pub.put(message)
+        return message
+
+    # -------------------------------------------------------------- navigate
+    def validate(self, goal: NavigateGoal) -> None:
+        """Reject at once: bad frame, no pose, goal off map / in obstacle / unreachable."""
+        _check_frame(goal.frame_id)
+        self.navigator.plan(self.current_pose(), SE2.from_pose(goal.goal).as_tuple())
+
+    def stop_base(self) -> None:
+        """Publish a zero velocity command."""
+        self.cmd.put(
+            Twist(
+                stamp=max(self.clock.now(), 0.0), frame_id="base_link", linear_x=0.0, angular_z=0.0
+            )
+        )
+
+    def execute(
+        self, handle: GoalHandle, publish_feedback: Callable[[msgspec.Struct], None]
+    ) -> NavigateResult:
+        """Run one navigate goal to its end (the action server's worker thread)."""
+        goal: NavigateGoal = handle.goal
+        target = SE2.from_pose(goal.goal).as_tuple()
+        nav = self.navigator
+        try:
+            with self.lock:
+                path = nav.start(
+                    target,
+                    goal.xy_tolerance,
+                    goal.yaw_tolerance,
+                    self.current_pose(),
+                    self.clock.now(),
+                    goal.timeout,
+                )
+            self.path_pub.put(path_message(path, max(self.clock.now(), 0.0)))
+            rate = Rate(self.clock, self.rate_hz)
+            next_feedback = -math.inf
+            last_scan = -1
+            while True:
+                if handle.cancel_requested.is_set() or self.ctx.stop.is_set():
+                    raise Canceled("goal canceled")
+                try:
+                    now = rate.sleep(wall_timeout=2.0)
+                except TimeoutExpired:
+                    now = self.clock.now()  # sim stalled: the stale-pose rule stops the base
+                message = self.pose.get()
+                pose = _pose2(message) if message is not None else None
+                stamp = message.stamp if message is not None else -math.inf
+                with self.lock:
+                    if self.scan.count != last_scan and pose is not None:
+                        scan = self.scan.get()
+                        last_scan = self.scan.count
+                        if scan is not None:
+                            nav.update_scan(scan, pose)
+                    out = nav.step(now, pose, stamp)
+                self.cmd.put(
+                    Twist(
+                        stamp=max(now, 0.0),
+                        frame_id="base_link",
+                        linear_x=out.linear,
+                        angular_z=out.angular,
+                    )
+                )
+                self.control_meter.tick()
+                self.ctx.health.sim_time = now
+                if now >= next_feedback or out.state in ("succeeded", "aborted"):
+                    next_feedback = now + self.feedback_period
+                    publish_feedback(
+                        NavigateFeedback(
+                            goal_id=handle.goal_id,
+                            stamp=max(now, 0.0),
+                            state=out.state,
+                            distance_remaining=max(0.0, out.distance_remaining),
+                            pose=SE2(*pose).to_pose() if pose is not None else Pose(),
+                            linear=out.linear,
+                            angular=out.angular,
+                            recoveries=nav.recoveries,
+                        )
+                    )
+                if out.state == "aborted":
+                    assert out.error is not None
+                    raise out.error
+                if out.state == "succeeded" and pose is not None:
+                    assert nav.approach is not None
+                    dist, yaw_err = nav.approach.errors(pose)
+                    return NavigateResult(
+                        stamp=max(now, 0.0),
+                        final_pose=SE2(*pose).to_pose(),
+                        position_error=dist,
+                        yaw_error=yaw_err,
+                        duration=max(0.0, now - nav.start_time),
+                        distance_travelled=nav.travelled,
+                        recoveries=nav.recoveries,
+                        final_reversals=nav.approach.reversals,
+                    )
+        except BasePlannerError as exc:
+            self.ctx.health.error(f"{exc.code}: {exc.message}")
+            raise
+        finally:
+            with self.lock:
+                nav.cancel()
+            self.stop_base()
+
+
+def body(ctx: NodeContext) -> None:
+    """Wire the node and wait for the stop signal."""
+    node = BasePlannerNode(ctx)
+    ctx.log.info("base planner ready: map %s, %.0f Hz", ctx.args.map, node.rate_hz)
+    ctx.health.state = "ok"
+    ctx.stop.wait()
+    ctx.health.state = "stopping"
+    current = node.action.current
+    if current is not None:
+        current.cancel_requested.set()
+        current.done.wait(2.0)
+    node.stop_base()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``amber service base_planner``."""
+    return run_node(SERVICE, argv, body, add_args=add_args, description=__doc__ or "")

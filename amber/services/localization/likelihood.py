@@ -1,0 +1,174 @@
+"""Likelihood-field sensor model from a distance transform of the map.
+
+The likelihood-field ("end point") model of Probabilistic Robotics (Thrun, Burgard, Fox
+2005, §6.4, table 6.3): a beam's end point ``z`` is scored by its distance ``d`` to the
+nearest occupied cell, ``p(z) = z_hit · N(d; 0, σ_hit²) + z_rand / z_max``. Beams at or
+beyond the range limit carry no end point and are skipped (as in ROS AMCL). End points
+off the map get the distance ``max_distance``, i.e. only the random term; unknown cells
+keep their distance to the nearest occupied cell (see :class:`DistanceField`). ``d`` is precomputed for every cell with ``scipy.ndimage.distance_transform_edt``
+(distance between cell centres, m), so scoring a beam is one table lookup.
+
+The same distance field, bilinearly interpolated with its gradient, is the cost that the
+scan-to-map refinement (:mod:`.refine`) minimises.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from amber.services.localization.occupancy import OccupancyMap
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class LikelihoodParams:
+    """Mixture parameters of the likelihood field.
+
+    Attributes:
+        sigma_hit: Std dev of the end-point distance, m.
+        z_hit: Weight of the Gaussian term.
+        z_rand: Weight of the uniform term (spread over ``range_max``).
+        max_distance: Distances are clipped here (and unknown/off-map points get it), m.
+    """
+
+    sigma_hit: float = 0.08
+    z_hit: float = 0.9
+    z_rand: float = 0.1
+    max_distance: float = 1.0
+
+
+class DistanceField:
+    """Distance (m) from every cell centre to the nearest occupied cell centre.
+
+    ``distance[row, col]``, clipped at ``max_distance``; off-map queries return
+    ``max_distance``.
+    """
+
+    def __init__(self, grid: OccupancyMap, max_distance: float = 1.0) -> None:
+        self.grid = grid
+        self.max_distance = float(max_distance)
+        occupied = grid.occupied()
+        if occupied.any():
+            distance = ndimage.distance_transform_edt(~occupied) * grid.resolution
+        else:
+            distance = np.full(occupied.shape, self.max_distance)
+        # Unknown cells keep their distance to the nearest occupied cell (as ROS AMCL
+        # does): the unknown space right behind a mapped wall face is still "at the wall",
+        # and treating it as far away would cut exactly the points that pull a pose that
+        # sits too close to a wall back into place.
+        distance = np.minimum(distance, self.max_distance)
+        self.distance: FloatArray = np.ascontiguousarray(distance, dtype=np.float64)
+        # Gradient in m per m along (col, row) = grid (x, y), by central differences.
+        grad_row, grad_col = np.gradient(self.distance, grid.resolution)
+        self._grad_col = grad_col
+        self._grad_row = grad_row
+        c, s = math.cos(grid.origin.yaw), math.sin(grid.origin.yaw)
+        self._rot = np.array([[c, -s], [s, c]])
+
+    def nearest(self, cols: NDArray[np.int64], rows: NDArray[np.int64]) -> FloatArray:
+        """Distances at integer cells; off-map cells give ``max_distance``."""
+        h, w = self.distance.shape
+        valid = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+        out = np.full(cols.shape, self.max_distance)
+        out[valid] = self.distance[rows[valid], cols[valid]]
+        return out
+
+    def interpolate(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Bilinear distance (N,) and its gradient in ``map`` (N, 2) at ``map`` points (N, 2)."""
+        g = self.grid.world_to_grid(points) - 0.5  # cell centres at integer coordinates
+        h, w = self.distance.shape
+        c0 = np.floor(g[:, 0]).astype(np.int64)
+        r0 = np.floor(g[:, 1]).astype(np.int64)
+        fc = g[:, 0] - c0
+        fr = g[:, 1] - r0
+        inside = (c0 >= 0) & (c0 < w - 1) & (r0 >= 0) & (r0 < h - 1)
+        dist = np.full(len(points), self.max_distance)
+        grad = np.zeros((len(points), 2))
+        if inside.any():
+            ci, ri, a, b = c0[inside], r0[inside], fc[inside], fr[inside]
+            weights = ((1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b)
+            corners = ((ri, ci), (ri, ci + 1), (ri + 1, ci), (ri + 1, ci + 1))
+            d = np.zeros(len(ci))
+            gx = np.zeros(len(ci))
+            gy = np.zeros(len(ci))
+            for weight, (rr, cc) in zip(weights, corners):
+                d += weight * self.distance[rr, cc]
+            # Analytic derivative of the bilinear interpolant (exact for the piecewise-
+            # linear field, so Gauss-Newton sees the true local slope).
+            d00, d10 = self.distance[ri, ci], self.distance[ri, ci + 1]
+            d01, d11 = self.distance[ri + 1, ci], self.distance[ri + 1, ci + 1]
+            gx = ((d10 - d00) * (1 - b) + (d11 - d01) * b) / self.grid.resolution
+            gy = ((d01 - d00) * (1 - a) + (d11 - d10) * a) / self.grid.resolution
+            dist[inside] = d
+            grad[inside] = np.column_stack([gx, gy]) @ self._rot.T
+        return dist, grad
+
+
+class LikelihoodField:
+    """Per-cell log-likelihood table of the end-point model for fast particle scoring."""
+
+    def __init__(self, grid: OccupancyMap, params: LikelihoodParams, range_max: float) -> None:
+        self.grid = grid
+        self.params = params
+        self.field = DistanceField(grid, params.max_distance)
+        self.range_max = float(range_max)
+        self._table = np.zeros(0)
+        self._off_map = 0.0
+        self.set_range_max(range_max)
+        c, s = math.cos(grid.origin.yaw), math.sin(grid.origin.yaw)
+        self._origin_rot_inv = np.array([[c, s], [-s, c]])
+
+    def set_range_max(self, range_max: float) -> None:
+        """Rebuild the table for a sensor range limit (m) (the uniform term depends on it)."""
+        self.range_max = float(range_max)
+        self._table = self._log_pz(self.field.distance).ravel()
+        self._off_map = float(self._log_pz(np.array([self.params.max_distance]))[0])
+
+    def _log_pz(self, distance: FloatArray) -> FloatArray:
+        p = self.params
+        gauss = np.exp(-0.5 * (distance / p.sigma_hit) ** 2)
+        return np.asarray(np.log(p.z_hit * gauss + p.z_rand / self.range_max), dtype=np.float64)
+
+    def log_likelihood(
+        self,
+        poses: FloatArray,
+        sensor_pose: tuple[float, float, float],
+        ranges: FloatArray,
+        angles: FloatArray,
+    ) -> FloatArray:
+        """Sum over beams of log p(z_k | pose) for every pose.
+
+        Args:
+            poses: (N, 3) base poses (x, y, yaw) in ``map``.
+            sensor_pose: Lidar pose (x, y, yaw) in ``base_link``.
+            ranges, angles: (B,) valid beam ranges (m) and angles (rad, sensor frame).
+
+        Returns:
+            (N,) log-likelihoods.
+        """
+        sx, sy, syaw = sensor_pose
+        # End points in base_link (B, 2), then in map for every pose (N, B).
+        bx = sx + ranges * np.cos(angles + syaw)
+        by = sy + ranges * np.sin(angles + syaw)
+        c = np.cos(poses[:, 2])[:, None]
+        s = np.sin(poses[:, 2])[:, None]
+        mx = poses[:, 0:1] + c * bx[None, :] - s * by[None, :]
+        my = poses[:, 1:2] + s * bx[None, :] + c * by[None, :]
+        o = self.grid.origin
+        lx, ly = mx - o.x, my - o.y
+        r = self._origin_rot_inv
+        gx = (r[0, 0] * lx + r[0, 1] * ly) / self.grid.resolution
+        gy = (r[1, 0] * lx + r[1, 1] * ly) / self.grid.resolution
+        cols = np.floor(gx).astype(np.int64)
+        rows = np.floor(gy).astype(np.int64)
+        h, w = self.grid.height, self.grid.width
+        valid = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+        flat = np.where(valid, rows * w + cols, 0)
+        logp = np.where(valid, self._table[flat], self._off_map)
+        return np.asarray(logp.sum(axis=1), dtype=np.float64)

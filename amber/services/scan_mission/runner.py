@@ -1,0 +1,481 @@
+"""The mission sequencer: stations → lidar lines → arm moves → dwell → stored measurement.
+
+:class:`MissionRunner` drives a planned mission through small interfaces so it runs the
+same against the Zenoh services (the node's adapters) and against fakes in unit tests:
+
+* :class:`BaseMover` — ``navigate(pose, tolerances)`` to a ``map`` pose;
+* :class:`ArmMover` — ``move_to(tool_pose, planner=..., ik_seed=...)`` for a ``detector``
+  pose in ``base_link``;
+* :class:`Sensors` — latest lidar scan, localised pose at a stamp, measured joint
+  states, a radiation integration over a dwell;
+* :class:`Kinematics` — forward kinematics of the detector from joint positions;
+* :class:`Clock` — simulation time.
+
+A move that fails raises :class:`~amber.services.scan_mission.errors.MoveFailed` (the
+runner retries, then records the point unreachable with the reason); a dependency that
+does not answer raises :class:`~amber.services.scan_mission.errors.DependencyUnavailable`
+(the runner pauses and polls until it is back, or gives up after ``pause_timeout_s``,
+leaving the mission resumable).
+
+Per point: Cartesian move from the previous point first (neighbours are a spacing
+apart), RRT-Connect with re-seeded IK as fallback. A point the arm cannot reach from a
+station is deferred once to the next station if that station's reach model covers it
+(the next section starts at the last point minus the overlap), otherwise stored as
+unreachable with every attempt's reason — never with a copied value.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Protocol, TypeVar
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+
+from amber.common.geometry import SE2, se2_to_matrix3d
+from amber.common.messages.core import JointState, LaserScan, RadiationReading
+from amber.common.messages.mission import MeasurementRecord, MissionProgress, MissionState
+from amber.common.robot import MOUNTS
+from amber.services.scan_mission.errors import DependencyUnavailable, MissionError, MoveFailed
+from amber.services.scan_mission.lines import SplitAndMerge, scan_to_points, within_reach
+from amber.services.scan_mission.scan_points import (
+    ScanPoint,
+    Wall,
+    refine_with_lines,
+    wall_from_segment,
+)
+from amber.services.scan_mission.stations import ReachModel, RoomPlan, Station
+from amber.services.scan_mission.store import ResultsStore
+
+FloatArray = NDArray[np.float64]
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Goal tolerances of a base move: position (m) and yaw (rad)."""
+
+    xy: float = 0.05
+    yaw: float = 0.05
+
+
+class BaseMover(Protocol):
+    """Moves the base; raises ``MoveFailed`` or ``DependencyUnavailable``."""
+
+    def navigate(self, pose: SE2, tolerances: Tolerances) -> None:
+        """Drive to ``pose`` (``map``) and return once within ``tolerances``."""
+        ...
+
+
+class ArmMover(Protocol):
+    """Moves the arm; raises ``MoveFailed`` or ``DependencyUnavailable``."""
+
+    def move_to(
+        self, tool_pose: FloatArray, *, planner: str = "rrt_connect", ik_seed: int = 0
+    ) -> None:
+        """Move the ``detector`` frame to ``tool_pose`` (4×4 in ``base_link``) and confirm arrival.
+
+        ``planner``: ``"cartesian"`` (straight line from the current pose) or
+        ``"rrt_connect"``; ``ik_seed`` selects the IK seed/restart so a retry explores
+        another solution branch.
+        """
+        ...
+
+    def stow(self) -> None:
+        """Move to the stowed configuration (before the base drives)."""
+        ...
+
+
+class Sensors(Protocol):
+    """Sensor access; raises ``DependencyUnavailable`` when a stream is absent or stale."""
+
+    def latest_scan(self) -> LaserScan | None:
+        """Most recent lidar scan (lidar frame), or ``None`` if none arrived."""
+        ...
+
+    def pose_at(self, stamp: float) -> SE2:
+        """Localised base pose in ``map`` at sim time ``stamp`` (interpolated)."""
+        ...
+
+    def joint_states(self) -> JointState:
+        """Latest measured arm joint states."""
+        ...
+
+    def integrate_radiation(self, dwell_s: float) -> RadiationReading:
+        """A detector reading integrated over ``dwell_s`` sim seconds from now."""
+        ...
+
+
+class Kinematics(Protocol):
+    """Forward kinematics of the detector."""
+
+    def detector_in_base(self, joint_state: JointState) -> FloatArray:
+        """4×4 pose of the ``detector`` frame in ``base_link`` for measured joints."""
+        ...
+
+
+class Clock(Protocol):
+    """Simulation time, s."""
+
+    def now(self) -> float:
+        """Current sim time."""
+        ...
+
+
+@dataclass(frozen=True)
+class RunnerConfig:
+    """Runner policy.
+
+    Attributes:
+        tolerances: Base goal tolerances.
+        arm_attempts: (planner, ik_seed) tried per point after the Cartesian move.
+        lidar_radius: Scan points farther than this from the shoulder are ignored, m.
+        use_lidar: Re-place points against the lidar lines at each station.
+        pause_poll_s: Wall seconds between polls while paused.
+        pause_timeout_s: Wall seconds of unavailability before the mission fails.
+    """
+
+    tolerances: Tolerances = field(default_factory=Tolerances)
+    arm_attempts: tuple[tuple[str, int], ...] = (
+        ("rrt_connect", 0),
+        ("rrt_connect", 1),
+        ("rrt_connect", 2),
+    )
+    lidar_radius: float = 1.3
+    use_lidar: bool = True
+    pause_poll_s: float = 1.0
+    pause_timeout_s: float = 300.0
+    reach: ReachModel = field(default_factory=ReachModel)
+
+
+class MissionRunner:
+    """Runs (or resumes) one stored mission to completion, cancel or failure.
+
+    Args:
+        store: The results store holding the mission and its plan.
+        mission_id: The mission.
+        base, arm, sensors, kinematics, clock: The interfaces (module docstring).
+        config: Policy.
+        on_progress: Called with each progress update (e.g. publish ``state``).
+        on_measurement: Called with each stored row (e.g. publish ``measurements``).
+        true_pose: Optional ground-truth base pose (evaluation only; stored, never used).
+    """
+
+    def __init__(
+        self,
+        store: ResultsStore,
+        mission_id: str,
+        *,
+        base: BaseMover,
+        arm: ArmMover,
+        sensors: Sensors,
+        kinematics: Kinematics,
+        clock: Clock,
+        config: RunnerConfig | None = None,
+        on_progress: Callable[[MissionProgress], None] | None = None,
+        on_measurement: Callable[[MeasurementRecord], None] | None = None,
+        true_pose: Callable[[], SE2 | None] | None = None,
+    ) -> None:
+        self.store = store
+        self.mission_id = mission_id
+        self.base = base
+        self.arm = arm
+        self.sensors = sensors
+        self.kinematics = kinematics
+        self.clock = clock
+        self.config = config or RunnerConfig()
+        self.on_progress = on_progress
+        self.on_measurement = on_measurement
+        self.true_pose = true_pose
+        self._cancel = threading.Event()
+        self._station = -1
+        self._wall = -1
+        self.spec = store.mission(mission_id).spec
+        self.plan: RoomPlan = store.plan(mission_id)
+        self._points = {p.point_id: p for p in self.plan.points}
+        self._walls = {w.wall_id: w for w in self.plan.walls}
+        self._extractor = SplitAndMerge()
+
+    # ------------------------------------------------------------ control
+
+    def cancel(self) -> None:
+        """Ask the runner to stop after the current step (the mission stays resumable)."""
+        self._cancel.set()
+
+    @property
+    def canceled(self) -> bool:
+        """True once :meth:`cancel` was called."""
+        return self._cancel.is_set()
+
+    def run(self) -> MissionState:
+        """Visit every station with points that have no row yet; return the final state."""
+        sim_start, wall_start = self._now(), time.monotonic()
+        try:
+            self._set_state("running", "started")
+            for point_id, reason in sorted(self.plan.blocked.items()):
+                self._store_outcome(self._points[point_id], "unreachable", reason)
+            deferred: dict[int, list[int]] = {}
+            for station in self.plan.stations:
+                if self.canceled:
+                    break
+                done = self.store.done_point_ids(self.mission_id)
+                pending = [
+                    pid
+                    for pid in deferred.pop(station.index, []) + station.point_ids
+                    if pid not in done
+                ]
+                pending = list(dict.fromkeys(pending))
+                if pending:
+                    self._run_station(station, pending, deferred)
+            if self.canceled:
+                state: MissionState = "canceled"
+                self._finish(state, "canceled by request", "", sim_start, wall_start)
+                return state
+            # Points still without a row were deferred past the last station.
+            done = self.store.done_point_ids(self.mission_id)
+            for point in self.plan.points:
+                if point.point_id not in done:
+                    self._store_outcome(point, "unreachable", "no station could reach it")
+            self._call(self.arm.stow)
+            self._finish("completed", "all stations visited", "", sim_start, wall_start)
+            return "completed"
+        except MissionError as exc:
+            self._finish("failed", exc.message, exc.code, sim_start, wall_start)
+            return "failed"
+
+    # ------------------------------------------------------------- steps
+
+    def _run_station(
+        self, station: Station, pending: list[int], deferred: dict[int, list[int]]
+    ) -> None:
+        self._station, self._wall = station.index, station.wall_id
+        self._progress(f"station {station.index + 1}/{len(self.plan.stations)}: driving")
+        self._call(self.arm.stow)
+        reached, reasons = None, []
+        for pose in [station.pose, *station.alternatives]:
+            if self.canceled:
+                return
+            try:
+                self._call(partial(self.base.navigate, pose, self.config.tolerances))
+                reached = pose
+                break
+            except MoveFailed as exc:
+                reasons.append(f"({pose.x:.2f}, {pose.y:.2f}, {pose.yaw:.2f}): {exc.message}")
+        if reached is None:
+            reason = "base could not reach the station or its alternatives: " + "; ".join(reasons)
+            self._defer_or_fail(station, pending, deferred, reason)
+            return
+        arrived = self._call(self.clock.now)
+        localised = self._call(partial(self.sensors.pose_at, arrived))
+        self.store.record_base_pose(
+            self.mission_id,
+            station.index,
+            arrived,
+            localised,
+            self.true_pose() if self.true_pose else None,
+        )
+        fitted = self._fitted_walls(localised) if self.config.use_lidar else []
+        self._progress(
+            f"station {station.index + 1}/{len(self.plan.stations)}: scanning {len(pending)} points"
+        )
+        world_to_base = np.linalg.inv(se2_to_matrix3d(localised))
+        previous_ok = False
+        failed: list[tuple[int, str]] = []
+        for point_id in pending:
+            if self.canceled:
+                return
+            point = self._points[point_id]
+            target = point
+            if fitted:
+                target = refine_with_lines(
+                    point, self._walls[point.wall_id], fitted, self.spec.standoff
+                ).point
+            tool = world_to_base @ target.tool_pose()
+            error = self._move_arm(tool, previous_ok)
+            if error is not None:
+                previous_ok = False
+                failed.append((point_id, error))
+                continue
+            previous_ok = True
+            self._measure(point)
+        if failed:
+            ids = [pid for pid, _ in failed]
+            reasons_by_id = dict(failed)
+            nxt = self._next_station(station)
+            for pid in ids:
+                if nxt is not None and self._reachable_from(nxt, self._points[pid]):
+                    deferred.setdefault(nxt.index, []).append(pid)
+                else:
+                    self._store_outcome(
+                        self._points[pid], "unreachable", "arm: " + reasons_by_id[pid]
+                    )
+
+    def _move_arm(self, tool: FloatArray, previous_ok: bool) -> str | None:
+        """Try the arm moves; ``None`` on success, else the joined failure reasons."""
+        attempts: list[tuple[str, int]] = ([("cartesian", 0)] if previous_ok else []) + list(
+            self.config.arm_attempts
+        )
+        reasons: list[str] = []
+        for planner, seed in attempts:
+            try:
+                self._call(partial(self.arm.move_to, tool, planner=planner, ik_seed=seed))
+                return None
+            except MoveFailed as exc:
+                reasons.append(f"{planner}#{seed}: {exc.message}")
+        return "; ".join(reasons)
+
+    def _measure(self, point: ScanPoint) -> None:
+        dwell = self.spec.dwell
+        reading = self._call(partial(self.sensors.integrate_radiation, dwell))
+        joints = self._call(self.sensors.joint_states)
+        # The pose at the middle of the dwell: the detector stood still all along.
+        pose = self._call(
+            partial(self.sensors.pose_at, max(0.0, reading.stamp - reading.dwell_s / 2))
+        )
+        detector = se2_to_matrix3d(pose) @ self.kinematics.detector_in_base(joints)
+        x, y, z = (float(v) for v in detector[:3, 3])
+        record = MeasurementRecord(
+            mission_id=self.mission_id,
+            point_id=point.point_id,
+            wall_id=point.wall_id,
+            x=x,
+            y=y,
+            z=z,
+            u=point.u,
+            v=point.v,
+            dose_rate_usv_h=reading.dose_rate_usv_h,
+            counts=reading.counts,
+            dwell_s=reading.dwell_s,
+            stamp=reading.stamp,
+            status="measured",
+        )
+        stored = self.store.record(record, pose)
+        if stored is not None and self.on_measurement:
+            self.on_measurement(stored)
+        self._progress(
+            f"station {self._station + 1}/{len(self.plan.stations)}: point {point.point_id} measured"
+        )
+
+    def _defer_or_fail(
+        self, station: Station, pending: list[int], deferred: dict[int, list[int]], reason: str
+    ) -> None:
+        nxt = self._next_station(station)
+        for pid in pending:
+            point = self._points[pid]
+            if nxt is not None and pid in station.point_ids and self._reachable_from(nxt, point):
+                deferred.setdefault(nxt.index, []).append(pid)
+            else:
+                self._store_outcome(point, "unreachable", reason)
+
+    def _next_station(self, station: Station) -> Station | None:
+        index = station.index + 1
+        return self.plan.stations[index] if index < len(self.plan.stations) else None
+
+    def _reachable_from(self, station: Station, point: ScanPoint) -> bool:
+        reach = self.config.reach
+        return bool(
+            reach.reachable(station.pose, np.array([point.position]), np.array([point.into_wall]))[
+                0
+            ]
+        )
+
+    def _fitted_walls(self, pose: SE2) -> list[Wall]:
+        """Walls seen by the lidar now, in ``map`` via the localised pose."""
+        scan = self._call(self.sensors.latest_scan)
+        if scan is None:
+            return []
+        points = scan_to_points(
+            scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max
+        )
+        lidar = pose * SE2(MOUNTS.lidar_xyz[0], MOUNTS.lidar_xyz[1], MOUNTS.lidar_yaw)
+        in_map = lidar.apply(points)
+        shoulder = pose.apply(ReachModel.shoulder_in_base()[:2].reshape(1, 2))[0]
+        near = within_reach(in_map, shoulder, self.config.lidar_radius)
+        robot = np.array([pose.x, pose.y])
+        return [wall_from_segment(s, -1, robot) for s in self._extractor.extract(near)]
+
+    def _store_outcome(self, point: ScanPoint, status: str, reason: str) -> None:
+        record = MeasurementRecord(
+            mission_id=self.mission_id,
+            point_id=point.point_id,
+            wall_id=point.wall_id,
+            x=point.position[0],
+            y=point.position[1],
+            z=point.position[2],
+            u=point.u,
+            v=point.v,
+            stamp=self._now(),
+            status=status,  # type: ignore[arg-type]
+            reason=reason[:4000],
+        )
+        stored = self.store.record(record)
+        if stored is not None and self.on_measurement:
+            self.on_measurement(stored)
+
+    # ----------------------------------------------------------- plumbing
+
+    def _call(self, fn: Callable[[], T]) -> T:
+        """Call ``fn``; while it raises ``DependencyUnavailable``, pause and poll."""
+        paused_since: float | None = None
+        while True:
+            try:
+                result = fn()
+            except DependencyUnavailable as exc:
+                if paused_since is None:
+                    paused_since = time.monotonic()
+                    self._set_state("paused", f"waiting for a dependency: {exc.message}", exc.code)
+                if time.monotonic() - paused_since > self.config.pause_timeout_s:
+                    raise MissionError(
+                        f"dependency unavailable for {self.config.pause_timeout_s:.0f} s: {exc.message}",
+                        code=exc.code,
+                    ) from exc
+                if self._cancel.wait(self.config.pause_poll_s):
+                    raise MissionError("canceled while paused", code="canceled") from exc
+                continue
+            if paused_since is not None:
+                self._set_state("running", "dependency back")
+            return result
+
+    def _now(self) -> float:
+        try:
+            return float(self.clock.now())
+        except DependencyUnavailable:
+            return 0.0
+
+    def _set_state(self, state: MissionState, detail: str, error_code: str = "") -> None:
+        self.store.set_state(self.mission_id, state, detail, error_code)
+        self._progress(detail, error_code)
+
+    def _finish(
+        self, state: MissionState, detail: str, code: str, sim_start: float, wall_start: float
+    ) -> None:
+        row = self.store.mission(self.mission_id)
+        sim_elapsed = row.sim_elapsed + max(0.0, self._now() - sim_start)
+        wall_elapsed = row.wall_elapsed + (time.monotonic() - wall_start)
+        if code == "canceled":
+            state = "canceled"
+        self.store.set_state(
+            self.mission_id, state, detail, code, sim_elapsed=sim_elapsed, wall_elapsed=wall_elapsed
+        )
+        self._progress(detail, code)
+
+    def _progress(self, detail: str, error_code: str = "") -> None:
+        if self.on_progress is None:
+            return
+        progress = self.store.progress(self.mission_id)
+        self.on_progress(
+            msgspec.structs.replace(
+                progress,
+                stamp=max(0.0, self._now()),
+                station=self._station,
+                stations=len(self.plan.stations),
+                wall_id=self._wall,
+                detail=detail[:4096],
+                error_code=error_code,
+            )
+        )

@@ -1,0 +1,227 @@
+"""The scan-mission service logic behind start/status/cancel/resume/list (no bus here).
+
+:class:`MissionService` owns the results store and at most one running mission (a
+worker thread running a :class:`~amber.services.scan_mission.runner.MissionRunner`). The
+node maps its methods onto the query keys and gives it the bus-backed dependencies:
+``get_map`` (occupancy grid from the localisation), ``get_pose`` (localised base pose)
+and ``make_runner`` (a runner wired to the base, arm and sensors). When a mission ends
+(completed, canceled or failed) its report is written to ``<results_dir>/<mission_id>/``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from amber.common.geometry import SE2
+from amber.common.messages.mission import (
+    ListRequest,
+    MissionListing,
+    MissionProgress,
+    MissionRef,
+    StartRequest,
+    valid_mission_id,
+)
+from amber.services.scan_mission.errors import MissionBusy, MissionError, UnknownMission
+from amber.services.scan_mission.estimate import (
+    PoissonMLEstimator,
+    SourceEstimator,
+    readings_from_rows,
+)
+from amber.services.scan_mission.report import write_report
+from amber.services.scan_mission.runner import MissionRunner
+from amber.services.scan_mission.stations import GridMap, StationConfig, plan_room
+from amber.services.scan_mission.store import ResultsStore
+
+log = logging.getLogger("amber.scan_mission")
+
+#: File name of the results database inside the results directory.
+STORE_NAME = "results.sqlite"
+
+
+@dataclass
+class ServiceConfig:
+    """Service settings.
+
+    Attributes:
+        results_dir: Where the store and the per-mission report folders go.
+        station: Station layout parameters.
+        estimator: Source estimator (algorithm slot).
+        evaluation: Optional callable giving a report's ``evaluation`` block (ground truth
+            is only available in simulation; never used by the pipeline itself).
+    """
+
+    results_dir: Path = Path("results")
+    station: StationConfig = field(default_factory=StationConfig)
+    estimator: SourceEstimator = field(default_factory=PoissonMLEstimator)
+    evaluation: Callable[[ResultsStore, str, Any], dict[str, Any] | None] | None = None
+
+
+class MissionService:
+    """start/status/cancel/resume/list over one results store; one mission runs at a time."""
+
+    def __init__(
+        self,
+        config: ServiceConfig,
+        *,
+        get_map: Callable[[], GridMap],
+        get_pose: Callable[[], SE2],
+        make_runner: Callable[[ResultsStore, str], MissionRunner],
+    ) -> None:
+        self.config = config
+        self.store = ResultsStore(Path(config.results_dir) / STORE_NAME)
+        self.get_map = get_map
+        self.get_pose = get_pose
+        self.make_runner = make_runner
+        self._lock = threading.Lock()
+        self._runner: MissionRunner | None = None
+        self._thread: threading.Thread | None = None
+        self._current: str | None = None
+        self._grid: GridMap | None = None
+
+    # ------------------------------------------------------------ handlers
+
+    def start(self, request: StartRequest) -> MissionProgress:
+        """Plan a new mission from the map and the robot's pose, store it, run it."""
+        with self._lock:
+            self._ensure_idle()
+            mission_id = (
+                request.mission_id or time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6]
+            )
+            if not valid_mission_id(mission_id):
+                raise MissionError(f"invalid mission id {mission_id!r}", code="invalid_request")
+            grid = self.get_map()
+            pose = self.get_pose()
+            plan = plan_room(grid, request.spec, pose, config=self.config.station)
+            if not plan.points:
+                raise MissionError("the plan has no scan points", code="planning_failed")
+            self.store.create_mission(mission_id, request.spec, plan)
+            self._grid = grid
+            self._launch(mission_id)
+            return self.store.progress(mission_id)
+
+    def resume(self, request: MissionRef) -> MissionProgress:
+        """Continue a stored mission from its last stored point (nothing redone)."""
+        with self._lock:
+            self._ensure_idle()
+            mission_id = self._resolve(request.mission_id)
+            if self.store.mission(mission_id).state == "completed":
+                raise MissionError(
+                    f"mission {mission_id} is already completed", code="mission_completed"
+                )
+            if self._grid is None:
+                try:
+                    self._grid = self.get_map()
+                except MissionError:
+                    self._grid = None  # the report is drawn without the map
+            self._launch(mission_id)
+            return self.store.progress(mission_id)
+
+    def status(self, request: MissionRef) -> MissionProgress:
+        """Progress of a mission ("" = the current or latest)."""
+        return self.store.progress(self._resolve(request.mission_id))
+
+    def cancel(self, request: MissionRef) -> MissionProgress:
+        """Ask the running mission to stop (it stays resumable)."""
+        mission_id = self._resolve(request.mission_id)
+        with self._lock:
+            if self._runner is not None and self._current == mission_id and self._alive():
+                self._runner.cancel()
+            else:
+                raise MissionError(f"mission {mission_id} is not running", code="not_running")
+        return self.store.progress(mission_id)
+
+    def list(self, request: ListRequest) -> MissionListing:
+        """Stored missions, newest first."""
+        return MissionListing(
+            missions=[self.store.progress(m) for m in self.store.mission_ids(request.limit)]
+        )
+
+    # ------------------------------------------------------------- running
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait (wall clock) for the running mission's thread; True if none is left running."""
+        thread = self._thread
+        if thread is not None:
+            thread.join(timeout)
+        return not self._alive()
+
+    def shutdown(self, timeout: float = 30.0) -> None:
+        """Cancel the running mission, wait for it, close the store."""
+        with self._lock:
+            runner = self._runner
+        if runner is not None and self._alive():
+            runner.cancel()
+        self.wait(timeout)
+        self.store.close()
+
+    def _alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def _ensure_idle(self) -> None:
+        if self._alive():
+            raise MissionBusy(f"mission {self._current} is running; cancel it first")
+
+    def _resolve(self, mission_id: str) -> str:
+        if mission_id:
+            self.store.mission(mission_id)  # raises UnknownMission
+            return mission_id
+        if self._current is not None:
+            return self._current
+        latest = self.store.latest_mission()
+        if latest is None:
+            raise UnknownMission("no mission is stored yet")
+        return latest
+
+    def _launch(self, mission_id: str) -> None:
+        runner = self.make_runner(self.store, mission_id)
+        self._runner = runner
+        self._current = mission_id
+        self._thread = threading.Thread(
+            target=self._run, args=(runner, mission_id), name=f"mission:{mission_id}", daemon=True
+        )
+        self._thread.start()
+
+    def _run(self, runner: MissionRunner, mission_id: str) -> None:
+        try:
+            state = runner.run()
+            log.info("mission %s ended: %s", mission_id, state)
+        except Exception:
+            log.exception("mission %s crashed", mission_id)
+            self.store.set_state(
+                mission_id, "failed", "internal error (see the service log)", "internal_error"
+            )
+        try:
+            self.write_report(mission_id)
+        except Exception:
+            log.exception("report of mission %s failed", mission_id)
+
+    def write_report(self, mission_id: str, out_dir: Path | None = None) -> Path:
+        """Estimate sources and write the report of ``mission_id``; returns its folder."""
+        plan = self.store.plan(mission_id)
+        rows = self.store.rows(mission_id)
+        readings = readings_from_rows(rows)
+        estimate = (
+            self.config.estimator.estimate(readings, plan.walls) if len(readings.counts) else None
+        )
+        evaluation = (
+            self.config.evaluation(self.store, mission_id, estimate)
+            if self.config.evaluation
+            else None
+        )
+        folder = out_dir or Path(self.config.results_dir) / mission_id
+        write_report(
+            self.store,
+            mission_id,
+            folder,
+            grid=self._grid,
+            estimate=estimate,
+            evaluation=evaluation,
+        )
+        return folder

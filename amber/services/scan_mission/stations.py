@@ -1,0 +1,569 @@
+"""Whole-room planning from the occupancy map: walls, scan points, base stations.
+
+Nothing here reads a world file: the walls come from the map the localisation serves.
+
+1. **Walls.** The free cells connected to the robot form the room; its holes (obstacles,
+   unknown shadows) are filled and the outer boundary is traced as a sub-cell contour at
+   the free/occupied cell faces (marching squares). Split-and-merge with TLS fits turns
+   the boundary into segments; consecutive lines are intersected to recover the
+   corners the contour chamfers. Walls are numbered CCW (room on the left) from the wall
+   nearest the map's lower-left corner, so ids do not depend on where the robot is.
+2. **Scan points.** :func:`~amber.services.scan_mission.scan_points.layout_chain` on the
+   room loop (or the selected walls), starting at the wall the mission starts on.
+3. **Stations.** Greedy along the columns in visiting order: for the first column not
+   yet covered, candidate base poses facing its wall are placed so the section starts
+   ``overlap`` before that column; a candidate is valid if the footprint (plus a
+   clearance) is free in the map; the valid candidate covering the most consecutive
+   columns (all heights within the arm's reach model) is the station, the others are its
+   alternatives. A column no valid candidate reaches is blocked by an obstacle: its
+   points are reported unreachable with that reason, and the next column is tried.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import contourpy
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from amber.common.geometry import SE2, quaternion_to_yaw
+from amber.common.messages.core import OccupancyGrid
+from amber.common.messages.mission import MissionSpec
+from amber.common.robot import BASE, MOUNTS, arm_base_transform
+from amber.services.scan_mission.errors import PlanningError
+from amber.services.scan_mission.lines import SplitAndMerge, intersect_lines
+from amber.services.scan_mission.scan_points import ScanPoint, Wall, layout_chain, wall_ranges
+
+FloatArray = NDArray[np.float64]
+
+#: UR5 shoulder height above its base frame (DH d1), m.
+UR5_SHOULDER_HEIGHT = 0.089159
+
+
+# --------------------------------------------------------------------------- map
+
+
+@dataclass(frozen=True)
+class GridMap:
+    """An occupancy grid as numpy: ``cells[row, col]`` 0–100 %, −1 unknown.
+
+    Row 0 is the bottom (lowest y) row as in ``nav_msgs/OccupancyGrid``; ``origin`` is
+    the pose of cell (0, 0)'s outer corner in ``map``.
+    """
+
+    cells: NDArray[np.int8]
+    resolution: float
+    origin: SE2 = SE2(0.0, 0.0, 0.0)  # noqa: RUF009 - frozen, immutable
+    occupied_threshold: int = 50
+
+    @classmethod
+    def from_message(cls, grid: OccupancyGrid) -> GridMap:
+        """From an ``OccupancyGrid`` message."""
+        cells = np.frombuffer(grid.data, dtype=np.int8).reshape(grid.info.height, grid.info.width)
+        o = grid.info.origin
+        return cls(
+            cells.copy(),
+            grid.info.resolution,
+            SE2(o.position.x, o.position.y, quaternion_to_yaw(o.orientation)),
+        )
+
+    @property
+    def free(self) -> NDArray[np.bool_]:
+        """Known free cells."""
+        return (self.cells >= 0) & (self.cells < self.occupied_threshold)
+
+    @property
+    def blocked(self) -> NDArray[np.bool_]:
+        """Occupied or unknown cells (the base may not stand there)."""
+        return ~self.free
+
+    def to_world(self, cols: FloatArray, rows: FloatArray) -> FloatArray:
+        """Map coordinates (N, 2) of fractional cell indices; integer = cell centre."""
+        local = np.column_stack(
+            [(np.asarray(cols) + 0.5) * self.resolution, (np.asarray(rows) + 0.5) * self.resolution]
+        )
+        return self.origin.apply(local)
+
+    def to_cells(self, points: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """(cols, rows) of the cells holding the points (N, 2) in ``map`` (may be out of range)."""
+        local = self.origin.inverse().apply(np.asarray(points, dtype=np.float64).reshape(-1, 2))
+        cols = np.floor(local[:, 0] / self.resolution).astype(np.int64)
+        rows = np.floor(local[:, 1] / self.resolution).astype(np.int64)
+        return cols, rows
+
+    def blocked_at(self, points: FloatArray) -> NDArray[np.bool_]:
+        """Per point: blocked or outside the map."""
+        cols, rows = self.to_cells(points)
+        h, w = self.cells.shape
+        inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+        out = np.ones(len(cols), dtype=bool)
+        out[inside] = self.blocked[rows[inside], cols[inside]]
+        return out
+
+
+# ------------------------------------------------------------------------- walls
+
+
+def room_boundary(grid: GridMap, seed_xy: tuple[float, float]) -> FloatArray:
+    """Outer boundary of the free region around ``seed_xy``: a CCW loop (N, 2) in ``map``, m.
+
+    Raises:
+        PlanningError: if the seed is not in free space next to any free region.
+    """
+    labels, _ = ndimage.label(grid.free)  # 4-connectivity: diagonal leaks do not join
+    cols, rows = grid.to_cells(np.array([seed_xy]))
+    h, w = grid.cells.shape
+    c, r = int(cols[0]), int(rows[0])
+    label = 0
+    if 0 <= c < w and 0 <= r < h:
+        # The robot's own cell can read occupied (its body in a fresh map): look nearby.
+        window = labels[max(0, r - 10) : r + 11, max(0, c - 10) : c + 11]
+        values, counts = np.unique(window[window > 0], return_counts=True)
+        if len(values):
+            label = int(values[np.argmax(counts)])
+    if label == 0:
+        raise PlanningError(f"no free space around ({seed_xy[0]:.2f}, {seed_xy[1]:.2f}) in the map")
+    room = ndimage.binary_fill_holes(labels == label)
+    padded = np.pad(room.astype(np.float64), 1)
+    lines = contourpy.contour_generator(z=padded, line_type=contourpy.LineType.Separate).lines(0.5)
+    if not lines:
+        raise PlanningError("the room has no boundary in the map")
+    loop = lines[int(np.argmax([len(line) for line in lines]))]
+    loop = np.asarray(loop, dtype=np.float64)
+    if np.allclose(loop[0], loop[-1]):
+        loop = loop[:-1]
+    # contour x = column, y = row in the padded array; undo the padding.
+    points = grid.to_world(loop[:, 0] - 1.0, loop[:, 1] - 1.0)
+    x, y = points[:, 0], points[:, 1]
+    area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+    return points if area > 0 else points[::-1].copy()
+
+
+def walls_from_boundary(
+    boundary: FloatArray,
+    *,
+    extractor: SplitAndMerge | None = None,
+) -> list[Wall]:
+    """Walls (CCW, room on the left) from a closed CCW boundary loop, m.
+
+    Segments come from split-and-merge; each corner is the intersection of consecutive
+    lines (nearly parallel neighbours — a small step — meet at their midpoint).
+    """
+    sam = extractor or SplitAndMerge(
+        split_threshold=0.06, merge_threshold=0.08, min_points=6, min_length=0.30, max_gap=0.5
+    )
+    segments = sam.extract(boundary, closed=True)
+    if len(segments) < 3:
+        raise PlanningError(f"the map's room boundary gave {len(segments)} wall segments; need ≥ 3")
+    n = len(segments)
+    corners: list[FloatArray] = []
+    for i in range(n):
+        a, b = segments[i - 1], segments[i]
+        hit = intersect_lines(a, b)
+        if hit is None or np.linalg.norm(hit - b.start) > 1.0:
+            hit = 0.5 * (a.end + b.start)
+        corners.append(hit)
+    walls: list[Wall] = []
+    for i in range(n):
+        p, q = corners[i], corners[(i + 1) % n]
+        if float(np.linalg.norm(q - p)) < 1e-6:
+            continue
+        walls.append(Wall(len(walls), (float(p[0]), float(p[1])), (float(q[0]), float(q[1]))))
+    return canonical_order(walls)
+
+
+def canonical_order(walls: Sequence[Wall]) -> list[Wall]:
+    """Renumber a CCW loop from the wall whose start is nearest the lower-left bounding corner."""
+    starts = np.array([w.start for w in walls])
+    corner = starts.min(axis=0)
+    first = int(np.argmin(np.linalg.norm(starts - corner, axis=1)))
+    ordered = list(walls[first:]) + list(walls[:first])
+    return [Wall(i, w.start, w.end) for i, w in enumerate(ordered)]
+
+
+def extract_walls(
+    grid: GridMap, seed_xy: tuple[float, float], *, extractor: SplitAndMerge | None = None
+) -> list[Wall]:
+    """The room's walls from the map, seen from the robot at ``seed_xy`` (m, ``map``)."""
+    return walls_from_boundary(room_boundary(grid, seed_xy), extractor=extractor)
+
+
+# ---------------------------------------------------------------------- reach
+
+
+@dataclass(frozen=True)
+class ReachModel:
+    """Conservative reachability of a detector pose for the UR5 on the base.
+
+    The detector is reachable if the tool flange (``tool_offset`` behind the detector,
+    along its axis) lies in a spherical shell around the shoulder and in front of the
+    arm (the detector must look away from the base). The UR5 reaches 0.85 m; the
+    margin keeps wrist orientations and IK solutions comfortable.
+
+    Attributes:
+        max_reach, min_reach: Shell radii around the shoulder, m.
+        tool_offset: Flange to detector along the tool axis, m.
+    """
+
+    max_reach: float = 0.75
+    min_reach: float = 0.25
+    tool_offset: float = MOUNTS.detector_offset
+
+    @staticmethod
+    def shoulder_in_base() -> FloatArray:
+        """Shoulder position in ``base_link``, m."""
+        mount = arm_base_transform()
+        return np.asarray(mount[:3, 3] + mount[:3, 2] * UR5_SHOULDER_HEIGHT, dtype=np.float64)
+
+    def reachable(
+        self, base: SE2, position: FloatArray, into_wall: FloatArray
+    ) -> NDArray[np.bool_]:
+        """Per detector pose (positions (N, 3), into_wall (N, 2), ``map``): reachable from ``base``."""
+        pos = np.asarray(position, dtype=np.float64).reshape(-1, 3)
+        into = np.asarray(into_wall, dtype=np.float64).reshape(-1, 2)
+        shoulder = self.shoulder_in_base()
+        inv = base.inverse()
+        xy = inv.apply(pos[:, :2])
+        c, s = math.cos(-base.yaw), math.sin(-base.yaw)
+        into_b = into @ np.array([[c, -s], [s, c]]).T
+        flange = np.column_stack([xy - self.tool_offset * into_b, pos[:, 2]])
+        rel = flange - shoulder
+        dist = np.linalg.norm(rel, axis=1)
+        ahead = rel[:, 0] > 0.05  # in front of the shoulder, where the base is not
+        facing = into_b[:, 0] > -0.2  # the detector does not look back at the robot
+        return np.asarray((dist <= self.max_reach) & (dist >= self.min_reach) & ahead & facing)
+
+
+# -------------------------------------------------------------------- stations
+
+
+@dataclass(frozen=True)
+class StationConfig:
+    """Station layout parameters.
+
+    Attributes:
+        front_clearance: Gap between the base's front and the wall face, m.
+        footprint_clearance: Margin around the footprint that must be free in the map, m.
+        shifts: Along-wall shifts of alternative poses, m.
+        setbacks: Extra distances from the wall of alternative poses, m.
+        yaw_offsets: Yaw offsets of alternative poses, rad.
+        max_alternatives: Alternatives kept per station.
+    """
+
+    front_clearance: float = 0.12
+    footprint_clearance: float = 0.05
+    shifts: tuple[float, ...] = (0.0, -0.1, 0.1, -0.2, 0.2, -0.35, 0.35, -0.5, -0.65)
+    setbacks: tuple[float, ...] = (0.0, 0.1, 0.2)
+    yaw_offsets: tuple[float, ...] = (0.0, -0.35, 0.35)
+    max_alternatives: int = 4
+    reach: ReachModel = field(default_factory=ReachModel)
+
+
+@dataclass
+class Station:
+    """A base pose and the scan points measured from it.
+
+    Attributes:
+        index: Position in the visiting order.
+        wall_id: Wall of the first point.
+        pose: Planned base pose in ``map``.
+        alternatives: Fallback poses (collision-free, reaching at least the first point).
+        point_ids: Points to measure here, in zig-zag order.
+    """
+
+    index: int
+    wall_id: int
+    pose: SE2
+    alternatives: list[SE2]
+    point_ids: list[int]
+
+
+@dataclass(frozen=True)
+class BlockedPart:
+    """A wall interval no collision-free base pose reaches (u in m from the wall start)."""
+
+    wall_id: int
+    u_start: float
+    u_end: float
+    reason: str
+
+
+@dataclass
+class RoomPlan:
+    """Everything the mission needs before it moves.
+
+    Attributes:
+        walls: All walls of the room (ids as in the map extraction).
+        points: Scan points by ``point_id`` (= index = visiting order).
+        stations: Stations in visiting order.
+        blocked: Point id → reason for points no station can reach.
+        blocked_parts: Those points as wall intervals, for the report.
+        ranges: Scannable (u0, u1) per wall id after corner trimming.
+    """
+
+    walls: list[Wall]
+    points: list[ScanPoint]
+    stations: list[Station]
+    blocked: dict[int, str]
+    blocked_parts: list[BlockedPart]
+    ranges: dict[int, tuple[float, float]]
+
+
+def footprint_free(grid: GridMap, pose: SE2, clearance: float) -> bool:
+    """True if the base footprint grown by ``clearance`` is free in the map at ``pose``."""
+    hx = BASE.length / 2 + clearance
+    hy = BASE.width / 2 + clearance
+    step = grid.resolution / 2
+    xs = np.arange(-hx, hx + 1e-9, step)
+    ys = np.arange(-hy, hy + 1e-9, step)
+    gx, gy = np.meshgrid(xs, ys)
+    samples = pose.apply(np.column_stack([gx.ravel(), gy.ravel()]))
+    return not bool(np.any(grid.blocked_at(samples)))
+
+
+def facing_pose(wall: Wall, u: float, distance: float, yaw_offset: float = 0.0) -> SE2:
+    """Base pose at along-wall ``u`` and ``distance`` m from the face, looking at the wall."""
+    face = wall.point(u)
+    at = face + distance * wall.normal
+    into = -wall.normal
+    return SE2(float(at[0]), float(at[1]), math.atan2(float(into[1]), float(into[0])) + yaw_offset)
+
+
+def section_half_width(
+    spec_heights: Sequence[float], standoff: float, config: StationConfig
+) -> float:
+    """Along-wall half-width a facing station reaches at every height, m (reach model)."""
+    shoulder = ReachModel.shoulder_in_base()
+    arm_to_face = BASE.length / 2 + config.front_clearance - shoulder[0]
+    depth = arm_to_face - standoff - config.reach.tool_offset
+    worst = max(abs(h - shoulder[2]) for h in spec_heights)
+    rest = config.reach.max_reach**2 - depth**2 - worst**2
+    if rest <= 0:
+        raise PlanningError(
+            f"heights {list(spec_heights)} at standoff {standoff} m are out of the arm's reach from a station"
+        )
+    return math.sqrt(rest)
+
+
+def _visit_order(
+    walls: list[Wall], spec: MissionSpec, robot: SE2
+) -> tuple[list[Wall], float, bool]:
+    """Walls in visiting order, the along-wall start on the first one, and whether closed."""
+    n = len(walls)
+    if spec.goal is not None:
+        first, start_u = faced_wall(walls, SE2(spec.goal[0], spec.goal[1], spec.goal[2]))
+    else:
+        here = np.array([robot.x, robot.y])
+        first, start_u = min(range(n), key=lambda i: _segment_distance(walls[i], here)), 0.0
+    order = [walls[(first + k) % n] for k in range(n)]
+    if spec.walls == "all":
+        return order, start_u, True
+    unknown = sorted(w for w in spec.walls if w >= n)
+    if unknown:
+        raise PlanningError(f"walls {unknown} do not exist: the map has walls 0-{n - 1}")
+    selected = set(spec.walls)
+    chosen = [w for w in order if w.wall_id in selected]
+    if chosen[0].wall_id != walls[first].wall_id:
+        start_u = 0.0
+    return chosen, start_u, len(chosen) == n
+
+
+def _segment_distance(wall: Wall, p: FloatArray) -> float:
+    u = min(max(wall.along(p), 0.0), wall.length)
+    return float(np.linalg.norm(wall.point(u) - p))
+
+
+def faced_wall(walls: Sequence[Wall], pose: SE2) -> tuple[int, float]:
+    """Index of the wall a base pose looks at (ray along its yaw) and the hit's ``u``, m."""
+    origin = np.array([pose.x, pose.y])
+    ray = np.array([math.cos(pose.yaw), math.sin(pose.yaw)])
+    best: tuple[float, int, float] | None = None
+    for i, w in enumerate(walls):
+        # origin + t * ray = start + s * direction
+        system = np.column_stack([ray, -w.direction])
+        if abs(float(np.linalg.det(system))) < 1e-9:
+            continue
+        t, s = np.linalg.solve(system, np.asarray(w.start) - origin)
+        if t > 0 and -1e-6 <= s <= w.length + 1e-6 and (best is None or t < best[0]):
+            best = (float(t), i, float(s))
+    if best is None:
+        raise PlanningError(
+            f"goal ({pose.x:.2f}, {pose.y:.2f}, {pose.yaw:.2f}) does not face any wall"
+        )
+    return best[1], best[2]
+
+
+def plan_room(
+    grid: GridMap,
+    spec: MissionSpec,
+    robot: SE2,
+    *,
+    config: StationConfig | None = None,
+    walls: list[Wall] | None = None,
+) -> RoomPlan:
+    """Plan the whole mission: walls from the map, scan points, stations, blocked parts.
+
+    Args:
+        grid: The occupancy map.
+        spec: The mission spec (walls / goal, spacing, heights, standoff, overlap).
+        robot: Current localised base pose (picks the room and the starting wall).
+        config: Station layout parameters.
+        walls: Walls to use instead of extracting them (tests, or a cached extraction).
+    """
+    cfg = config or StationConfig()
+    all_walls = walls if walls is not None else extract_walls(grid, (robot.x, robot.y))
+    order, start_u, closed = _visit_order(all_walls, spec, robot)
+    room_ranges = wall_ranges(all_walls, spec.standoff, closed=True)
+    ranges = {w.wall_id: r for w, r in zip(all_walls, room_ranges, strict=True)}
+    layout = layout_chain(
+        order,
+        spacing=spec.spacing,
+        heights=spec.heights,
+        standoff=spec.standoff,
+        closed=closed,
+        ranges=[ranges[w.wall_id] for w in order],
+    )
+    points = layout.points
+    if start_u > 0.0 and points:
+        # A goal start: rotate the loop so the first column is the one at the goal.
+        first_wall = order[0].wall_id
+        k = next(
+            (i for i, p in enumerate(points) if p.wall_id == first_wall and p.u >= start_u - 1e-9),
+            0,
+        )
+        points = points[k:] + points[:k]
+    points = [_with_id(p, i) for i, p in enumerate(points)]
+    columns: list[list[ScanPoint]] = []
+    for p in points:
+        if columns and columns[-1][0].column == p.column:
+            columns[-1].append(p)
+        else:
+            columns.append([p])
+    walls_by_id = {w.wall_id: w for w in all_walls}
+    half = section_half_width(spec.heights, spec.standoff, cfg)
+    base_distance = BASE.length / 2 + cfg.front_clearance
+    # No station reaches farther along than two reach radii: bound the columns checked.
+    window = int(math.ceil(2 * (cfg.reach.max_reach + 0.5) / spec.spacing)) + len(all_walls) + 2
+    grouped = _Columns(columns, window)
+    stations: list[Station] = []
+    blocked: dict[int, str] = {}
+    k = 0
+    while k < len(columns):
+        col = columns[k]
+        wall = walls_by_id[col[0].wall_id]
+        # Centre the arm so the section starts ``overlap`` before this column (the margin
+        # absorbs localisation error), but never past the wall's scannable end.
+        u1 = ranges[wall.wall_id][1]
+        centre = col[0].u - spec.overlap + half
+        centre = min(centre, max(u1 - half + spec.overlap, col[0].u))
+        # Wall point ``overlap`` back from this column (kept on the wall's scannable part):
+        # a station should reach it too, so localisation errors cannot open a gap.
+        back_u = max(col[0].u - spec.overlap, ranges[wall.wall_id][0])
+        back_xy = wall.point(back_u) + spec.standoff * wall.normal
+        back = np.array([[back_xy[0], back_xy[1], h] for h in spec.heights])
+        back_into = np.tile(-wall.normal, (len(spec.heights), 1))
+        candidates: list[tuple[bool, int, float, SE2]] = []
+        for shift in cfg.shifts:
+            for setback in cfg.setbacks:
+                for yaw_offset in cfg.yaw_offsets:
+                    pose = facing_pose(wall, centre + shift, base_distance + setback, yaw_offset)
+                    if not footprint_free(grid, pose, cfg.footprint_clearance):
+                        continue
+                    covered = grouped.covered(k, pose, cfg.reach)
+                    if covered == 0:
+                        continue
+                    margin = bool(np.all(cfg.reach.reachable(pose, back, back_into)))
+                    deviation = abs(shift) + setback + abs(yaw_offset) * 0.5
+                    candidates.append((margin, covered, deviation, pose))
+        if not candidates:
+            for p in col:
+                blocked[p.point_id] = (
+                    "blocked: no collision-free base pose in the map reaches this wall part"
+                )
+            k += 1
+            continue
+        # Keep the overlap margin whenever some pose can; then cover nearly the most
+        # columns with the least deviation from the ideal pose.
+        pool = [c for c in candidates if c[0]] or candidates
+        best_cover = max(c[1] for c in pool)
+        chosen = min((c for c in pool if c[1] >= best_cover - 1), key=lambda c: (c[2], -c[1]))
+        others = sorted(
+            (c for c in candidates if c[3] is not chosen[3]), key=lambda c: (-c[1], c[2])
+        )
+        ids = [p.point_id for column in columns[k : k + chosen[1]] for p in column]
+        stations.append(
+            Station(
+                index=len(stations),
+                wall_id=wall.wall_id,
+                pose=chosen[3],
+                alternatives=[c[3] for c in others[: cfg.max_alternatives]],
+                point_ids=ids,
+            )
+        )
+        k += chosen[1]
+    return RoomPlan(
+        walls=list(all_walls),
+        points=points,
+        stations=stations,
+        blocked=blocked,
+        blocked_parts=_blocked_parts(points, blocked, spec.spacing),
+        ranges=ranges,
+    )
+
+
+def _with_id(point: ScanPoint, point_id: int) -> ScanPoint:
+    return ScanPoint(
+        point.wall_id, point.u, point.v, point.column, point.position, point.into_wall, point_id
+    )
+
+
+class _Columns:
+    """Points grouped by column with flat arrays for vectorised reach checks."""
+
+    def __init__(self, columns: list[list[ScanPoint]], window: int) -> None:
+        self.columns = columns
+        self.window = window
+        flat = [p for column in columns for p in column]
+        self.positions = np.array([p.position for p in flat], dtype=np.float64).reshape(-1, 3)
+        self.into = np.array([p.into_wall for p in flat], dtype=np.float64).reshape(-1, 2)
+        sizes = [len(column) for column in columns]
+        self.starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+
+    def covered(self, start: int, pose: SE2, reach: ReachModel) -> int:
+        """Number of consecutive columns from ``start`` whose every point ``pose`` reaches."""
+        stop = min(len(self.columns), start + self.window)
+        lo, hi = int(self.starts[start]), int(self.starts[stop])
+        ok = reach.reachable(pose, self.positions[lo:hi], self.into[lo:hi])
+        per_column = (
+            np.logical_and.reduceat(ok, self.starts[start:stop] - lo)
+            if hi > lo
+            else np.array([], dtype=bool)
+        )
+        failing = np.nonzero(~per_column)[0]
+        return int(failing[0]) if len(failing) else stop - start
+
+
+def _blocked_parts(
+    points: list[ScanPoint], blocked: dict[int, str], spacing: float
+) -> list[BlockedPart]:
+    parts: list[BlockedPart] = []
+    for p in points:
+        if p.point_id not in blocked:
+            continue
+        last = parts[-1] if parts else None
+        if last is not None and last.wall_id == p.wall_id and p.u - last.u_end <= spacing * 1.5:
+            parts[-1] = BlockedPart(last.wall_id, last.u_start, max(last.u_end, p.u), last.reason)
+        elif last is not None and last.wall_id == p.wall_id and abs(p.u - last.u_end) < 1e-9:
+            continue
+        else:
+            parts.append(BlockedPart(p.wall_id, p.u, p.u, blocked[p.point_id]))
+    return parts
+
+
+def next_station_start(last_u: float, overlap: float) -> float:
+    """Along-wall coordinate where the next section starts: the last scan point minus the overlap."""
+    return last_u - overlap

@@ -1,0 +1,148 @@
+"""The bus-independent service core: stamp pairing, set_pose validation, messages."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from amber.common.geometry import SE2, quaternion_to_yaw
+from amber.common.messages.core import LaserScan, Odometry, Pose, PoseWithCovarianceBody, Quaternion
+from amber.common.messages.localization import SetPoseRequest
+from amber.services.localization.errors import InvalidPoseError
+from amber.services.localization.service import LocalizationCore, OdometryBuffer
+
+from .synthetic import rasterize, raycast, scene_segments
+
+SENSOR = (0.4, 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def grid():  # type: ignore[no-untyped-def]
+    return rasterize()
+
+
+def _odom(stamp: float, pose: SE2) -> Odometry:
+    return Odometry(stamp=stamp, frame_id="odom", pose=PoseWithCovarianceBody(pose=pose.to_pose()))
+
+
+def _scan(stamp: float, pose: SE2) -> LaserScan:
+    angles = np.linspace(-0.75 * math.pi, 0.75 * math.pi, 541)
+    ranges = raycast(pose, angles, scene_segments(), 30.0, SENSOR)
+    return LaserScan(
+        stamp=stamp,
+        frame_id="lidar",
+        angle_min=float(angles[0]),
+        angle_max=float(angles[-1]),
+        angle_increment=float(angles[1] - angles[0]),
+        range_min=0.1,
+        range_max=30.0,
+        ranges=ranges.tolist(),
+    )
+
+
+def test_odometry_buffer_interpolates_by_stamp() -> None:
+    buffer = OdometryBuffer()
+    buffer.add(1.0, SE2(0.0, 0.0, 3.0))
+    buffer.add(1.1, SE2(1.0, 2.0, -3.0))  # yaw crosses ±π
+    mid = buffer.at(1.05)
+    assert mid is not None
+    assert (mid.x, mid.y) == pytest.approx((0.5, 1.0))
+    assert abs(mid.yaw) == pytest.approx(math.pi, abs=1e-9)
+    assert buffer.at(0.5) is None  # older than the buffer
+    assert buffer.at(1.2) is None  # not arrived yet
+    assert buffer.at(1.12, max_extrapolation=0.05) == SE2(1.0, 2.0, -3.0)
+    buffer.add(0.2, SE2())  # the sim was reset: the buffer starts over
+    assert buffer.resets == 1 and buffer.at(1.05) is None
+
+
+def test_pose_carries_the_scan_stamp_and_tracks(grid) -> None:  # type: ignore[no-untyped-def]
+    core = LocalizationCore(grid, sensor_pose=SENSOR)
+    truth = SE2(1.0, 1.5, 0.2)
+    core.set_pose(SetPoseRequest(pose=(truth * SE2(0.1, 0.05, 0.03)).to_pose()))
+    # odom frame offset from map by an arbitrary transform: only increments matter.
+    odom_origin = SE2(-3.0, 7.0, 1.0)
+    message = None
+    for k in range(60):
+        stamp = 0.05 * k
+        step = SE2(0.01 * k, 0.0, 0.004 * k)
+        for j in range(3):  # odometry at 60 Hz around the scan
+            t = stamp - 0.02 + 0.02 * j
+            core.on_odometry(
+                _odom(max(t, 0.0), odom_origin * SE2(0.01 * (t / 0.05), 0.0, 0.004 * (t / 0.05)))
+            )
+        message = core.process_scan(_scan(stamp, truth * step))
+        assert message is not None and message.stamp == stamp and message.frame_id == "map"
+    assert message is not None
+    final = truth * SE2(0.59, 0.0, 0.236)
+    pose = message.pose.pose
+    assert math.hypot(pose.position.x - final.x, pose.position.y - final.y) < 0.01
+    assert quaternion_to_yaw(pose.orientation) == pytest.approx(final.yaw, abs=math.radians(0.3))
+    cov = np.array(message.pose.covariance).reshape(6, 6)
+    assert np.all(np.linalg.eigvalsh(cov[np.ix_([0, 1, 5], [0, 1, 5])]) > 0)
+
+
+def test_scan_without_odometry_is_dropped(grid) -> None:  # type: ignore[no-untyped-def]
+    core = LocalizationCore(grid, sensor_pose=SENSOR)
+    core.set_pose(SetPoseRequest(pose=SE2(1.0, 1.5, 0.0).to_pose()))
+    assert core.process_scan(_scan(1.0, SE2(1.0, 1.5, 0.0))) is None
+    assert core.scans_dropped == 1
+
+
+def test_not_initialised_publishes_nothing(grid) -> None:  # type: ignore[no-untyped-def]
+    core = LocalizationCore(grid, sensor_pose=SENSOR)
+    core.on_odometry(_odom(1.0, SE2()))
+    assert core.process_scan(_scan(1.0, SE2(1.0, 1.5, 0.0))) is None
+
+
+def _covariance(
+    xx: float, yy: float, tt: float, xy: float = 0.0, yx: float | None = None
+) -> list[float]:
+    cov = [0.0] * 36
+    cov[0], cov[7], cov[35] = xx, yy, tt
+    cov[1], cov[6] = xy, xy if yx is None else yx
+    return cov
+
+
+@pytest.mark.parametrize(
+    ("request_", "message"),
+    [
+        (SetPoseRequest(frame_id="odom"), "frame 'map'"),
+        (SetPoseRequest(pose=Pose(orientation=Quaternion(0, 0, 0, 0))), "quaternion is zero"),
+        (SetPoseRequest(pose=Pose(orientation=Quaternion(0.3, 0, 0, 0.95))), "rotation about z"),
+        (
+            SetPoseRequest(pose=SE2(1, 1, 0).to_pose(), covariance=_covariance(0.1, -0.1, 0.1)),
+            "semi-definite",
+        ),
+        (
+            SetPoseRequest(
+                pose=SE2(1, 1, 0).to_pose(), covariance=_covariance(0.1, 0.1, 0.1, 0.05, 0.0)
+            ),
+            "symmetric",
+        ),
+        (SetPoseRequest(pose=SE2(-20, 1, 0).to_pose()), "outside the map"),
+    ],
+)
+def test_bad_set_pose_is_a_clear_error(grid, request_: SetPoseRequest, message: str) -> None:  # type: ignore[no-untyped-def]
+    core = LocalizationCore(grid, sensor_pose=SENSOR)
+    with pytest.raises(InvalidPoseError, match=message) as info:
+        core.set_pose(request_)
+    assert info.value.code == "invalid_pose"
+    assert not core.filter.initialized
+
+
+def test_set_pose_uses_the_covariance_and_global_mode(grid) -> None:  # type: ignore[no-untyped-def]
+    core = LocalizationCore(grid, sensor_pose=SENSOR)
+    reply = core.set_pose(
+        SetPoseRequest(
+            pose=SE2(1.0, 1.5, 0.5).to_pose(), covariance=_covariance(0.04, 0.01, 0.0025)
+        )
+    )
+    assert reply.mode == "pose"
+    spread = core.filter.particles.std(axis=0)
+    assert spread == pytest.approx([0.2, 0.1, 0.05], rel=0.15)
+    reply = core.set_pose(SetPoseRequest(global_=True))
+    assert reply.mode == "global" and reply.particles == len(core.filter.particles)
+    message = core.particles_message(2.0)
+    assert message.frame_id == "map" and 0 < len(message.poses) <= 1000

@@ -1,0 +1,176 @@
+"""Fake base, arm, sensors, kinematics and clock for runner tests (no bus, no sim).
+
+The fake robot lives in a polygon room: the base teleports to navigation goals, the
+arm puts the detector exactly where asked unless a rule forbids it, the lidar ray-casts
+the room, and the detector samples Poisson counts from :mod:`amber.common.radiation`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from amber.common.geometry import SE2, se2_to_matrix3d
+from amber.common.messages.core import JointState, LaserScan, RadiationReading
+from amber.common.radiation import PointSource, counts_to_dose_rate, dose_rate, sample_counts
+from amber.common.robot import ARM_JOINTS, MOUNTS
+from amber.services.scan_mission.errors import DependencyUnavailable, MoveFailed
+from amber.services.scan_mission.runner import Tolerances
+
+from .synthetic import ray_scan
+
+
+@dataclass
+class FakeRobot:
+    """Shared state of the fakes.
+
+    Attributes:
+        outline: Room polygon (CCW), m.
+        sources: Radiation sources.
+        pose: True base pose.
+        localisation_error: Constant offset of the localised pose from the truth.
+        tool: Detector pose in base_link (4×4).
+        now: Sim time, s.
+        arm_refuses: Rule (detector position in map) → True if no arm move gets there.
+        cartesian_refuses: Rule for the Cartesian planner only (RRT gets there).
+        base_refuses: Rule (goal pose) → True if the base cannot get there.
+        outage: Number of upcoming sensor calls that report the sensors unavailable.
+        moves: Log of arm (planner, seed) attempts.
+    """
+
+    outline: Sequence[tuple[float, float]]
+    sources: Sequence[PointSource] = ()
+    background: float = 0.1
+    pose: SE2 = field(default_factory=lambda: SE2(1.0, 1.0, 0.0))
+    localisation_error: SE2 = field(default_factory=lambda: SE2(0.0, 0.0, 0.0))
+    tool: np.ndarray = field(default_factory=lambda: np.eye(4))
+    now: float = 0.0
+    arm_refuses: Callable[[np.ndarray], bool] = lambda _p: False
+    cartesian_refuses: Callable[[np.ndarray], bool] = lambda _p: False
+    base_refuses: Callable[[SE2], bool] = lambda _p: False
+    outage: int = 0
+    moves: list[tuple[str, int]] = field(default_factory=list)
+    navigations: list[SE2] = field(default_factory=list)
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(5))
+
+    def detector_in_map(self) -> np.ndarray:
+        return np.asarray(se2_to_matrix3d(self.pose) @ self.tool)
+
+
+class FakeBase:
+    def __init__(self, robot: FakeRobot) -> None:
+        self.robot = robot
+
+    def navigate(self, pose: SE2, tolerances: Tolerances) -> None:
+        self.robot.navigations.append(pose)
+        if self.robot.base_refuses(pose):
+            raise MoveFailed("no path to the goal")
+        self.robot.now += pose.distance(self.robot.pose) / 0.5 + 2.0
+        self.robot.pose = pose
+
+
+class FakeArm:
+    def __init__(self, robot: FakeRobot) -> None:
+        self.robot = robot
+
+    def move_to(
+        self, tool_pose: np.ndarray, *, planner: str = "rrt_connect", ik_seed: int = 0
+    ) -> None:
+        self.robot.moves.append((planner, ik_seed))
+        target = se2_to_matrix3d(self.robot.pose) @ tool_pose
+        if self.robot.arm_refuses(target[:3, 3]):
+            raise MoveFailed("IK: no solution")
+        if planner == "cartesian" and self.robot.cartesian_refuses(target[:3, 3]):
+            raise MoveFailed("cartesian path in collision")
+        self.robot.now += 0.5
+        self.robot.tool = np.array(tool_pose)
+
+    def stow(self) -> None:
+        self.robot.tool = np.eye(4)
+
+
+class FakeSensors:
+    def __init__(self, robot: FakeRobot) -> None:
+        self.robot = robot
+
+    def _check(self) -> None:
+        if self.robot.outage > 0:
+            self.robot.outage -= 1
+            raise DependencyUnavailable("localization pose is stale")
+
+    def latest_scan(self) -> LaserScan | None:
+        self._check()
+        lidar = self.robot.pose * SE2(MOUNTS.lidar_xyz[0], MOUNTS.lidar_xyz[1], MOUNTS.lidar_yaw)
+        ranges, angle_min, inc = ray_scan(
+            self.robot.outline, lidar, beams=360, noise=0.005, seed=int(self.robot.now)
+        )
+        r = [float(v) if math.isfinite(v) else math.inf for v in ranges]
+        return LaserScan(
+            angle_min=angle_min,
+            angle_max=angle_min + inc * (len(r) - 1),
+            angle_increment=inc,
+            range_min=0.05,
+            range_max=8.0,
+            ranges=r,
+            stamp=self.robot.now,
+        )
+
+    def pose_at(self, stamp: float) -> SE2:
+        self._check()
+        return self.robot.pose * self.robot.localisation_error
+
+    def joint_states(self) -> JointState:
+        self._check()
+        return JointState(name=list(ARM_JOINTS), position=[0.0] * 6, stamp=self.robot.now)
+
+    def integrate_radiation(self, dwell_s: float) -> RadiationReading:
+        self._check()
+        where = self.robot.detector_in_map()[:3, 3]
+        rate = float(
+            dose_rate(
+                where,
+                self.robot.sources,
+                background=self.robot.background,
+                detector_radius=MOUNTS.detector_radius,
+            )[0]
+        )
+        counts = sample_counts(rate, dwell_s, self.robot.rng)
+        self.robot.now += dwell_s
+        return RadiationReading(
+            dose_rate_usv_h=counts_to_dose_rate(counts, dwell_s),
+            counts=counts,
+            dwell_s=dwell_s,
+            stamp=self.robot.now,
+        )
+
+
+class FakeKinematics:
+    """'Measured' joints → the pose the fake arm really holds."""
+
+    def __init__(self, robot: FakeRobot) -> None:
+        self.robot = robot
+
+    def detector_in_base(self, joint_state: JointState) -> np.ndarray:
+        return np.array(self.robot.tool)
+
+
+class FakeClock:
+    def __init__(self, robot: FakeRobot) -> None:
+        self.robot = robot
+
+    def now(self) -> float:
+        return self.robot.now
+
+
+def fakes(robot: FakeRobot) -> dict[str, object]:
+    """Keyword arguments for :class:`MissionRunner` built on ``robot``."""
+    return {
+        "base": FakeBase(robot),
+        "arm": FakeArm(robot),
+        "sensors": FakeSensors(robot),
+        "kinematics": FakeKinematics(robot),
+        "clock": FakeClock(robot),
+    }

@@ -1,0 +1,157 @@
+"""The mission runner with fake movers: a small room end to end, honest failures, pause, cancel."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from amber.common.geometry import SE2
+from amber.common.messages.mission import MissionProgress, MissionSpec
+from amber.common.radiation import PointSource
+from amber.services.scan_mission.runner import MissionRunner, RunnerConfig
+from amber.services.scan_mission.stations import plan_room
+from amber.services.scan_mission.store import ResultsStore
+
+from .fakes import FakeRobot, fakes
+from .synthetic import rasterise
+
+ROOM = [(0.0, 0.0), (3.0, 0.0), (3.0, 2.4), (0.0, 2.4)]
+SPEC = MissionSpec(spacing=0.3, heights=[0.6, 1.1], standoff=0.08, dwell=1.0)
+
+
+def _mission(
+    tmp_path: Path, spec: MissionSpec = SPEC, mission_id: str = "m1"
+) -> tuple[ResultsStore, str]:
+    store = ResultsStore(tmp_path / "results.sqlite")
+    plan = plan_room(rasterise(ROOM), spec, SE2(1.5, 1.2, 0.0))
+    store.create_mission(mission_id, spec, plan)
+    return store, mission_id
+
+
+def _robot(**kwargs: object) -> FakeRobot:
+    return FakeRobot(
+        outline=ROOM,
+        sources=[PointSource((3.03, 1.2, 0.9), 5.0)],
+        pose=SE2(1.5, 1.2, 0.0),
+        **kwargs,
+    )  # type: ignore[arg-type]
+
+
+def test_small_room_completes_and_stores_unreachable_points_honestly(tmp_path: Path) -> None:
+    store, mid = _mission(tmp_path)
+    plan = store.plan(mid)
+    # The arm cannot reach high points near the west wall (x < 0.4 m).
+    robot = _robot(arm_refuses=lambda p: bool(p[0] < 0.4 and p[2] > 1.0))
+    progress: list[MissionProgress] = []
+    runner = MissionRunner(store, mid, **fakes(robot), on_progress=progress.append)  # type: ignore[arg-type]
+    assert runner.run() == "completed"
+    rows = store.rows(mid)
+    assert sorted(r["point_id"] for r in rows) == [p.point_id for p in plan.points]
+    assert [r["seq"] for r in rows] == list(range(1, len(rows) + 1))
+    refused = {p.point_id for p in plan.points if p.position[0] < 0.4 and p.position[2] > 1.0}
+    assert refused
+    by_id = {r["point_id"]: r for r in rows}
+    for pid, row in by_id.items():
+        if pid in refused:
+            assert row["status"] == "unreachable"
+            assert row["dose_rate_usv_h"] is None and row["counts"] is None
+            assert "IK: no solution" in row["reason"]
+        else:
+            assert row["status"] == "measured" and row["counts"] > 0
+            planned = plan.points[pid].position
+            # Position from the held pose and the localised pose: on the planned point.
+            assert np.linalg.norm(np.subtract((row["x"], row["y"], row["z"]), planned)) < 0.01
+    counts = store.counts(mid)
+    assert counts.planned == len(plan.points) and counts.unreachable == len(refused)
+    assert counts.measured == len(plan.points) - len(refused)
+    assert progress[-1].state == "completed" and progress[-1].fraction == 1.0
+    # The hottest reading faces the source on the east wall.
+    hottest = max((r for r in rows if r["status"] == "measured"), key=lambda r: r["counts"])
+    assert hottest["x"] > 2.8 and abs(hottest["y"] - 1.2) < 0.2
+
+
+def test_cartesian_first_then_rrt_fallback(tmp_path: Path) -> None:
+    store, mid = _mission(tmp_path)
+    robot = _robot(cartesian_refuses=lambda p: bool(p[2] > 1.0))
+    assert MissionRunner(store, mid, **fakes(robot)).run() == "completed"  # type: ignore[arg-type]
+    assert store.counts(mid).unreachable == 0
+    assert ("cartesian", 0) in robot.moves and ("rrt_connect", 0) in robot.moves
+    # Every Cartesian failure was followed by an RRT attempt.
+    for a, b in zip(robot.moves, robot.moves[1:], strict=False):
+        if a[0] == "cartesian":
+            assert b[0] in {"cartesian", "rrt_connect"}
+
+
+def test_unreachable_station_uses_an_alternative(tmp_path: Path) -> None:
+    store, mid = _mission(tmp_path)
+    plan = store.plan(mid)
+    first = plan.stations[0].pose
+    robot = _robot(base_refuses=lambda p: p == first)
+    assert MissionRunner(store, mid, **fakes(robot)).run() == "completed"  # type: ignore[arg-type]
+    assert (
+        robot.navigations[0] == first and robot.navigations[1] == plan.stations[0].alternatives[0]
+    )
+    assert store.counts(mid).unreachable == 0
+
+
+def test_station_without_reachable_pose_is_reported(tmp_path: Path) -> None:
+    store, mid = _mission(tmp_path)
+    plan = store.plan(mid)
+    dead = plan.stations[1]
+    poses = [dead.pose, *dead.alternatives]
+    robot = _robot(base_refuses=lambda p: p in poses)
+    assert MissionRunner(store, mid, **fakes(robot)).run() == "completed"  # type: ignore[arg-type]
+    rows = {r["point_id"]: r for r in store.rows(mid)}
+    assert len(rows) == len(plan.points)
+    lost = [rows[pid] for pid in dead.point_ids if rows[pid]["status"] != "measured"]
+    # Points the next station reaches were measured from there; the rest say why not.
+    for row in lost:
+        assert row["status"] == "unreachable" and "base could not reach" in row["reason"]
+        assert row["dose_rate_usv_h"] is None
+
+
+def test_pause_while_a_dependency_is_away(tmp_path: Path) -> None:
+    store, mid = _mission(tmp_path)
+    robot = _robot(outage=3)
+    progress: list[MissionProgress] = []
+    config = RunnerConfig(pause_poll_s=0.0)
+    runner = MissionRunner(store, mid, **fakes(robot), config=config, on_progress=progress.append)  # type: ignore[arg-type]
+    assert runner.run() == "completed"
+    states = [p.state for p in progress]
+    assert "paused" in states and states.index("paused") < len(states) - 1
+    paused = next(p for p in progress if p.state == "paused")
+    assert paused.error_code == "dependency_unavailable" and "stale" in paused.detail
+    assert store.counts(mid).measured == store.counts(mid).planned
+
+
+def test_dependency_gone_for_good_fails_resumably(tmp_path: Path) -> None:
+    store, mid = _mission(tmp_path)
+    robot = _robot(outage=10**9)
+    config = RunnerConfig(pause_poll_s=0.0, pause_timeout_s=0.0)
+    assert MissionRunner(store, mid, **fakes(robot), config=config).run() == "failed"  # type: ignore[arg-type]
+    assert store.mission(mid).state == "failed"
+    robot.outage = 0
+    assert MissionRunner(store, mid, **fakes(robot)).run() == "completed"  # type: ignore[arg-type]
+    assert store.counts(mid).measured == store.counts(mid).planned
+
+
+def test_cancel_then_resume_loses_and_duplicates_nothing(tmp_path: Path) -> None:
+    store, mid = _mission(tmp_path)
+    robot = _robot()
+    runner: MissionRunner | None = None
+
+    def stop_after_ten(record: object) -> None:
+        assert runner is not None
+        if len(store.rows(mid)) >= 10:
+            runner.cancel()
+
+    runner = MissionRunner(store, mid, **fakes(robot), on_measurement=stop_after_ten)  # type: ignore[arg-type]
+    assert runner.run() == "canceled"
+    before = store.rows(mid)
+    assert len(before) == 10 and store.mission(mid).state == "canceled"
+    assert MissionRunner(store, mid, **fakes(robot)).run() == "completed"  # type: ignore[arg-type]
+    after = store.rows(mid)
+    assert after[:10] == before
+    ids = [r["point_id"] for r in after]
+    assert len(ids) == len(set(ids)) == store.counts(mid).planned

@@ -1,0 +1,96 @@
+"""MissionService: start/status/cancel/resume/list with fake movers, reports on completion."""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from amber.common.geometry import SE2
+from amber.common.messages.mission import ListRequest, MissionRef, MissionSpec, StartRequest
+from amber.common.radiation import PointSource
+from amber.services.scan_mission.errors import MissionBusy, MissionError, UnknownMission
+from amber.services.scan_mission.runner import MissionRunner
+from amber.services.scan_mission.service import MissionService, ServiceConfig
+from amber.services.scan_mission.store import ResultsStore
+
+from .fakes import FakeArm, FakeRobot, fakes
+from .synthetic import rasterise
+
+ROOM = [(0.0, 0.0), (3.0, 0.0), (3.0, 2.4), (0.0, 2.4)]
+SPEC = MissionSpec(spacing=0.3, heights=[0.6, 1.1])
+
+
+class GatedArm(FakeArm):
+    """Blocks its first move until the test opens the gate."""
+
+    def __init__(self, robot: FakeRobot, gate: threading.Event, entered: threading.Event) -> None:
+        super().__init__(robot)
+        self.gate, self.entered = gate, entered
+
+    def move_to(self, tool_pose: np.ndarray, *, planner: str = "rrt_connect", ik_seed: int = 0) -> None:
+        self.entered.set()
+        assert self.gate.wait(30.0)
+        super().move_to(tool_pose, planner=planner, ik_seed=ik_seed)
+
+
+def _service(tmp_path: Path, gate: threading.Event | None = None, entered: threading.Event | None = None) -> MissionService:
+    robot = FakeRobot(outline=ROOM, sources=[PointSource((3.03, 1.2, 0.9), 5.0)], pose=SE2(1.5, 1.2, 0.0))
+    grid = rasterise(ROOM)
+
+    def make_runner(store: ResultsStore, mission_id: str) -> MissionRunner:
+        parts = fakes(robot)
+        if gate is not None and entered is not None:
+            parts["arm"] = GatedArm(robot, gate, entered)
+        return MissionRunner(store, mission_id, **parts)  # type: ignore[arg-type]
+
+    return MissionService(ServiceConfig(results_dir=tmp_path), get_map=lambda: grid, get_pose=lambda: robot.pose, make_runner=make_runner)
+
+
+def test_start_runs_to_completion_and_writes_the_report(tmp_path: Path) -> None:
+    service = _service(tmp_path)
+    try:
+        started = service.start(StartRequest(spec=SPEC, mission_id="room1"))
+        assert started.mission_id == "room1" and started.points.planned > 0
+        assert service.wait(60)
+        status = service.status(MissionRef())
+        assert status.state == "completed" and status.fraction == 1.0
+        summary = json.loads((tmp_path / "room1" / "summary.json").read_text())
+        assert summary["status"] == "completed" and len(summary["sources"]) == 1
+        assert (tmp_path / "room1" / "measurements.csv").is_file()
+        with pytest.raises(MissionError):
+            service.resume(MissionRef(mission_id="room1"))  # nothing left to do
+        with pytest.raises(UnknownMission):
+            service.status(MissionRef(mission_id="nope"))
+    finally:
+        service.shutdown()
+
+
+def test_busy_cancel_resume_and_list(tmp_path: Path) -> None:
+    gate, entered = threading.Event(), threading.Event()
+    service = _service(tmp_path, gate, entered)
+    try:
+        service.start(StartRequest(spec=SPEC, mission_id="a"))
+        assert entered.wait(30)
+        with pytest.raises(MissionBusy):
+            service.start(StartRequest(spec=SPEC, mission_id="b"))
+        service.cancel(MissionRef())
+        gate.set()
+        assert service.wait(60)
+        assert service.status(MissionRef(mission_id="a")).state == "canceled"
+        done_before = service.status(MissionRef(mission_id="a")).points.done
+        assert done_before < service.status(MissionRef(mission_id="a")).points.planned
+        with pytest.raises(MissionError):
+            service.cancel(MissionRef(mission_id="a"))  # not running
+        service.resume(MissionRef(mission_id="a"))
+        assert service.wait(60)
+        final = service.status(MissionRef(mission_id="a"))
+        assert final.state == "completed" and final.points.done == final.points.planned
+        listing = service.list(ListRequest())
+        assert [m.mission_id for m in listing.missions] == ["a"]
+    finally:
+        gate.set()
+        service.shutdown()
