@@ -137,7 +137,7 @@ def pyroboplan_rrt(
         collision_distance_padding=planner.config.environment_padding,
     )
     times: list[float] = []
-    tree_times: list[float] = []
+    per_problem: list[float | None] = []
     ratios: list[float] = []
     failures = 0
     current_wall = None
@@ -151,12 +151,12 @@ def pyroboplan_rrt(
         with contextlib.redirect_stdout(io.StringIO()):  # it prints progress to stdout
             path = rrt.plan(start, goal)
         elapsed = time.perf_counter() - began
-        if path is None:
+        if path is None or len(path) == 0:  # pyroboplan returns [] when it times out
             failures += 1
+            per_problem.append(None)
             continue
         times.append(elapsed * 1000.0)
-        if len(path) > 2:  # [start, goal] means its direct-connection check succeeded
-            tree_times.append(elapsed * 1000.0)
+        per_problem.append(elapsed * 1000.0)
         straight = float(np.linalg.norm(goal - start))
         if straight > 1e-6:
             ratios.append(path_length(np.array(path)) / straight)
@@ -166,8 +166,7 @@ def pyroboplan_rrt(
         "failures": failures,
         "plan_ms_median": median(times),
         "plan_ms_p95": percentile(times, 95),
-        "tree_problems": len(tree_times),
-        "tree_plan_ms_median": median(tree_times),
+        "times_ms": per_problem,
         "path_length_ratio_median": median(ratios),
         "time_limit_s": time_limit,
     }
@@ -291,18 +290,32 @@ def run(goal_count: int, pyroboplan_problems: int, seed: int) -> dict[str, Any]:
             last_position = goal.pose[:3, 3]
     ours_s = time.perf_counter() - began
 
-    # pyroboplan on a subset of the same RRT problems (its per-problem time is far larger):
-    # every problem where our direct joint move was blocked (up to half the budget), the rest
-    # evenly spaced among the direct ones.
+    # pyroboplan on the same problems (its per-problem time is far larger, so a subset): an
+    # evenly spaced sample of all row moves (comparable with rrt_plan_ms_median) plus every
+    # row move where our straight joint move was blocked (the ones that need a tree).
     peer: dict[str, Any] = {"available": False}
+    ours_same: dict[str, float] = {}
     if pyroboplan_problems > 0 and rrt_problems:
-        tree = [p for p, needs_tree in zip(rrt_problems, rrt_needs_tree) if needs_tree]
-        direct = [p for p, needs_tree in zip(rrt_problems, rrt_needs_tree) if not needs_tree]
-        chosen = tree[: pyroboplan_problems // 2]
-        remaining = pyroboplan_problems - len(chosen)
-        if direct and remaining > 0:
-            chosen += direct[:: max(1, len(direct) // remaining)][:remaining]
-        peer = pyroboplan_rrt(planner, chosen, seed, time_limit=5.0)
+        sample = list(range(len(rrt_problems)))[
+            :: max(1, len(rrt_problems) // pyroboplan_problems)
+        ][:pyroboplan_problems]
+        tree = [i for i, needs in enumerate(rrt_needs_tree) if needs][:pyroboplan_problems]
+        chosen = sorted(set(sample) | set(tree))
+        peer = pyroboplan_rrt(planner, [rrt_problems[i] for i in chosen], seed, time_limit=5.0)
+        if peer.get("available"):
+            times = dict(zip(chosen, peer.pop("times_ms")))
+            peer["sample_problems"] = len(sample)
+            peer["sample_plan_ms_median"] = median(
+                [times[i] for i in sample if times[i] is not None]
+            )
+            peer["sample_failures"] = sum(times[i] is None for i in sample)
+            peer["tree_problems"] = len(tree)
+            peer["tree_plan_ms_median"] = median([times[i] for i in tree if times[i] is not None])
+            peer["tree_failures"] = sum(times[i] is None for i in tree)
+            ours_same = {
+                "sample_plan_ms_median": median([rrt_ms[i] for i in sample]),
+                "tree_plan_ms_median": median([rrt_ms[i] for i in tree]),
+            }
     return {
         "benchmark": "arm_planner",
         "goals": visited,
@@ -329,8 +342,14 @@ def run(goal_count: int, pyroboplan_problems: int, seed: int) -> dict[str, Any]:
         "collisions": collisions,
         "limit_violations": limit_violations,
         "failures": failures,
-        "pyroboplan_rrt_plan_ms_median": peer.get("plan_ms_median", float("nan")),
+        "pyroboplan_rrt_plan_ms_median": peer.get("sample_plan_ms_median", float("nan")),
+        "ours_rrt_plan_ms_median_same_problems": ours_same.get(
+            "sample_plan_ms_median", float("nan")
+        ),
         "pyroboplan_rrt_tree_plan_ms_median": peer.get("tree_plan_ms_median", float("nan")),
+        "ours_rrt_tree_plan_ms_median_same_problems": ours_same.get(
+            "tree_plan_ms_median", float("nan")
+        ),
         "pyroboplan": peer,
         "ours_total_s": ours_s,
         "seed": seed,

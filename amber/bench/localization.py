@@ -11,9 +11,10 @@ odometry noise (encoder noise, correlated slip, wheel-radius error) and lidar no
 * **stations**: the base then drives to station poses facing walls (as the mission
   does), stops, and stands still; the error is the worst over the scans between 4.5 and
   5 s after arriving, and the worst over stations is reported.
-* **global**: a fresh run from a uniform prior (global localisation) while driving the
-  route; the convergence time is the first sim time after which the error stays below
-  0.1 m and 3° for the rest of the run.
+* **global**: fresh runs from a uniform prior (global localisation), one from the start
+  and one from each station, driving the route for ``--global-s``; the convergence time
+  of a run is the sim time (from the prior) after which the error stays below 0.1 m and
+  3° for the rest of the run; the worst run is reported (NaN if any run fails).
 * **update_ms**: median wall time of one full filter update (predict, likelihood, KLD
   resampling when due, cluster estimate, Gauss–Newton refinement) with exactly 1000
   particles and 60 beams, on the drive's scans (a second filter fed the same data).
@@ -176,6 +177,39 @@ def _rms(values: list[float]) -> float:
     return math.sqrt(sum(v * v for v in values) / len(values)) if values else math.nan
 
 
+def _global_run(
+    world: World,
+    grid: OccupancyMap,
+    route: list[tuple[float, float]],
+    start: SE2,
+    *,
+    seed: int,
+    duration: float,
+) -> float:
+    """Sim seconds from a uniform prior until the error stays below the convergence bound
+    (NaN if it never does, or only at the last scan)."""
+    from amber.common.messages.localization import SetPoseRequest
+
+    core = LocalizationCore(grid, seed=seed)
+    core.set_pose(SetPoseRequest(global_=True))
+    harness = Harness(world, grid, seed, [core])
+    harness.sim.teleport_base(start.x, start.y, start.yaw)
+    t0 = harness.sim.time
+    while harness.sim.time < t0 + duration:
+        for x, y in route[1:] + route[:1]:
+            harness.drive_to(x, y, "global", timeout=max(0.1, t0 + duration - harness.sim.time))
+            if harness.sim.time >= t0 + duration:
+                break
+    converged_at = math.nan
+    for r in reversed(harness.records):
+        if r["pos"] > CONVERGED_POSITION_M or r["yaw"] > CONVERGED_YAW_RAD:
+            break
+        converged_at = r["t"] - t0
+    if harness.records and converged_at == harness.records[-1]["t"] - t0:
+        converged_at = math.nan
+    return converged_at
+
+
 def run_world(name: str, *, drive_m: float, seed: int, global_s: float) -> dict[str, Any]:
     """All figures for one world."""
     world = load_world(ROOT / "worlds" / f"{name}.toml")
@@ -221,22 +255,13 @@ def run_world(name: str, *, drive_m: float, seed: int, global_s: float) -> dict[
     kld_ms = statistics.median(harness.update_s[0]) * 1000.0
     particles = main.last_estimate.particles if main.last_estimate else 0
 
-    # Global localisation from a uniform prior while driving the route.
-    glob = LocalizationCore(grid, seed=seed + 2)
-    glob.set_pose(SetPoseRequest(global_=True))
-    g = Harness(world, grid, seed + 3, [glob])
-    while g.sim.time < global_s:
-        for x, y in route[1:] + route[:1]:
-            g.drive_to(x, y, "global", timeout=max(0.1, global_s - g.sim.time))
-            if g.sim.time >= global_s:
-                break
-    converged_at = math.nan
-    for r in reversed(g.records):
-        if r["pos"] > CONVERGED_POSITION_M or r["yaw"] > CONVERGED_YAW_RAD:
-            break
-        converged_at = r["t"]
-    if g.records and converged_at == g.records[-1]["t"]:
-        converged_at = math.nan  # converged only at the last scan: not a stable result
+    # Global localisation from a uniform prior, from the start and from every station,
+    # while driving the route.
+    global_times = [
+        _global_run(world, grid, route, SE2(*pose), seed=seed + 2 + k, duration=global_s)
+        for k, pose in enumerate([world.start, *STATIONS[name]])
+    ]
+    converged_at = math.nan if any(math.isnan(t) for t in global_times) else max(global_times)
     return {
         "world": name,
         "drive_m": round(drive_distance, 2),
@@ -247,6 +272,7 @@ def run_world(name: str, *, drive_m: float, seed: int, global_s: float) -> dict[
         "station_errors_m": [round(v, 4) for v in station_pos],
         "station_yaw_error_deg": math.degrees(max(station_yaw)),
         "global_convergence_s": converged_at,
+        "global_convergence_runs_s": [round(t, 3) for t in global_times],
         "update_ms": update_ms,
         "update_ms_kld": kld_ms,
         "kld_particles_end": particles,
@@ -276,7 +302,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ]
 
     def worst(key: str) -> float:
-        return max(float(r[key]) for r in results)
+        values = [float(r[key]) for r in results]
+        return math.nan if any(math.isnan(v) for v in values) else max(values)
 
     summary: dict[str, object] = {
         "drive_rms_position_m": worst("drive_rms_position_m"),

@@ -98,6 +98,7 @@ def _run(
         "missed": match["missed"],
         "fit_s": seconds,
         "strengths": [s.dose_rate_1m for s in estimate.sources],
+        "positions": [list(s.position) for s in estimate.sources],
     }
 
 

@@ -286,6 +286,26 @@ def mean_inverse_square_scalar(distance: float, radius: float) -> float:
     return 3.0 / (2.0 * a**3 * d) * (a * d + 0.5 * (a * a - d * d) * log_term)
 
 
+@lru_cache(maxsize=64)
+def _slab_tuples(
+    slabs: tuple[WallSlab, ...],
+) -> list[tuple[float, float, float, float, float, float, float, float]]:
+    """(centre x, y, z, cos yaw, sin yaw, half extents x, y, z) of each slab (cached)."""
+    return [
+        (
+            s.center[0],
+            s.center[1],
+            s.height / 2.0,
+            math.cos(s.yaw),
+            math.sin(s.yaw),
+            s.length / 2.0,
+            s.thickness / 2.0,
+            s.height / 2.0,
+        )
+        for s in slabs
+    ]
+
+
 def path_length_in_slabs_scalar(
     point: Sequence[float], target: Sequence[float], slabs: Sequence[WallSlab]
 ) -> float:
@@ -294,12 +314,11 @@ def path_length_in_slabs_scalar(
     qx, qy, qz = target
     dx, dy, dz = qx - px, qy - py, qz - pz
     intervals = []
-    for slab in slabs:
-        c, s = math.cos(slab.yaw), math.sin(slab.yaw)
-        rx, ry, rz = px - slab.center[0], py - slab.center[1], pz - slab.height / 2.0
+    for cx, cy, cz, c, s, hx, hy, hz in _slab_tuples(tuple(slabs)):
+        rx, ry, rz = px - cx, py - cy, pz - cz
         origin = (c * rx + s * ry, -s * rx + c * ry, rz)
         velocity = (c * dx + s * dy, -s * dx + c * dy, dz)
-        half = (slab.length / 2.0, slab.thickness / 2.0, slab.height / 2.0)
+        half = (hx, hy, hz)
         lo, hi = 0.0, 1.0
         for o, v, h in zip(origin, velocity, half):
             if abs(v) < 1e-15:

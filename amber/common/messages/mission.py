@@ -35,7 +35,8 @@ the runner waits for it; ``canceled`` (resumable); ``completed``; ``failed`` (re
 PointStatus = Literal["measured", "unreachable", "skipped"]
 """``measured``: a real reading; ``unreachable``: the arm or base could not get there (the
 row carries the reason, never a copied value); ``skipped``: planned but not attempted
-(e.g. blocked wall part or canceled)."""
+because the map shows no collision-free base pose that reaches it (an obstacle in front
+of that wall part); the reason says so."""
 
 #: Largest number of scan heights a spec may ask for.
 MAX_HEIGHTS = 32

@@ -151,8 +151,8 @@ class CartesianPlanner:
         collision: CollisionModel,
         ik: LevenbergMarquardtIK,
         *,
-        position_step: float = 0.01,
-        angle_step: float = 0.05,
+        position_step: float = 0.02,
+        angle_step: float = 0.1,
         max_joint_jump: float = 0.3,
         check_resolution: float = 0.02,
     ) -> None:
@@ -219,7 +219,7 @@ class CartesianPlanner:
                 break
             if float(np.max(np.abs(q_next - q))) > self.max_joint_jump:
                 break
-            # Only the waypoint (≤ 1 cm / 3° of tool motion from the last) is checked here;
+            # Only the waypoint (≤ 2 cm / 6° of tool motion from the last) is checked here;
             # the segments are covered by the dense re-validation of the timed result.
             if not self.collision.is_valid(q_next):
                 break

@@ -58,6 +58,7 @@ class ApproachConfig:
     yaw_unlatch_factor: float = 3.0
     along_stop: float = 0.002
     line_heading_limit: float = 1.6
+    retry_heading_limit: float = 0.5
     align_angle: float = 0.6
     align_release: float = 0.1
     line_heading_gain: float = 3.0
@@ -137,11 +138,13 @@ class FinalApproach:
         lateral = -sg * rx + cg * ry
         heading = wrap_angle(pose[2] - gyaw)
         if self._backing_up:
-            if s >= c.retry_distance or abs(heading) > c.line_heading_limit:
+            if s >= c.retry_distance or abs(heading) > c.retry_heading_limit:
                 self._backing_up = False
             else:
                 return -c.retry_speed, 0.0
-        if abs(heading) < c.line_heading_limit and s > -c.near_distance:
+        # on or behind the goal's heading line, within a 45° cone: track the line
+        in_cone = s > -c.near_distance and abs(lateral) <= max(c.near_distance, s)
+        if abs(heading) < c.line_heading_limit and in_cone:
             desired = -math.atan(c.line_lateral_gain * lateral)
             align_err = wrap_angle(desired - heading)
             # far off the line's heading: turn in place onto it first (with hysteresis)

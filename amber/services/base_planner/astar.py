@@ -324,7 +324,7 @@ def _segment_cost(
 ) -> float:
     """Cost (m) of the straight segment a→b (cell coordinates), sampled at ≤ 1/4 cell."""
     length = float(np.hypot(*(b - a)))
-    n = max(2, int(math.ceil(length * 4)) + 1)
+    n = max(2, math.ceil(length * 4) + 1)
     t = np.linspace(0.0, 1.0, n)
     pts = a[None, :] + t[:, None] * (b - a)[None, :]
     cols = np.floor(pts[:, 0] + 0.5).astype(np.int64)

@@ -67,7 +67,9 @@ class InflationConfig:
 def inflation_cost(distance_m: NDArray[np.float64], config: InflationConfig) -> NDArray[np.uint8]:
     """costmap_2d cost of cells at ``distance_m`` (m) from the nearest obstacle cell."""
     d = np.asarray(distance_m, dtype=np.float64)
-    decay = (INSCRIBED - 1) * np.exp(-config.cost_scaling_factor * np.maximum(d - config.inscribed_radius, 0.0))
+    decay = (INSCRIBED - 1) * np.exp(
+        -config.cost_scaling_factor * np.maximum(d - config.inscribed_radius, 0.0)
+    )
     # costmap_2d truncates to unsigned char
     eps = 1e-9  # cell distances are multiples of the resolution: 6 × 0.05 must count as 0.3
     cost = np.where(d <= config.inflation_radius + eps, np.floor(decay), 0.0)

@@ -49,7 +49,7 @@ class DwaConfig:
     rollout_dt: float = 0.1
     lookahead: float = 0.9
     clearance_cap: float = 0.30
-    safety_horizon: float = 1.0
+    safety_horizon: float = 1.6
     """Rollout time (s) checked with the exact footprint; at least the stopping time."""
     w_path: float = 2.0
     w_heading: float = 0.6

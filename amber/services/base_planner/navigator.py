@@ -81,7 +81,7 @@ class NavigatorConfig:
     approach_entry_speed: float = 0.18
     local_path_length: float = 2.5
     replan_deviation: float = 0.5
-    pose_timeout: float = 0.5
+    pose_timeout: float = 1.0
     pose_abort: float = 5.0
     progress_window: float = 8.0
     progress_distance: float = 0.10
@@ -255,7 +255,9 @@ class Navigator:
         """Mark/clear the local costmap with ``scan`` taken at robot ``pose`` (map)."""
         lidar = SE2(*pose) * SE2(MOUNTS.lidar_xyz[0], MOUNTS.lidar_xyz[1], MOUNTS.lidar_yaw)
         self.local.move_to(pose[0], pose[1])
-        angles = scan.angle_min + scan.angle_increment * np.arange(len(scan.ranges), dtype=np.float64)
+        angles = scan.angle_min + scan.angle_increment * np.arange(
+            len(scan.ranges), dtype=np.float64
+        )
         self.local.update(
             (lidar.x, lidar.y), lidar.yaw, angles, np.asarray(scan.ranges), scan.range_max
         )

@@ -34,11 +34,12 @@ from amber.common.messages.base_planner import (
     NavigateResult,
     PlanRequest,
 )
-from amber.common.messages.core import LaserScan, Path, Pose, PoseWithCovariance, Twist
+from amber.common.messages.core import LaserScan, Odometry, Path, Pose, PoseWithCovariance, Twist
 from amber.common.node import NodeContext, run_node
 from amber.services.base_planner.errors import BasePlannerError, Canceled, NoPose
 from amber.services.base_planner.grid import load_map_yaml
-from amber.services.base_planner.navigator import Navigator, PlannedPath
+from amber.services.base_planner.navigator import Navigator, NavigatorConfig, PlannedPath
+from amber.services.base_planner.posefusion import OdometryHistory, forward_pose
 
 SERVICE = "base_planner"
 
@@ -50,6 +51,12 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--rate", type=float, default=20.0, help="control rate, Hz of sim time")
     parser.add_argument("--feedback-period", type=float, default=0.5, help="feedback period, sim s")
+    parser.add_argument(
+        "--pose-timeout",
+        type=float,
+        default=NavigatorConfig.pose_timeout,
+        help="stop the base when the localised pose is older than this, sim s",
+    )
 
 
 def path_message(path: PlannedPath, stamp: float) -> Path:
@@ -59,11 +66,6 @@ def path_message(path: PlannedPath, stamp: float) -> Path:
         frame_id="map",
         poses=[SE2(float(x), float(y), float(t)).to_pose() for x, y, t in path.poses],
     )
-
-
-def _pose2(message: PoseWithCovariance) -> tuple[float, float, float]:
-    p = SE2.from_pose(message.pose.pose)
-    return (p.x, p.y, p.yaw)
 
 
 def _check_frame(frame_id: str) -> None:
@@ -84,7 +86,11 @@ class BasePlannerNode:
         if args.rate <= 0:
             raise ConfigError("--rate must be > 0")
         self.ctx = ctx
-        self.navigator = Navigator(load_map_yaml(map_path))
+        if args.pose_timeout <= 0:
+            raise ConfigError("--pose-timeout must be > 0")
+        self.navigator = Navigator(
+            load_map_yaml(map_path), NavigatorConfig(pose_timeout=args.pose_timeout)
+        )
         self.lock = threading.Lock()
         keys = ctx.keys
         self.clock, self._clock_sub = SimClock.attach(ctx.session, keys)
@@ -92,6 +98,8 @@ class BasePlannerNode:
         self._pose_sub = subscribe(
             ctx.session, keys.localization_pose, PoseWithCovariance, self.pose
         )
+        self.odometry = OdometryHistory()
+        self._odom_sub = subscribe(ctx.session, keys.sim_odom, Odometry, self._on_odometry)
         self.scan: Latest[LaserScan] = Latest()
         self._scan_sub = subscribe(ctx.session, keys.sim_scan, LaserScan, self.scan)
         self.cmd = TypedPublisher(ctx.session, keys.sim_cmd_base_velocity, Twist)
@@ -112,18 +120,30 @@ class BasePlannerNode:
         )
         self._scans_used = 0
 
-    # --------------------------------------------------------------- plan
-    def current_pose(self) -> tuple[float, float, float]:
-        """The latest localised pose; raises :class:`NoPose` if none or stale (sim time)."""
+    def _on_odometry(self, message: Odometry) -> None:
+        self.odometry.add(message.stamp, SE2.from_pose(message.pose.pose))
+
+    def control_pose(self) -> tuple[tuple[float, float, float] | None, float]:
+        """(pose, stamp): the latest localised pose brought forward with odometry.
+
+        The stamp stays that of the localised pose, so the staleness rule still
+        measures the age of the localisation, not of the odometry.
+        """
         message = self.pose.get()
         if message is None:
+            return None, -math.inf
+        pose, _ = forward_pose(SE2.from_pose(message.pose.pose), message.stamp, self.odometry)
+        return pose.as_tuple(), message.stamp
+
+    # --------------------------------------------------------------- plan
+    def current_pose(self) -> tuple[float, float, float]:
+        """The current pose; raises :class:`NoPose` if none or stale (sim time)."""
+        pose, stamp = self.control_pose()
+        if pose is None:
             raise NoPose("no localised pose received yet")
-        if (
-            self.clock.started
-            and self.clock.now() - message.stamp > self.navigator.config.pose_timeout
-        ):
-            raise NoPose(f"localised pose is {self.clock.now() - message.stamp:.2f} sim s old")
-        return _pose2(message)
+        if self.clock.started and self.clock.now() - stamp > self.navigator.config.pose_timeout:
+            raise NoPose(f"localised pose is {self.clock.now() - stamp:.2f} sim s old")
+        return pose
 
     def on_plan(self, request: PlanRequest) -> Path:
         """The ``plan`` queryable."""
@@ -181,9 +201,7 @@ class BasePlannerNode:
                     now = rate.sleep(wall_timeout=2.0)
                 except TimeoutExpired:
                     now = self.clock.now()  # sim stalled: the stale-pose rule stops the base
-                message = self.pose.get()
-                pose = _pose2(message) if message is not None else None
-                stamp = message.stamp if message is not None else -math.inf
+                pose, stamp = self.control_pose()
                 with self.lock:
                     if self.scan.count != last_scan and pose is not None:
                         scan = self.scan.get()

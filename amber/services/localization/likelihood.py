@@ -64,10 +64,7 @@ class DistanceField:
         # sits too close to a wall back into place.
         distance = np.minimum(distance, self.max_distance)
         self.distance: FloatArray = np.ascontiguousarray(distance, dtype=np.float64)
-        # Gradient in m per m along (col, row) = grid (x, y), by central differences.
-        grad_row, grad_col = np.gradient(self.distance, grid.resolution)
-        self._grad_col = grad_col
-        self._grad_row = grad_row
+        self._flat = self.distance.ravel()
         c, s = math.cos(grid.origin.yaw), math.sin(grid.origin.yaw)
         self._rot = np.array([[c, -s], [s, c]])
 
@@ -80,34 +77,41 @@ class DistanceField:
         return out
 
     def interpolate(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Bilinear distance (N,) and its gradient in ``map`` (N, 2) at ``map`` points (N, 2)."""
-        g = self.grid.world_to_grid(points) - 0.5  # cell centres at integer coordinates
+        """Bilinear distance (N,) and its gradient in ``map`` (N, 2) at ``map`` points (N, 2).
+
+        Points whose interpolation square leaves the map get ``max_distance`` and a zero
+        gradient.
+        """
+        o = self.grid.origin
+        res = self.grid.resolution
+        r = self._rot
+        lx, ly = points[:, 0] - o.x, points[:, 1] - o.y
+        # Grid coordinates with cell centres at integers.
+        gx = (r[0, 0] * lx + r[1, 0] * ly) / res - 0.5
+        gy = (r[0, 1] * lx + r[1, 1] * ly) / res - 0.5
         h, w = self.distance.shape
-        c0 = np.floor(g[:, 0]).astype(np.int64)
-        r0 = np.floor(g[:, 1]).astype(np.int64)
-        fc = g[:, 0] - c0
-        fr = g[:, 1] - r0
+        c0 = np.floor(gx).astype(np.int64)
+        r0 = np.floor(gy).astype(np.int64)
         inside = (c0 >= 0) & (c0 < w - 1) & (r0 >= 0) & (r0 < h - 1)
-        dist = np.full(len(points), self.max_distance)
-        grad = np.zeros((len(points), 2))
-        if inside.any():
-            ci, ri, a, b = c0[inside], r0[inside], fc[inside], fr[inside]
-            weights = ((1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b)
-            corners = ((ri, ci), (ri, ci + 1), (ri + 1, ci), (ri + 1, ci + 1))
-            d = np.zeros(len(ci))
-            gx = np.zeros(len(ci))
-            gy = np.zeros(len(ci))
-            for weight, (rr, cc) in zip(weights, corners):
-                d += weight * self.distance[rr, cc]
-            # Analytic derivative of the bilinear interpolant (exact for the piecewise-
-            # linear field, so Gauss-Newton sees the true local slope).
-            d00, d10 = self.distance[ri, ci], self.distance[ri, ci + 1]
-            d01, d11 = self.distance[ri + 1, ci], self.distance[ri + 1, ci + 1]
-            gx = ((d10 - d00) * (1 - b) + (d11 - d01) * b) / self.grid.resolution
-            gy = ((d01 - d00) * (1 - a) + (d11 - d10) * a) / self.grid.resolution
-            dist[inside] = d
-            grad[inside] = np.column_stack([gx, gy]) @ self._rot.T
-        return dist, grad
+        a = gx - c0
+        b = gy - r0
+        flat = np.where(inside, r0 * w + c0, 0)
+        table = self._flat
+        d00 = table[flat]
+        d10 = table[flat + 1]
+        d01 = table[flat + w]
+        d11 = table[flat + w + 1]
+        top = d00 + a * (d10 - d00)
+        bottom = d01 + a * (d11 - d01)
+        dist = np.where(inside, top + b * (bottom - top), self.max_distance)
+        # Analytic derivative of the bilinear interpolant (exact for the piecewise-linear
+        # field, so Gauss-Newton sees the true local slope), rotated into ``map``.
+        dx = np.where(inside, ((d10 - d00) * (1 - b) + (d11 - d01) * b) / res, 0.0)
+        dy = np.where(inside, (bottom - top) / res, 0.0)
+        grad = np.empty((len(points), 2))
+        grad[:, 0] = r[0, 0] * dx + r[0, 1] * dy
+        grad[:, 1] = r[1, 0] * dx + r[1, 1] * dy
+        return np.asarray(dist, dtype=np.float64), grad
 
 
 class LikelihoodField:
@@ -127,8 +131,10 @@ class LikelihoodField:
     def set_range_max(self, range_max: float) -> None:
         """Rebuild the table for a sensor range limit (m) (the uniform term depends on it)."""
         self.range_max = float(range_max)
-        self._table = self._log_pz(self.field.distance).ravel()
         self._off_map = float(self._log_pz(np.array([self.params.max_distance]))[0])
+        padded = np.full((self.grid.height + 2, self.grid.width + 2), self._off_map)
+        padded[1:-1, 1:-1] = self._log_pz(self.field.distance)
+        self._table = padded.ravel()
 
     def _log_pz(self, distance: FloatArray) -> FloatArray:
         p = self.params
@@ -153,22 +159,30 @@ class LikelihoodField:
             (N,) log-likelihoods.
         """
         sx, sy, syaw = sensor_pose
-        # End points in base_link (B, 2), then in map for every pose (N, B).
-        bx = sx + ranges * np.cos(angles + syaw)
-        by = sy + ranges * np.sin(angles + syaw)
-        c = np.cos(poses[:, 2])[:, None]
-        s = np.sin(poses[:, 2])[:, None]
-        mx = poses[:, 0:1] + c * bx[None, :] - s * by[None, :]
-        my = poses[:, 1:2] + s * bx[None, :] + c * by[None, :]
-        o = self.grid.origin
-        lx, ly = mx - o.x, my - o.y
-        r = self._origin_rot_inv
-        gx = (r[0, 0] * lx + r[0, 1] * ly) / self.grid.resolution
-        gy = (r[1, 0] * lx + r[1, 1] * ly) / self.grid.resolution
-        cols = np.floor(gx).astype(np.int64)
-        rows = np.floor(gy).astype(np.int64)
+        res = self.grid.resolution
         h, w = self.grid.height, self.grid.width
-        valid = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
-        flat = np.where(valid, rows * w + cols, 0)
-        logp = np.where(valid, self._table[flat], self._off_map)
+        # End points in base_link (B,), in cells.
+        bx = (sx + ranges * np.cos(angles + syaw)) / res
+        by = (sy + ranges * np.sin(angles + syaw)) / res
+        # Particle poses in the grid frame (cells, rad), then end points (N, B) in cells.
+        o = self.grid.origin
+        r = self._origin_rot_inv
+        lx, ly = poses[:, 0] - o.x, poses[:, 1] - o.y
+        px = ((r[0, 0] * lx + r[0, 1] * ly) / res)[:, None]
+        py = ((r[1, 0] * lx + r[1, 1] * ly) / res)[:, None]
+        yaw = poses[:, 2] - o.yaw
+        c = np.cos(yaw)[:, None]
+        s = np.sin(yaw)[:, None]
+        gx = px + c * bx[None, :] - s * by[None, :]
+        gy = py + s * bx[None, :] + c * by[None, :]
+        # The table has a one-cell border holding the off-map value: clipping to it and
+        # truncating replaces a validity mask (values in [-1, 0) land on the border).
+        np.clip(gx, -1.0, w, out=gx)
+        np.clip(gy, -1.0, h, out=gy)
+        gx += 1.0
+        gy += 1.0
+        flat = gy.astype(np.int64)
+        flat *= w + 2
+        flat += gx.astype(np.int64)
+        logp = self._table[flat]
         return np.asarray(logp.sum(axis=1), dtype=np.float64)

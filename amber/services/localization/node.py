@@ -133,6 +133,7 @@ def _body(ctx: NodeContext) -> None:
     def on_set_pose(request: SetPoseRequest) -> SetPoseReply:
         reply = core.set_pose(request)
         ctx.log.info("set_pose: %s", reply.detail)
+        ctx.health.last_error = ""
         return reply
 
     def on_map(_request: None) -> OccupancyGrid:

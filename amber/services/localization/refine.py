@@ -50,6 +50,7 @@ class RefineParams:
             rejected as a wrong basin.
         min_inlier_fraction: Fewer inliers than this reject the refinement.
         tolerance: Stop when a step is smaller than this (m and rad).
+        prior_floor_xy, prior_floor_yaw: Std dev added to the prior's (m, rad).
     """
 
     iterations: int = 10
@@ -59,6 +60,8 @@ class RefineParams:
     max_correction: float = 0.3
     min_inlier_fraction: float = 0.5
     tolerance: float = 1e-4
+    prior_floor_xy: float = 0.05
+    prior_floor_yaw: float = 0.03
 
 
 @dataclass(frozen=True)
@@ -103,8 +106,13 @@ def refine_pose(
     x0 = x.copy()
     prior_info: FloatArray = np.zeros((3, 3))
     if prior_covariance is not None:
-        # Floor the prior's spread so an over-confident cloud cannot veto the scan.
-        cov = np.asarray(prior_covariance, dtype=np.float64) + np.diag([1e-6, 1e-6, 1e-6])
+        # Widen the prior so an over-confident cloud cannot veto the scan: the cloud's
+        # spread is only a few centimetres, but when odometry lies (wheel slip against a
+        # wall) the cloud is dragged along by more than that, and a tight prior would hold
+        # the refined pose halfway. The prior only has to pin directions the scan leaves
+        # free (a corridor), for which a wide one suffices.
+        floor = np.diag([p.prior_floor_xy**2, p.prior_floor_xy**2, p.prior_floor_yaw**2])
+        cov = np.asarray(prior_covariance, dtype=np.float64) + floor
         try:
             prior_info = np.asarray(np.linalg.inv(cov), dtype=np.float64)
         except np.linalg.LinAlgError:

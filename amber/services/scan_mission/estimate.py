@@ -14,17 +14,24 @@ the finite-detector average (:func:`amber.common.radiation.mean_inverse_square`)
 depth; otherwise ``τ`` is a free parameter per source (the map says nothing about the
 material).
 
-Fit: Poisson maximum likelihood, written as least squares on deviance residuals
-``sign(n − λ) · sqrt(2 (n ln(n/λ) − (n − λ)))`` (their squared sum is twice the negative
-log-likelihood up to a constant), solved with ``scipy.optimize.least_squares`` (trust-
-region reflective with bounds). Uncertainty: the inverse Fisher information
-``F = Σ ∇λ ∇λᵀ / λ`` at the optimum, propagated to the ``map`` position.
+Fit: maximum likelihood by least squares (``scipy.optimize.least_squares``, trust-region
+reflective with bounds). With exact positions the counts are Poisson and the residuals
+are deviance residuals ``sign(n − λ) · sqrt(2 (n ln(n/λ) − (n − λ)))`` (their squared sum
+is twice the negative log-likelihood up to a constant). Real positions carry the
+localisation and arm errors, and close to a source a centimetre changes the reading by
+tens of percent — far more than its Poisson noise — so by default each reading's
+variance is the effective variance (Orear 1982, errors in both variables)
+``V = λ + (σ_p |∇_p λ|)² + (σ_r λ)²`` and the residuals are ``(n − λ)/sqrt(V(θ))``.
+Uncertainty: the inverse Fisher information ``(Σ ∇λ ∇λᵀ / V)⁻¹`` at the optimum,
+propagated to the ``map`` position.
 
-Model order: greedy. Starting from background only, the next source is initialised at
-the measured point's wall location whose best single-amplitude addition gains the most
-likelihood; all parameters are then refitted. A source is kept only if the BIC
-(``2 NLL + k ln N``) drops by more than ``bic_margin`` — on background-only data no
-source survives.
+Model order: stepwise. Starting from background only, the next source is initialised at
+the measured point's wall location whose best single-amplitude addition explains the
+most weighted residual; all parameters are then refitted, and the source is kept only
+if the BIC (``2 NLL + k ln N``) drops by more than ``bic_margin``. A backward pass then
+removes any source that fewer than ``min_support`` readings see above 3σ of their noise
+(an outlier, not a source) and any source whose removal costs less than ``bic_margin``.
+On background-only data no source survives.
 """
 
 from __future__ import annotations
@@ -114,6 +121,9 @@ class EstimatorConfig:
             each reading's variance by ``(σ_p |∇_p λ|)²``. 0 with ``relative_sigma`` 0 gives
             the plain Poisson likelihood.
         relative_sigma: Relative model error (detector calibration, build-up), 1.
+        min_support: A source must raise at least this many readings by more than 3σ of
+            their noise (one hot reading is an outlier or a position error, not a source
+            at 5–10 cm spacing, where a real source lights up several neighbours).
         max_sources: Largest model order tried.
         bic_margin: Extra BIC drop a new source must bring (guards the look-elsewhere
             effect of picking the best of many start positions).
@@ -125,8 +135,9 @@ class EstimatorConfig:
     sensitivity: float = DEFAULT_SENSITIVITY_CPS_PER_USV_H
     detector_radius: float = MOUNTS.detector_radius
     attenuation_per_m: float | None = None
-    position_sigma: float = 0.015
-    relative_sigma: float = 0.02
+    position_sigma: float = 0.02
+    relative_sigma: float = 0.03
+    min_support: int = 3
     max_sources: int = 6
     bic_margin: float = 10.0
     initial_depth: float = 0.03
@@ -333,7 +344,55 @@ class PoissonMLEstimator:
                 best = (bic_new, new_model, theta_new, objective_new)
             else:
                 break
+        best = self._eliminate(best, counts, log_n)
         return self._result(best[1], best[2], counts, best[3] / 2.0, best[0], history)
+
+    def _eliminate(
+        self, best: tuple[float, _Model, FloatArray, float], counts: FloatArray, log_n: float
+    ) -> tuple[float, _Model, FloatArray, float]:
+        """Backward step: drop any source whose removal (after a refit) does not cost
+        ``bic_margin`` — a source added early can become redundant once later ones
+        explain its counts (e.g. half of a source split in two)."""
+        while len(best[1].source_walls) > 0:
+            model, theta = best[1], best[2]
+            support = self._support(model, theta)
+            weakest = int(np.argmin(support))
+            if support[weakest] < self.config.min_support:
+                # Seen above the noise by too few readings: an outlier, not a source.
+                best = self._without(model, theta, weakest, counts, log_n)
+                continue
+            trials = []
+            for k in range(len(model.source_walls)):
+                trials.append(self._without(model, theta, k, counts, log_n))
+            candidate = min(trials, key=lambda t: t[0])
+            if candidate[0] < best[0] + self.config.bic_margin:
+                best = candidate
+            else:
+                break
+        return best
+
+    def _without(
+        self, model: _Model, theta: FloatArray, k: int, counts: FloatArray, log_n: float
+    ) -> tuple[float, _Model, FloatArray, float]:
+        """The model refitted without source ``k``: (BIC, model, θ, objective)."""
+        walls = model.source_walls[:k] + model.source_walls[k + 1 :]
+        reduced = _Model(model.r, model.walls, walls, self.config)
+        keep = np.concatenate([theta[: model.per * k], theta[model.per * (k + 1) :]])
+        keep = self._refit(reduced, keep, counts)
+        objective = self._objective(reduced, keep, counts)
+        return (objective + reduced.size * log_n, reduced, keep, objective)
+
+    def _support(self, model: _Model, theta: FloatArray) -> FloatArray:
+        """Per source: how many readings it raises by more than 3σ of their noise."""
+        sigma = np.sqrt(self._variance(model, theta))
+        out = np.zeros(len(model.source_walls))
+        for k, wall_id in enumerate(model.source_walls):
+            u, z, depth, d1m, tau = model.unpack(theta, k)
+            contribution = (
+                d1m * model.kernel(model.walls[wall_id], u, z, depth, tau) * model.exposure
+            )
+            out[k] = float(np.sum(contribution > 3.0 * sigma))
+        return out
 
     # ------------------------------------------------------------ likelihood
 
@@ -439,13 +498,17 @@ class PoissonMLEstimator:
         else:
 
             def residuals(x: FloatArray) -> FloatArray:
-                return np.asarray((counts - model.rates(x)) / np.sqrt(self._variance(model, x)), dtype=np.float64)
+                return np.asarray(
+                    (counts - model.rates(x)) / np.sqrt(self._variance(model, x)), dtype=np.float64
+                )
 
             def jacobian(x: FloatArray) -> FloatArray:
                 # Gauss–Newton part only (∂V/∂θ dropped); the solver accepts steps on the
                 # true residuals, so this only affects the step direction.
                 _, dlam = model.rates_and_jacobian(x)
-                return np.asarray(-dlam / np.sqrt(self._variance(model, x))[:, None], dtype=np.float64)
+                return np.asarray(
+                    -dlam / np.sqrt(self._variance(model, x))[:, None], dtype=np.float64
+                )
 
         solution = optimize.least_squares(
             residuals,

@@ -10,6 +10,7 @@ inside the node).
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -87,7 +88,7 @@ def section_gaps(rows: Sequence[Mapping[str, Any]], plan: RoomPlan) -> float:
             for r in rows
             if r["wall_id"] == wall.wall_id and r["status"] == "measured"
         )
-        for (u_a, s_a), (u_b, s_b) in zip(measured, measured[1:], strict=False):
+        for (u_a, s_a), (u_b, s_b) in itertools.pairwise(measured):
             if s_a != s_b:
                 worst = max(worst, u_b - u_a)
     return worst
@@ -127,6 +128,42 @@ def match_sources(
         "false_sources": len(estimated) - len(used),
         "missed": errors.count(None),
         "max_error_m": max(found) if found and len(found) == len(true) else math.inf,
+    }
+
+
+def evaluate_sources(estimate: Estimate | None, world_path: str | Path) -> dict[str, Any]:
+    """Score an estimate against a world file's true sources (evaluation only: the
+    pipeline never reads sources; this is what the demo and the benchmark report)."""
+    from amber.common.world import load_world
+
+    truth = load_world(world_path).source_points()
+    found = [s.position for s in estimate.sources] if estimate else []
+    match = match_sources(found, truth, max_error=0.5)
+    return {
+        "sources_true": len(truth),
+        "sources_found": len(found),
+        "source_errors_m": match["errors_m"],
+        "source_position_error_m_max": match["max_error_m"],
+        "false_sources": match["false_sources"],
+        "missed_sources": match["missed"],
+    }
+
+
+def localisation_errors(base_poses: Sequence[Mapping[str, Any]]) -> dict[str, Any] | None:
+    """Localised vs true base pose at the stations (when the sim's ground truth was seen)."""
+    pairs = [p for p in base_poses if p.get("true_x") is not None]
+    if not pairs:
+        return None
+    position = [
+        math.hypot(float(p["x"]) - float(p["true_x"]), float(p["y"]) - float(p["true_y"]))
+        for p in pairs
+    ]
+    yaw = [abs(math.remainder(float(p["yaw"]) - float(p["true_yaw"]), 2 * math.pi)) for p in pairs]
+    return {
+        "stations_with_truth": len(pairs),
+        "station_position_error_m": max(position),
+        "station_position_error_m_median": float(np.median(position)),
+        "station_yaw_error_rad": max(yaw),
     }
 
 
@@ -204,8 +241,9 @@ def write_report(
             "dwell": header.spec.dwell,
         },
     }
-    if evaluation is not None:
-        summary["evaluation"] = dict(evaluation)
+    localisation = localisation_errors(store.base_poses(mission_id))
+    if evaluation is not None or localisation is not None:
+        summary["evaluation"] = {**(localisation or {}), **(dict(evaluation) if evaluation else {})}
     summary_path = out / "summary.json"
     summary_path.write_text(
         json.dumps(summary, indent=2, default=_json_default) + "\n", encoding="utf-8"

@@ -218,7 +218,7 @@ class MissionRunner:
         try:
             self._set_state("running", "started")
             for point_id, reason in sorted(self.plan.blocked.items()):
-                self._store_outcome(self._points[point_id], "unreachable", reason)
+                self._store_outcome(self._points[point_id], "skipped", reason)
             deferred: dict[int, list[int]] = {}
             for station in self.plan.stations:
                 if self.canceled:

@@ -325,6 +325,22 @@ def footprint_free(grid: GridMap, pose: SE2, clearance: float) -> bool:
     return not bool(np.any(grid.blocked_at(samples)))
 
 
+def arm_clear(grid: GridMap, pose: SE2, positions: FloatArray, samples: int = 12) -> NDArray[np.bool_]:
+    """Per detector position: the floor under the arm's way from the shoulder is free.
+
+    The map is 2D and says nothing about heights, so an obstacle between the base and
+    the wall (a cabinet, a pipe rack) is taken to block the arm whatever its height:
+    those wall parts are reported as blocked at planning instead of failing in the arm
+    planner one point after another.
+    """
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    shoulder = pose.apply(ReachModel.shoulder_in_base()[:2].reshape(1, 2))[0]
+    t = np.linspace(0.0, 1.0, samples)[1:]  # the shoulder itself stands over the base
+    lines = shoulder[None, None, :] + t[None, :, None] * (pos[:, None, :2] - shoulder[None, None, :])
+    blocked = grid.blocked_at(lines.reshape(-1, 2)).reshape(len(pos), len(t))
+    return np.asarray(~blocked.any(axis=1))
+
+
 def facing_pose(wall: Wall, u: float, distance: float, yaw_offset: float = 0.0) -> SE2:
     """Base pose at along-wall ``u`` and ``distance`` m from the face, looking at the wall."""
     face = wall.point(u)
@@ -447,7 +463,7 @@ def plan_room(
     half = section_half_width(spec.heights, spec.standoff, cfg)
     base_distance = BASE.length / 2 + cfg.front_clearance
     # No station reaches farther along than two reach radii: bound the columns checked.
-    window = int(math.ceil(2 * (cfg.reach.max_reach + 0.5) / spec.spacing)) + len(all_walls) + 2
+    window = math.ceil(2 * (cfg.reach.max_reach + 0.5) / spec.spacing) + len(all_walls) + 2
     grouped = _Columns(columns, window)
     stations: list[Station] = []
     blocked: dict[int, str] = {}
@@ -473,10 +489,10 @@ def plan_room(
                     pose = facing_pose(wall, centre + shift, base_distance + setback, yaw_offset)
                     if not footprint_free(grid, pose, cfg.footprint_clearance):
                         continue
-                    covered = grouped.covered(k, pose, cfg.reach)
+                    covered = grouped.covered(k, pose, cfg.reach, grid)
                     if covered == 0:
                         continue
-                    margin = bool(np.all(cfg.reach.reachable(pose, back, back_into)))
+                    margin = bool(np.all(cfg.reach.reachable(pose, back, back_into) & arm_clear(grid, pose, back)))
                     deviation = abs(shift) + setback + abs(yaw_offset) * 0.5
                     candidates.append((margin, covered, deviation, pose))
         if not candidates:
@@ -533,11 +549,14 @@ class _Columns:
         sizes = [len(column) for column in columns]
         self.starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
 
-    def covered(self, start: int, pose: SE2, reach: ReachModel) -> int:
-        """Number of consecutive columns from ``start`` whose every point ``pose`` reaches."""
+    def covered(self, start: int, pose: SE2, reach: ReachModel, grid: GridMap | None = None) -> int:
+        """Number of consecutive columns from ``start`` whose every point ``pose`` reaches
+        (and, with ``grid``, sees over free floor: see :func:`arm_clear`)."""
         stop = min(len(self.columns), start + self.window)
         lo, hi = int(self.starts[start]), int(self.starts[stop])
         ok = reach.reachable(pose, self.positions[lo:hi], self.into[lo:hi])
+        if grid is not None and hi > lo:
+            ok &= arm_clear(grid, pose, self.positions[lo:hi])
         per_column = (
             np.logical_and.reduceat(ok, self.starts[start:stop] - lo)
             if hi > lo

@@ -237,7 +237,7 @@ class Simulation:
         self._depth_groups = self._lidar_groups.copy()
         self._depth_groups[FLOOR_GROUP] = 1
         self._sources = sources_of(world)
-        self._slabs = wall_slabs(world.room)
+        self._slabs = tuple(wall_slabs(world.room))
         idx = self.index
         # Arm and wheel addresses are contiguous in this model: slices are views (fast).
         self._arm_q = slice(int(idx.arm_qpos[0]), int(idx.arm_qpos[-1]) + 1)
@@ -285,6 +285,7 @@ class Simulation:
         self._wheel_ref_left = self._wheel_ref_right = 0.0
         self._wheel_rate_left = self._wheel_rate_right = 0.0
         self._wheel_feedforward_on = False
+        self._joint_names = [*ARM_JOINTS, *WHEEL_JOINTS]
         self.odometry_integrator = WheelOdometry(
             BASE.wheel_radius, BASE.wheel_separation, cfg.odometry_noise, self.rng
         )
@@ -312,6 +313,7 @@ class Simulation:
         self._arm_hold = np.array(ARM_HOME, dtype=np.float64)
         self._arm_ctrl[:] = self._arm_hold
         self._trajectory: ArmTrajectory | None = None
+        self._last_rate_sample: tuple[float, float] | None = None
         self._target_v = self._target_w = 0.0
         self._ref_v = self._ref_w = 0.0
         self._command_time = -math.inf
@@ -468,6 +470,7 @@ class Simulation:
         self._arm_hold = q.copy()
         self._arm_ctrl[:] = q
         self._trajectory = None
+        self._last_rate_sample = None  # the detector jumped: no integral across it
         mujoco.mj_forward(self.model, self.data)
         self._kinematics_fresh = True
 
@@ -481,6 +484,7 @@ class Simulation:
         self._target_v = self._target_w = self._ref_v = self._ref_w = 0.0
         self._hold_wheels()
         self._command_time = -math.inf
+        self._last_rate_sample = None  # the detector jumped: no integral across it
         mujoco.mj_forward(self.model, d)
         self._kinematics_fresh = True
         self.odometry_integrator.reset(
@@ -676,38 +680,45 @@ class Simulation:
     def joint_states(self) -> JointState:
         """Arm joints (``ARM_JOINTS`` order, first) then the two wheel joints.
 
-        ``effort`` is the total joint torque from the servos and the gravity feed-forward, N·m.
+        ``effort`` is the total joint torque from the servos and the feed-forwards (gravity
+        for the arm, acceleration for the wheels), N·m.
         """
         d = self.data
-        effort = np.concatenate(
-            [
-                d.qfrc_actuator[self._arm_v] + d.qfrc_applied[self._arm_v],
-                d.qfrc_actuator[self._wheel_v],
-            ]
-        )
+        arm_v, wheel_v = self._arm_v, self._wheel_v
+        torque = d.qfrc_actuator + d.qfrc_applied
         return JointState(
-            stamp=self.time,
+            stamp=float(d.time),
             frame_id="base_link",
-            name=[*ARM_JOINTS, *WHEEL_JOINTS],
-            position=np.concatenate([d.qpos[self._arm_q], d.qpos[self._wheel_q]]).tolist(),
-            velocity=np.concatenate([d.qvel[self._arm_v], d.qvel[self._wheel_v]]).tolist(),
-            effort=effort.tolist(),
+            name=self._joint_names,
+            position=d.qpos[self._arm_q].tolist() + d.qpos[self._wheel_q].tolist(),
+            velocity=d.qvel[arm_v].tolist() + d.qvel[wheel_v].tolist(),
+            effort=torque[arm_v].tolist() + torque[wheel_v].tolist(),
         )
 
     def radiation(self, dwell_s: float) -> RadiationReading:
-        """One detector integration of ``dwell_s`` s at the detector's current position.
+        """One detector integration over the last ``dwell_s`` s, stamped now.
 
-        Counts ~ Poisson(sensitivity · dose rate · dwell); ``dose_rate_usv_h`` is the
-        estimate counts / dwell / sensitivity (what a real instrument reports).
+        Counts ~ Poisson(sensitivity · ∫ dose rate dt). When the previous reading was taken
+        exactly ``dwell_s`` ago with no teleport or reset since (back-to-back readings, as
+        the node's stream takes them), the integral is the trapezoid between the rate then
+        and now, so a reading taken while the arm moves averages the path; otherwise it is
+        the rate now × dwell. ``dose_rate_usv_h`` is the estimate counts / dwell /
+        sensitivity (what a real instrument reports).
         """
         if not dwell_s > 0.0:
             raise ValueError("dwell_s must be > 0")
+        now = float(self.data.time)
+        rate_now = self.true_dose_rate()
+        previous = self._last_rate_sample
+        if previous is not None and abs(now - previous[0] - dwell_s) < 0.5 * self._dt:
+            mean_rate = 0.5 * (previous[1] + rate_now)
+        else:
+            mean_rate = rate_now
+        self._last_rate_sample = (now, rate_now)
         sensitivity = self.config.detector_sensitivity_cps_per_usv_h
-        counts = sample_counts(
-            self.true_dose_rate(), dwell_s, self.rng, sensitivity_cps_per_usv_h=sensitivity
-        )
+        counts = sample_counts(mean_rate, dwell_s, self.rng, sensitivity_cps_per_usv_h=sensitivity)
         return RadiationReading(
-            stamp=self.time,
+            stamp=now,
             frame_id="detector",
             dose_rate_usv_h=counts / (dwell_s * sensitivity),
             counts=counts,

@@ -25,6 +25,9 @@ import numpy as np
 
 from amber.common.geometry import wrap_angle
 
+STANDSTILL_RAD = 1e-7
+"""Wheel increments below this (rad, ≈ 16 nm of travel) count as standing still."""
+
 
 @dataclass(frozen=True)
 class OdometryNoise:
@@ -64,9 +67,10 @@ class WheelOdometry:
         self.angular_z = 0.0
         self.stamp = 0.0
         self.distance_travelled = 0.0
-        self._last_angles: np.ndarray | None = None
+        self._has_angles = False
         self._last_left = self._last_right = 0.0
         self._slip_left = self._slip_right = 0.0
+        self._slip_stamp = 0.0
         self._scale_left = self._scale_right = 1.0
         self._pool: list[float] = []
         self._pool_index = 0
@@ -80,11 +84,11 @@ class WheelOdometry:
         self.linear_x = self.angular_z = 0.0
         self.stamp = stamp
         self.distance_travelled = 0.0
-        self._last_angles = None if angles is None else np.array(angles, dtype=np.float64)
-        if self._last_angles is not None:
-            self._last_left = float(self._last_angles[0])
-            self._last_right = float(self._last_angles[1])
+        self._has_angles = angles is not None
+        if angles is not None:
+            self._last_left, self._last_right = float(angles[0]), float(angles[1])
         self._slip_left = self._slip_right = 0.0
+        self._slip_stamp = stamp
         self._pool = []
         self._pool_index = 0
         scale = 1.0 + self.noise.wheel_radius_error_std * self.rng.standard_normal(2)
@@ -93,6 +97,11 @@ class WheelOdometry:
     def set_pose(self, x: float, y: float, yaw: float) -> None:
         """Overwrite the pose only (keeps encoder state and error draws)."""
         self.x, self.y, self.yaw = x, y, wrap_angle(yaw)
+
+    @property
+    def last_angles(self) -> tuple[float, float]:
+        """The (left, right) wheel angles of the last update, rad."""
+        return self._last_left, self._last_right
 
     def _normal(self) -> float:
         """A standard normal draw from a pre-drawn block (one numpy call per 512 draws)."""
@@ -106,8 +115,8 @@ class WheelOdometry:
     def update(self, angles: np.ndarray, stamp: float) -> None:
         """Feed the (left, right) wheel angles (rad) read at sim time ``stamp`` (s)."""
         left_angle, right_angle = float(angles[0]), float(angles[1])
-        if self._last_angles is None:
-            self._last_angles = np.array([left_angle, right_angle])
+        if not self._has_angles:
+            self._has_angles = True
             self._last_left, self._last_right = left_angle, right_angle
             self.stamp = stamp
             return
@@ -117,9 +126,16 @@ class WheelOdometry:
         self.stamp = stamp
         if dt <= 0.0:
             return
+        if abs(inc_left) < STANDSTILL_RAD and abs(inc_right) < STANDSTILL_RAD:
+            # Standing still: nothing to integrate. The slip process is advanced exactly over
+            # the whole pause when the wheels turn again (Ornstein–Uhlenbeck transition).
+            self.linear_x = self.angular_z = 0.0
+            return
         noise = self.noise
         if noise.slip_std > 0.0:
-            decay = math.exp(-dt / noise.slip_time_constant_s)
+            slip_dt = stamp - self._slip_stamp  # since the last moving update (or reset)
+            self._slip_stamp = stamp
+            decay = math.exp(-slip_dt / noise.slip_time_constant_s)
             kick = noise.slip_std * math.sqrt(1.0 - decay * decay)
             self._slip_left = self._slip_left * decay + kick * self._normal()
             self._slip_right = self._slip_right * decay + kick * self._normal()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -43,7 +44,7 @@ def simulate(
 
 def sign_changes(values: list[float]) -> int:
     signs = [math.copysign(1.0, x) for x in values if abs(x) > 1e-9]
-    return sum(1 for a, b in zip(signs, signs[1:]) if a != b)
+    return sum(1 for a, b in itertools.pairwise(signs) if a != b)
 
 
 @pytest.mark.parametrize(
@@ -60,7 +61,11 @@ def sign_changes(values: list[float]) -> int:
 def test_final_approach_converges_without_oscillation(start: tuple[float, float, float]) -> None:
     goal = (2.0, 1.0, 0.3)
     c, s = math.cos(goal[2]), math.sin(goal[2])
-    pose = [goal[0] + c * start[0] - s * start[1], goal[1] + s * start[0] + c * start[1], goal[2] + start[2]]
+    pose = [
+        goal[0] + c * start[0] - s * start[1],
+        goal[1] + s * start[0] + c * start[1],
+        goal[2] + start[2],
+    ]
     approach = FinalApproach(goal, xy_tolerance=0.03, yaw_tolerance=math.radians(1.0))
     pose, yaw_rates, phases = simulate(approach, pose, steps=1200)
     assert approach.phase == "done"
@@ -79,6 +84,6 @@ def test_latch_holds_under_pose_noise() -> None:
     assert approach.phase == "done"
     # localisation jitter well inside the hysteresis band must not restart the motion
     pose_before = list(pose)
-    pose, yaw_rates, phases = simulate(approach, pose, steps=400, noise=0.004, seed=3)
+    pose, _, phases = simulate(approach, pose, steps=400, noise=0.004, seed=3)
     assert all(p == "done" for p in phases)
     assert pose == pose_before

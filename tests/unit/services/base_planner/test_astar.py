@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 
 import numpy as np
@@ -16,10 +17,18 @@ from amber.services.base_planner.errors import InObstacle, OffMap, StartInObstac
 
 
 def costmap_of(cost: np.ndarray) -> Costmap:
-    return Costmap(cost=cost.astype(np.uint8), distance=np.ones(cost.shape), resolution=0.1, origin_x=0.0, origin_y=0.0)
+    return Costmap(
+        cost=cost.astype(np.uint8),
+        distance=np.ones(cost.shape),
+        resolution=0.1,
+        origin_x=0.0,
+        origin_y=0.0,
+    )
 
 
-def brute_force(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], weight: float) -> float:
+def brute_force(
+    cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], weight: float
+) -> float:
     """Plain Dijkstra over all 8-neighbour edges (no heuristic, no tricks), m."""
     mult = edge_multiplier(cost.astype(np.uint8), weight)
     h, w = cost.shape
@@ -34,7 +43,11 @@ def brute_force(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
         for dc in (-1, 0, 1):
             for dr in (-1, 0, 1):
                 nc, nr = c + dc, r + dr
-                if (dc, dr) == (0, 0) or not (0 <= nc < w and 0 <= nr < h) or not np.isfinite(mult[nr, nc]):
+                if (
+                    (dc, dr) == (0, 0)
+                    or not (0 <= nc < w and 0 <= nr < h)
+                    or not np.isfinite(mult[nr, nc])
+                ):
                     continue
                 nd = d + math.hypot(dc, dr) * 0.5 * (mult[r, c] + mult[nr, nc])
                 if nd < best.get((nc, nr), math.inf):
@@ -97,7 +110,7 @@ def test_smoothing_shortens_without_crossing_obstacles() -> None:
     assert len(smooth) < len(path.cells)
     length = float(np.sum(np.hypot(*np.diff(smooth, axis=0).T)))
     assert length <= path.cost / 0.1 + 1e-9
-    for a, b in zip(smooth[:-1], smooth[1:]):
+    for a, b in itertools.pairwise(smooth):
         for t in np.linspace(0, 1, 50):
             c, r = np.floor(a + t * (b - a) + 0.5).astype(int)
             assert cost[r, c] < INSCRIBED

@@ -19,7 +19,9 @@ from amber.services.base_planner.costmap import (
 )
 from amber.services.base_planner.grid import OCCUPIED, UNKNOWN, GridMap
 
-CONFIG = InflationConfig(inscribed_radius=0.3, circumscribed_radius=0.5, inflation_radius=1.0, cost_scaling_factor=4.0)
+CONFIG = InflationConfig(
+    inscribed_radius=0.3, circumscribed_radius=0.5, inflation_radius=1.0, cost_scaling_factor=4.0
+)
 
 
 def test_inflation_cost_values_match_costmap_2d() -> None:

@@ -39,6 +39,8 @@ class FakeRobot:
         base_refuses: Rule (goal pose) → True if the base cannot get there.
         outage: Number of upcoming sensor calls that report the sensors unavailable.
         moves: Log of arm (planner, seed) attempts.
+        navigations: Log of base goals.
+        placed: True detector poses (map) after each successful arm move.
     """
 
     outline: Sequence[tuple[float, float]]
@@ -54,6 +56,7 @@ class FakeRobot:
     outage: int = 0
     moves: list[tuple[str, int]] = field(default_factory=list)
     navigations: list[SE2] = field(default_factory=list)
+    placed: list[np.ndarray] = field(default_factory=list)
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(5))
 
     def detector_in_map(self) -> np.ndarray:
@@ -87,6 +90,7 @@ class FakeArm:
             raise MoveFailed("cartesian path in collision")
         self.robot.now += 0.5
         self.robot.tool = np.array(tool_pose)
+        self.robot.placed.append(self.robot.detector_in_map())
 
     def stow(self) -> None:
         self.robot.tool = np.eye(4)

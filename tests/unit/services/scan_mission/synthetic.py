@@ -34,8 +34,8 @@ def rasterise(
     pts = np.asarray(outline, dtype=np.float64)
     lo = pts.min(axis=0) - margin
     hi = pts.max(axis=0) + margin
-    width = int(math.ceil((hi[0] - lo[0]) / resolution))
-    height = int(math.ceil((hi[1] - lo[1]) / resolution))
+    width = math.ceil((hi[0] - lo[0]) / resolution)
+    height = math.ceil((hi[1] - lo[1]) / resolution)
     cols, rows = np.meshgrid(np.arange(width), np.arange(height))
     centres = np.column_stack(
         [lo[0] + (cols.ravel() + 0.5) * resolution, lo[1] + (rows.ravel() + 0.5) * resolution]

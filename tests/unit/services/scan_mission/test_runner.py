@@ -10,7 +10,7 @@ from amber.common.geometry import SE2
 from amber.common.messages.mission import MissionProgress, MissionSpec
 from amber.common.radiation import PointSource
 from amber.services.scan_mission.runner import MissionRunner, RunnerConfig
-from amber.services.scan_mission.stations import plan_room
+from amber.services.scan_mission.stations import footprint_free, plan_room
 from amber.services.scan_mission.store import ResultsStore
 
 from .fakes import FakeRobot, fakes
@@ -155,3 +155,59 @@ def test_cancel_then_resume_loses_and_duplicates_nothing(tmp_path: Path) -> None
     assert after[:10] == before
     ids = [r["point_id"] for r in after]
     assert len(ids) == len(set(ids)) == store.counts(mid).planned
+
+
+def test_wall_part_behind_an_obstacle_is_skipped_with_its_reason(tmp_path: Path) -> None:
+    store = ResultsStore(tmp_path / "results.sqlite")
+    # A cabinet 0.2 m in front of the south wall: no base pose can face that part.
+    grid = rasterise(ROOM, boxes=[((1.1, 0.2), (1.9, 0.6))])
+    plan = plan_room(grid, SPEC, SE2(1.5, 1.2, 0.0))
+    assert plan.blocked
+    store.create_mission("m", SPEC, plan)
+    robot = _robot()
+    assert MissionRunner(store, "m", **fakes(robot)).run() == "completed"  # type: ignore[arg-type]
+    rows = {r["point_id"]: r for r in store.rows("m")}
+    assert len(rows) == len(plan.points)
+    for pid in plan.blocked:
+        assert rows[pid]["status"] == "skipped" and rows[pid]["dose_rate_usv_h"] is None
+        assert "no collision-free base pose" in rows[pid]["reason"]
+    counts = store.counts("m")
+    assert counts.skipped == len(plan.blocked) and counts.measured == len(plan.points) - len(
+        plan.blocked
+    )
+    # The runner never sent the base into the obstacle: every goal is collision-free in the map.
+    assert all(footprint_free(grid, pose, 0.05) for pose in robot.navigations)
+
+
+def _standoff_errors(robot: FakeRobot) -> np.ndarray:
+    """|true detector-to-wall distance along its axis − standoff| of every placement."""
+    errors = []
+    for pose in robot.placed:
+        position, axis = pose[:3, 3], pose[:3, 2]
+        # Distance along the detector axis to the room's walls (x = 0, 3; y = 0, 2.4).
+        hits = []
+        for k, bounds in ((0, (0.0, 3.0)), (1, (0.0, 2.4))):
+            if abs(axis[k]) > 1e-6:
+                for plane in bounds:
+                    t = (plane - position[k]) / axis[k]
+                    if t > 0:
+                        hits.append(t)
+        errors.append(abs(min(hits) - SPEC.standoff))
+    return np.array(errors)
+
+
+def test_lidar_lines_keep_the_standoff_despite_a_localisation_error(tmp_path: Path) -> None:
+    # The localised pose is 4 cm and 3° off: points planned from the map alone would
+    # put the detector into (or far from) the wall; the station's lidar lines correct it.
+    error = SE2(0.04, -0.03, np.radians(3.0))
+    store, mid = _mission(tmp_path, mission_id="with_lidar")
+    robot = _robot(localisation_error=error)
+    assert MissionRunner(store, mid, **fakes(robot)).run() == "completed"  # type: ignore[arg-type]
+    with_lidar = _standoff_errors(robot)
+    store2, mid2 = _mission(tmp_path / "b", mission_id="map_only")
+    blind = _robot(localisation_error=error)
+    config = RunnerConfig(use_lidar=False)
+    assert MissionRunner(store2, mid2, **fakes(blind), config=config).run() == "completed"  # type: ignore[arg-type]
+    without = _standoff_errors(blind)
+    assert np.percentile(with_lidar, 95) < 0.01
+    assert np.percentile(without, 95) > 0.02

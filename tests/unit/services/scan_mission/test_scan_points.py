@@ -74,7 +74,7 @@ def test_convex_corner_points_continue_around_and_turn() -> None:
     for (u0, u1), wall in zip(ranges, SQUARE, strict=True):
         assert math.isclose(u0, standoff) and math.isclose(u1, wall.length - standoff)
     last_on_0 = [p for p in layout.points if p.wall_id == 0][-1]
-    first_on_1 = [p for p in layout.points if p.wall_id == 1][0]
+    first_on_1 = next(p for p in layout.points if p.wall_id == 1)
     # The corner column is the intersection of the two offset lines: standoff from both walls…
     assert np.allclose(last_on_0.position[:2], (3.0 - standoff, standoff))
     assert np.allclose(first_on_1.position[:2], (3.0 - standoff, standoff))

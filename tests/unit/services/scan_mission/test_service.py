@@ -31,14 +31,20 @@ class GatedArm(FakeArm):
         super().__init__(robot)
         self.gate, self.entered = gate, entered
 
-    def move_to(self, tool_pose: np.ndarray, *, planner: str = "rrt_connect", ik_seed: int = 0) -> None:
+    def move_to(
+        self, tool_pose: np.ndarray, *, planner: str = "rrt_connect", ik_seed: int = 0
+    ) -> None:
         self.entered.set()
         assert self.gate.wait(30.0)
         super().move_to(tool_pose, planner=planner, ik_seed=ik_seed)
 
 
-def _service(tmp_path: Path, gate: threading.Event | None = None, entered: threading.Event | None = None) -> MissionService:
-    robot = FakeRobot(outline=ROOM, sources=[PointSource((3.03, 1.2, 0.9), 5.0)], pose=SE2(1.5, 1.2, 0.0))
+def _service(
+    tmp_path: Path, gate: threading.Event | None = None, entered: threading.Event | None = None
+) -> MissionService:
+    robot = FakeRobot(
+        outline=ROOM, sources=[PointSource((3.03, 1.2, 0.9), 5.0)], pose=SE2(1.5, 1.2, 0.0)
+    )
     grid = rasterise(ROOM)
 
     def make_runner(store: ResultsStore, mission_id: str) -> MissionRunner:
@@ -47,7 +53,12 @@ def _service(tmp_path: Path, gate: threading.Event | None = None, entered: threa
             parts["arm"] = GatedArm(robot, gate, entered)
         return MissionRunner(store, mission_id, **parts)  # type: ignore[arg-type]
 
-    return MissionService(ServiceConfig(results_dir=tmp_path), get_map=lambda: grid, get_pose=lambda: robot.pose, make_runner=make_runner)
+    return MissionService(
+        ServiceConfig(results_dir=tmp_path),
+        get_map=lambda: grid,
+        get_pose=lambda: robot.pose,
+        make_runner=make_runner,
+    )
 
 
 def test_start_runs_to_completion_and_writes_the_report(tmp_path: Path) -> None:

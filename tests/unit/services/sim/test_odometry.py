@@ -21,7 +21,7 @@ def feed(
     """Wheel angular rates (rad/s) held for ``duration`` s, sampled at ``hz``; returns the
     duration actually fed (whole samples), s."""
     steps = round(duration * hz)
-    angles = np.array(odometry._last_angles if odometry._last_angles is not None else [0.0, 0.0])
+    angles = np.array(odometry.last_angles)
     stamp = odometry.stamp
     for _ in range(steps):
         angles = angles + np.array(rates) / hz
@@ -73,3 +73,15 @@ def test_noise_is_reproducible_by_seed() -> None:
 
     assert run(5) == run(5)
     assert run(5) != run(6)
+
+
+def test_standing_still_does_not_drift() -> None:
+    odometry = WheelOdometry(R, B, OdometryNoise(), np.random.default_rng(1))
+    odometry.reset(1.0, 1.0, 0.5, stamp=0.0, angles=np.zeros(2))
+    feed(odometry, (2.0, 2.0), 1.0)
+    pose = (odometry.x, odometry.y, odometry.yaw)
+    feed(odometry, (0.0, 0.0), 10.0)
+    assert (odometry.x, odometry.y, odometry.yaw) == pose
+    assert odometry.linear_x == 0.0 and odometry.angular_z == 0.0
+    feed(odometry, (2.0, 2.0), 1.0)  # moves again after the pause
+    assert odometry.x > pose[0] + 0.2

@@ -151,3 +151,32 @@ def test_ground_truth_is_in_map_and_matches_teleport() -> None:
     odom = sim.odometry()
     assert odom.frame_id == "odom"
     assert odom.pose.pose.position.y == pytest.approx(2.0)
+
+
+def test_back_to_back_readings_integrate_the_rate_over_the_dwell(
+    default_room: World, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import amber.services.sim.core as core
+
+    means: list[float] = []
+
+    def capture(rate: float, dwell: float, rng: np.random.Generator, **kwargs: float) -> int:
+        means.append(rate)
+        return 0
+
+    monkeypatch.setattr(core, "sample_counts", capture)
+    sim = Simulation(default_room, SimConfig())
+    sim.teleport_base(4.3, 2.2, 0.0)  # facing the source wall
+    sim.set_base_velocity(0.5, 0.0)
+    sim.advance(1.0)  # up to speed
+    sim.radiation(0.1)
+    rate_before = sim.true_dose_rate()
+    sim.set_base_velocity(0.5, 0.0)
+    sim.advance(0.1)
+    rate_after = sim.true_dose_rate()
+    assert rate_after > rate_before * 1.002  # the detector moved towards the sources
+    sim.radiation(0.1)
+    assert means[-1] == pytest.approx(0.5 * (rate_before + rate_after), rel=1e-12)
+    sim.advance(0.05)
+    sim.radiation(0.1)  # not back to back: the rate now
+    assert means[-1] == pytest.approx(sim.true_dose_rate(), rel=1e-12)

@@ -1,0 +1,381 @@
+"""``amber service scan_mission``: the mission sequencer on the bus.
+
+Serves ``scan_mission/srv/{start,status,cancel,resume,list}``, publishes
+``scan_mission/state`` (on every change and at 1 Hz) and ``scan_mission/measurements``
+(each stored row). The runner's interfaces are adapters over the other services:
+
+* base: ``base_planner/srv/navigate`` action;
+* arm: ``arm_planner/srv/move`` action (Cartesian / RRT-Connect to a detector pose; IK
+  re-seeding asks ``arm_planner/srv/ik`` for the k-th solution branch and moves there);
+* sensors: ``sim/scan``, ``localization/pose`` (history, interpolated at a stamp),
+  ``sim/joint_states``, ``sim/radiation`` (consecutive readings summed over the dwell);
+* clock: ``sim/clock``;
+* map: ``localization/srv/map``.
+
+``sim/ground_truth`` is recorded next to each station's localised pose for the report's
+evaluation only; the pipeline never uses it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import contextlib
+import math
+import threading
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from amber.common.bus import ActionClient, Latest, QueryServer, TypedPublisher, call, subscribe
+from amber.common.clock import SimClock
+from amber.common.errors import RemoteError, ServiceUnavailable, TimeoutExpired
+from amber.common.geometry import SE2, matrix_to_pose
+from amber.common.messages.arm_planner import IkReply, IkRequest, MoveGoal, MoveResult
+from amber.common.messages.base_planner import NavigateGoal, NavigateResult
+from amber.common.messages.core import (
+    JointState,
+    LaserScan,
+    OccupancyGrid,
+    Odometry,
+    PoseWithCovariance,
+    RadiationReading,
+)
+from amber.common.messages.mission import (
+    ListRequest,
+    MeasurementRecord,
+    MissionProgress,
+    MissionRef,
+    StartRequest,
+)
+from amber.common.node import NodeContext, run_node
+from amber.common.robot import ARM_HOME, ARM_JOINTS
+from amber.services.scan_mission.errors import DependencyUnavailable, MissionError, MoveFailed
+from amber.services.scan_mission.kinematics import DetectorKinematics
+from amber.services.scan_mission.runner import MissionRunner, RunnerConfig, Tolerances
+from amber.services.scan_mission.service import MissionService, ServiceConfig
+from amber.services.scan_mission.stations import GridMap
+from amber.services.scan_mission.store import ResultsStore
+
+FloatArray = np.ndarray
+
+#: Sim seconds a stream may lag the clock before it counts as unavailable.
+STALE_S = 2.0
+#: Wall seconds to wait for a sim-time condition before declaring a dependency absent.
+WALL_WAIT_S = 20.0
+
+
+class PoseHistory:
+    """Recent localised poses by stamp, interpolated (sim s → ``SE2`` in ``map``)."""
+
+    def __init__(self, capacity: int = 2000) -> None:
+        self._stamps: deque[float] = deque(maxlen=capacity)
+        self._poses: deque[SE2] = deque(maxlen=capacity)
+        self._cond = threading.Condition()
+
+    def add(self, stamp: float, pose: SE2) -> None:
+        """Append (a stamp going backwards — a sim reset — clears the history)."""
+        with self._cond:
+            if self._stamps and stamp < self._stamps[-1]:
+                self._stamps.clear()
+                self._poses.clear()
+            self._stamps.append(stamp)
+            self._poses.append(pose)
+            self._cond.notify_all()
+
+    def at(self, stamp: float, *, wall_timeout: float = WALL_WAIT_S) -> SE2:
+        """Pose at ``stamp``: waits for a pose at or after it, then interpolates.
+
+        Raises:
+            DependencyUnavailable: if no pose reaches ``stamp`` in ``wall_timeout``.
+        """
+        with self._cond:
+            if not self._cond.wait_for(
+                lambda: bool(self._stamps) and self._stamps[-1] >= stamp - 1e-9, wall_timeout
+            ):
+                last = f"{self._stamps[-1]:.2f}" if self._stamps else "none"
+                raise DependencyUnavailable(f"no localised pose at {stamp:.2f} s (latest: {last})")
+            stamps = list(self._stamps)
+            i = bisect.bisect_left(stamps, stamp)
+            if i == 0:
+                return self._poses[0]
+            a, b = self._poses[i - 1], self._poses[i]
+            t0, t1 = stamps[i - 1], stamps[i]
+            w = 0.0 if t1 <= t0 else (stamp - t0) / (t1 - t0)
+            dyaw = math.remainder(b.yaw - a.yaw, 2 * math.pi)
+            return SE2(a.x + w * (b.x - a.x), a.y + w * (b.y - a.y), a.yaw + w * dyaw)
+
+
+class RadiationIntegrator:
+    """Sums consecutive detector readings into one reading over a requested dwell."""
+
+    def __init__(self) -> None:
+        self._readings: deque[RadiationReading] = deque(maxlen=10_000)
+        self._cond = threading.Condition()
+
+    def add(self, reading: RadiationReading) -> None:
+        """Feed a ``sim/radiation`` reading."""
+        with self._cond:
+            if self._readings and reading.stamp < self._readings[-1].stamp:
+                self._readings.clear()
+            self._readings.append(reading)
+            self._cond.notify_all()
+
+    def integrate(self, start: float, dwell_s: float, *, wall_timeout: float) -> RadiationReading:
+        """One reading from the readings that started at or after ``start`` (sim s).
+
+        Counts add up (Poisson sums stay Poisson); the dose rate is the dwell-weighted mean.
+
+        Raises:
+            DependencyUnavailable: if the dwell is not covered within ``wall_timeout``.
+        """
+
+        def window() -> list[RadiationReading]:
+            return [r for r in self._readings if r.stamp - r.dwell_s >= start - 1e-6]
+
+        with self._cond:
+            if not self._cond.wait_for(
+                lambda: sum(r.dwell_s for r in window()) >= dwell_s - 1e-9, wall_timeout
+            ):
+                raise DependencyUnavailable("radiation readings stopped")
+            chosen: list[RadiationReading] = []
+            total = 0.0
+            for r in window():
+                chosen.append(r)
+                total += r.dwell_s
+                if total >= dwell_s - 1e-9:
+                    break
+        dose = sum(r.dose_rate_usv_h * r.dwell_s for r in chosen) / total
+        return RadiationReading(
+            stamp=chosen[-1].stamp,
+            frame_id=chosen[-1].frame_id,
+            dose_rate_usv_h=dose,
+            counts=sum(r.counts for r in chosen),
+            dwell_s=total,
+        )
+
+
+class BusSensors:
+    """:class:`~amber.services.scan_mission.runner.Sensors` over the bus."""
+
+    def __init__(self, ctx: NodeContext, clock: SimClock) -> None:
+        self.clock = clock
+        self.poses = PoseHistory()
+        self.radiation = RadiationIntegrator()
+        self.scan: Latest[LaserScan] = Latest()
+        self.joints: Latest[JointState] = Latest()
+        self.truth: Latest[Odometry] = Latest()
+        self._subs = [
+            subscribe(ctx.session, ctx.keys.localization_pose, PoseWithCovariance, self._on_pose),
+            subscribe(ctx.session, ctx.keys.sim_scan, LaserScan, self.scan),
+            subscribe(ctx.session, ctx.keys.sim_joint_states, JointState, self.joints),
+            subscribe(ctx.session, ctx.keys.sim_radiation, RadiationReading, self.radiation.add),
+            subscribe(ctx.session, ctx.keys.sim_ground_truth, Odometry, self.truth),
+        ]
+
+    def _on_pose(self, message: PoseWithCovariance) -> None:
+        self.poses.add(message.stamp, SE2.from_pose(message.pose.pose))
+
+    def _now(self) -> float:
+        if not self.clock.started:
+            raise DependencyUnavailable("no sim clock")
+        return self.clock.now()
+
+    def latest_scan(self) -> LaserScan | None:
+        # A scan taken after the call: the base has stopped, so it sees the station's walls.
+        since = self._now()
+        try:
+            return self.scan.wait(lambda s: s.stamp >= since, timeout=WALL_WAIT_S)
+        except ServiceUnavailable as exc:
+            raise DependencyUnavailable("no recent lidar scan") from exc
+
+    def pose_at(self, stamp: float) -> SE2:
+        return self.poses.at(stamp)
+
+    def joint_states(self) -> JointState:
+        joints = self.joints.get()
+        if joints is None or joints.stamp < self._now() - STALE_S:
+            raise DependencyUnavailable("no recent joint states")
+        return joints
+
+    def integrate_radiation(self, dwell_s: float) -> RadiationReading:
+        start = self._now()
+        # At a real-time factor ≥ 1 the dwell takes at most dwell_s wall seconds.
+        return self.radiation.integrate(start, dwell_s, wall_timeout=WALL_WAIT_S + dwell_s * 2)
+
+    def true_pose(self) -> SE2 | None:
+        truth = self.truth.get()
+        return SE2.from_pose(truth.pose.pose) if truth is not None else None
+
+
+class BusBase:
+    """:class:`~amber.services.scan_mission.runner.BaseMover` over the navigate action."""
+
+    def __init__(self, ctx: NodeContext, wall_timeout: float) -> None:
+        self.client = ActionClient(ctx.session, ctx.keys.base_planner_navigate, NavigateResult)
+        self.wall_timeout = wall_timeout
+
+    def navigate(self, pose: SE2, tolerances: Tolerances) -> None:
+        goal = NavigateGoal(
+            goal=pose.to_pose(), xy_tolerance=tolerances.xy, yaw_tolerance=tolerances.yaw
+        )
+        try:
+            goal_id = self.client.send(goal)
+            status = self.client.wait(goal_id, timeout=self.wall_timeout)
+        except ServiceUnavailable as exc:
+            raise DependencyUnavailable(f"base planner: {exc.message}") from exc
+        except RemoteError as exc:
+            raise MoveFailed(f"navigate rejected: {exc.code}: {exc.message}") from exc
+        if status.state != "succeeded":
+            raise MoveFailed(
+                f"navigate {status.state}: {status.error_code} {status.error_message}".strip()
+            )
+
+
+class BusArm:
+    """:class:`~amber.services.scan_mission.runner.ArmMover` over the arm planner."""
+
+    def __init__(self, ctx: NodeContext, wall_timeout: float) -> None:
+        self.ctx = ctx
+        self.client = ActionClient(ctx.session, ctx.keys.arm_planner_move, MoveResult)
+        self.wall_timeout = wall_timeout
+
+    def _move(self, goal: MoveGoal) -> None:
+        try:
+            goal_id = self.client.send(goal)
+            status = self.client.wait(goal_id, timeout=self.wall_timeout)
+        except ServiceUnavailable as exc:
+            raise DependencyUnavailable(f"arm planner: {exc.message}") from exc
+        except RemoteError as exc:
+            raise MoveFailed(f"{exc.code}: {exc.message}") from exc
+        if status.state != "succeeded":
+            raise MoveFailed(f"{status.error_code or status.state}: {status.error_message}".strip())
+
+    def move_to(
+        self, tool_pose: FloatArray, *, planner: str = "rrt_connect", ik_seed: int = 0
+    ) -> None:
+        pose = matrix_to_pose(np.asarray(tool_pose, dtype=np.float64))
+        if planner == "cartesian" or ik_seed == 0:
+            self._move(MoveGoal(frame_id="base_link", goal_pose=pose, planner=planner, mode="5dof"))  # type: ignore[arg-type]
+            return
+        # Re-seeding: take the ik_seed-th IK branch (ranked by distance from the current
+        # joints) and plan to it in joint space.
+        try:
+            reply = call(
+                self.ctx.session,
+                self.ctx.keys.arm_planner_srv_ik,
+                IkRequest(pose=pose, mode="5dof", max_solutions=8),
+                IkReply,
+            )
+        except ServiceUnavailable as exc:
+            raise DependencyUnavailable(f"arm planner IK: {exc.message}") from exc
+        except RemoteError as exc:
+            raise MoveFailed(f"IK: {exc.code}: {exc.message}") from exc
+        if len(reply.solutions) <= ik_seed:
+            raise MoveFailed(
+                f"IK: only {len(reply.solutions)} solution branch(es), none left to re-seed from"
+            )
+        joints = dict(zip(reply.joint_names, reply.solutions[ik_seed].positions, strict=True))
+        self._move(
+            MoveGoal(
+                frame_id="base_link",
+                goal_joints=[joints[j] for j in ARM_JOINTS],
+                planner="rrt_connect",
+            )
+        )
+
+    def stow(self) -> None:
+        self._move(MoveGoal(goal_joints=[float(v) for v in ARM_HOME], planner="rrt_connect"))
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    """The node's own flags."""
+    parser.add_argument(
+        "--results-dir", default="results", help="store and report folders (default: results)"
+    )
+    parser.add_argument(
+        "--move-timeout", type=float, default=900.0, help="wall s to wait for one base/arm move"
+    )
+    parser.add_argument(
+        "--pause-timeout",
+        type=float,
+        default=300.0,
+        help="wall s a dependency may be away before the mission fails",
+    )
+
+
+def body(ctx: NodeContext) -> None:
+    """Wire the service to the bus and serve until stopped."""
+    args = ctx.args
+    clock, clock_sub = SimClock.attach(ctx.session, ctx.keys)
+    sensors = BusSensors(ctx, clock)
+    base = BusBase(ctx, args.move_timeout)
+    arm = BusArm(ctx, args.move_timeout)
+    kinematics = DetectorKinematics()
+    state_pub = TypedPublisher(ctx.session, ctx.keys.scan_mission_state, MissionProgress)
+    measurement_pub = TypedPublisher(
+        ctx.session, ctx.keys.scan_mission_measurements, MeasurementRecord
+    )
+    runner_config = RunnerConfig(pause_timeout_s=args.pause_timeout)
+
+    def get_map() -> GridMap:
+        try:
+            grid = call(
+                ctx.session, ctx.keys.localization_srv_map, None, OccupancyGrid, timeout=15.0
+            )
+        except (ServiceUnavailable, RemoteError) as exc:
+            raise MissionError(
+                f"no map from the localisation: {exc.message}", code="dependency_unavailable"
+            ) from exc
+        return GridMap.from_message(grid)
+
+    def get_pose() -> SE2:
+        try:
+            return sensors.pose_at(clock.now())
+        except (DependencyUnavailable, TimeoutExpired) as exc:
+            raise MissionError(f"no localised pose: {exc}", code="dependency_unavailable") from exc
+
+    def make_runner(store: ResultsStore, mission_id: str) -> MissionRunner:
+        return MissionRunner(
+            store,
+            mission_id,
+            base=base,
+            arm=arm,
+            sensors=sensors,
+            kinematics=kinematics,
+            clock=clock,
+            config=runner_config,
+            on_progress=state_pub.put,
+            on_measurement=measurement_pub.put,
+            true_pose=sensors.true_pose,
+        )
+
+    service = MissionService(
+        ServiceConfig(results_dir=Path(args.results_dir)),
+        get_map=get_map,
+        get_pose=get_pose,
+        make_runner=make_runner,
+    )
+    servers = [
+        QueryServer(ctx.session, ctx.keys.scan_mission_srv_start, StartRequest, service.start),
+        QueryServer(ctx.session, ctx.keys.scan_mission_srv_status, MissionRef, service.status),
+        QueryServer(ctx.session, ctx.keys.scan_mission_srv_cancel, MissionRef, service.cancel),
+        QueryServer(ctx.session, ctx.keys.scan_mission_srv_resume, MissionRef, service.resume),
+        QueryServer(ctx.session, ctx.keys.scan_mission_srv_list, ListRequest, service.list),
+    ]
+    ctx.log.info("scan mission ready; results in %s", args.results_dir)
+    try:
+        while not ctx.stop.wait(1.0):
+            with contextlib.suppress(MissionError):  # no mission stored yet
+                state_pub.put(service.status(MissionRef()))
+    finally:
+        service.shutdown()
+        del servers, clock_sub
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``amber service scan_mission``."""
+    return run_node(
+        "scan_mission", argv, body, add_args=add_args, description=__doc__.split("\n")[0]
+    )

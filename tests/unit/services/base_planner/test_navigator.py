@@ -1,0 +1,89 @@
+"""The navigator drives a kinematic base to goals in default_room, reports clear errors
+and stops when the pose goes stale."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from amber.common.geometry import wrap_angle
+from amber.services.base_planner.errors import InObstacle, OffMap, Unreachable
+from amber.services.base_planner.grid import OCCUPIED, load_map_yaml
+from amber.services.base_planner.navigator import Navigator
+
+ROOT = Path(__file__).resolve().parents[4]
+
+
+@pytest.fixture(scope="module")
+def navigator() -> Navigator:
+    return Navigator(load_map_yaml(ROOT / "maps" / "default_room.yaml"))
+
+
+def drive(nav: Navigator, pose: list[float], limit_s: float = 90.0) -> tuple[str, list[float]]:
+    """Kinematic unicycle with the base's acceleration limits at 20 Hz of sim time."""
+    v = w = 0.0
+    now = 0.0
+    dt = 0.05
+    while now < limit_s:
+        out = nav.step(now, (pose[0], pose[1], pose[2]), now)
+        if out.state in ("succeeded", "aborted"):
+            return out.state, pose
+        for _ in range(10):
+            h = dt / 10
+            v += float(np.clip(out.linear - v, -0.8 * h, 0.8 * h))
+            w += float(np.clip(out.angular - w, -2.0 * h, 2.0 * h))
+            pose[0] += v * math.cos(pose[2]) * h
+            pose[1] += v * math.sin(pose[2]) * h
+            pose[2] = wrap_angle(pose[2] + w * h)
+        now += dt
+    return "timeout", pose
+
+
+def test_navigates_around_an_obstacle_and_parks(navigator: Navigator) -> None:
+    # from the west side of the box at (1.5, 3.5) to the east, facing north
+    start = [0.9, 2.3, 0.0]
+    goal = (2.6, 4.0, math.pi / 2)
+    path = navigator.start(goal, 0.03, math.radians(1.0), tuple(start), 0.0)
+    # the straight line passes the box at (1.5, 3.5); the plan keeps the robot's
+    # inscribed radius off its faces (half-diagonal 0.35 m)
+    assert np.min(np.hypot(path.poses[:, 0] - 1.5, path.poses[:, 1] - 3.5)) > 0.25 + 0.325
+    state, pose = drive(navigator, start)
+    assert state == "succeeded"
+    assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < 0.03
+    assert abs(wrap_angle(pose[2] - goal[2])) < math.radians(1.0)
+    assert navigator.approach is not None and navigator.approach.reversals <= 1
+
+
+def test_planning_errors(navigator: Navigator) -> None:
+    here = (3.0, 2.5, 0.0)
+    with pytest.raises(OffMap):
+        navigator.plan(here, (20.0, 2.0, 0.0))
+    with pytest.raises(InObstacle):
+        navigator.plan(here, (4.2, 1.2, 0.0))  # inside the cylinder
+    with pytest.raises(InObstacle):
+        navigator.plan(here, (0.2, 2.5, 0.0))  # footprint through the west wall
+
+
+def test_unreachable_goal_is_refused() -> None:
+    grid = load_map_yaml(ROOT / "maps" / "default_room.yaml")
+    col, _ = (int((3.0 - grid.origin_x) / grid.resolution), 0)
+    grid.data[:, col : col + 3] = OCCUPIED  # wall the room in two
+    nav = Navigator(grid)
+    with pytest.raises(Unreachable) as error:
+        nav.plan((1.5, 1.5, 0.0), (4.8, 2.5, 0.0))
+    assert error.value.code == "goal_unreachable"
+
+
+def test_stale_pose_stops_then_aborts(navigator: Navigator) -> None:
+    navigator.start((4.5, 3.0, 0.0), 0.03, 0.02, (2.0, 2.0, 0.0), 0.0)
+    out = navigator.step(0.1, (2.0, 2.0, 0.0), 0.1)
+    assert out.state == "follow"
+    out = navigator.step(1.0, (2.0, 2.0, 0.0), 0.1)  # pose 0.9 s old
+    assert out.state == "waiting_for_pose" and (out.linear, out.angular) == (0.0, 0.0)
+    out = navigator.step(7.0, (2.0, 2.0, 0.0), 0.1)
+    assert out.state == "aborted" and out.error is not None
+    assert out.error.code == "localization_stale"
+    assert (out.linear, out.angular) == (0.0, 0.0)

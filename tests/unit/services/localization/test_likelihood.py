@@ -1,0 +1,46 @@
+"""Distance field and likelihood field."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from amber.common.geometry import SE2
+from amber.services.localization.likelihood import DistanceField, LikelihoodField, LikelihoodParams
+from amber.services.localization.occupancy import FREE, OCCUPIED, OccupancyMap
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7, -2.0])
+def test_distance_and_gradient_in_a_rotated_map(yaw: float) -> None:
+    data = np.full((40, 60), FREE, dtype=np.int8)
+    data[:, 50] = OCCUPIED  # a wall along the grid's y axis at column 50
+    origin = SE2(1.0, -2.0, yaw)
+    grid = OccupancyMap(data, 0.05, origin)
+    field = DistanceField(grid, max_distance=2.0)
+    # Points along the grid x axis at row 20, columns 30..45 (centres), in map.
+    cols = np.linspace(30.5, 45.5, 7)
+    pts = grid.grid_to_world(np.column_stack([cols, np.full(7, 20.5)]))
+    dist, grad = field.interpolate(pts)
+    np.testing.assert_allclose(dist, (50.5 - cols) * 0.05, atol=1e-9)
+    # The gradient points away from the wall: along the grid's −x axis, in map.
+    np.testing.assert_allclose(grad, np.tile([-math.cos(yaw), -math.sin(yaw)], (7, 1)), atol=1e-9)
+    # Off the map: max distance, no gradient.
+    far = origin.apply(np.array([[-5.0, -5.0]]))
+    d, g = field.interpolate(far)
+    assert d[0] == 2.0 and not g.any()
+
+
+def test_likelihood_prefers_the_true_pose() -> None:
+    data = np.full((100, 100), FREE, dtype=np.int8)
+    data[0, :] = data[-1, :] = data[:, 0] = data[:, -1] = OCCUPIED
+    data[30:40, 60:70] = OCCUPIED
+    grid = OccupancyMap(data, 0.05, SE2(-0.025, -0.025, 0.0))
+    model = LikelihoodField(grid, LikelihoodParams(), range_max=10.0)
+    # Beams from (2.5, 2.5) along ±x and ±y end on the wall cells' centres, 2.45 m away.
+    angles = np.array([0.0, math.pi / 2, math.pi, -math.pi / 2])
+    ranges = np.full(4, 2.45)
+    poses = np.array([[2.5, 2.5, 0.0], [2.6, 2.5, 0.0], [2.5, 2.42, 0.0]])
+    ll = model.log_likelihood(poses, (0.0, 0.0, 0.0), ranges, angles)
+    assert ll[0] > ll[1] and ll[0] > ll[2]
