@@ -1,7 +1,7 @@
 """The ``amber`` command line (DESIGN §9).
 
 Sub-commands: ``demo``, ``up``, ``service NAME``, ``mission ...``, ``map build``,
-``status``, ``bench NAME``, ``router``. Heavy imports happen inside each command so
+``status``, ``bench NAME``, ``router``, ``record``. Heavy imports happen inside each command so
 ``amber --help`` is instant.
 """
 
@@ -119,10 +119,90 @@ def _wait_for_signal() -> threading.Event:
     return stop
 
 
+def read_credentials(path: Path) -> dict[str, str]:
+    """A Zenoh user/password dictionary file: one ``user:password`` a line.
+
+    Blank lines and lines starting with ``#`` are skipped.
+
+    Raises:
+        AmberError: if the file is missing or a line has no ``:``.
+    """
+    if not path.is_file():
+        raise AmberError(f"credentials file not found: {path}", code="invalid_config")
+    credentials: dict[str, str] = {}
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        user, sep, password = line.partition(":")
+        if not sep or not user or not password:
+            raise AmberError(f"{path}:{number}: expected user:password", code="invalid_config")
+        credentials[user] = password
+    return credentials
+
+
+def dictionary_file_of(options: SessionOptions) -> Path | None:
+    """The user/password dictionary of a router config, resolved against the config's folder.
+
+    Zenoh resolves a relative ``dictionary_file`` against the working directory; AMBER's
+    configs name it relative to the config file so they work from any directory.
+    """
+    if options.config is None:
+        return None
+    import zenoh
+
+    try:
+        raw = zenoh.Config.from_file(str(options.config)).get_json(
+            "transport/auth/usrpwd/dictionary_file"
+        )
+    except Exception:
+        return None  # build_config reports an invalid file with its own message
+    name = json.loads(raw) if raw else None
+    if not name:
+        return None
+    path = Path(name)
+    return path if path.is_absolute() else (options.config.parent / path).resolve()
+
+
+class _RouterSession:
+    """Context manager: a router session whose dictionary file path is resolved."""
+
+    def __init__(self, options: SessionOptions) -> None:
+        self.options = options
+        self.session: Any = None
+
+    def __enter__(self) -> Any:
+        import zenoh
+
+        from amber.common.errors import ConfigError
+        from amber.common.session import build_config
+
+        config = build_config(self.options)
+        dictionary = dictionary_file_of(self.options)
+        if dictionary is not None:
+            if not dictionary.is_file():
+                raise ConfigError(f"credentials dictionary not found: {dictionary}")
+            config.insert_json5(
+                "transport/auth/usrpwd/dictionary_file", json.dumps(str(dictionary))
+            )
+        try:
+            self.session = zenoh.open(config)
+        except Exception as exc:
+            raise ConfigError(f"cannot open Zenoh router session: {exc}") from exc
+        return self.session
+
+    def __exit__(self, *exc: object) -> None:
+        self.session.close()
+
+
+def open_router_session(options: SessionOptions) -> _RouterSession:
+    """Open a router session (``with open_router_session(options) as session:``)."""
+    return _RouterSession(options)
+
+
 def cmd_router(argv: list[str]) -> int:
     """``amber router``: a Zenoh router (Python session in ``mode: router``)."""
     from amber.common.node import setup_logging
-    from amber.common.session import open_session
 
     parser = argparse.ArgumentParser(prog="amber router", description="Run a Zenoh router.")
     add_session_args(parser)
@@ -134,9 +214,11 @@ def cmd_router(argv: list[str]) -> int:
     if not options.listen and options.config is None:
         options.listen = [DEFAULT_ROUTER]
     stop = _wait_for_signal()
-    with open_session(options):
+    with open_router_session(options):
         logging.getLogger("amber.router").info(
-            "router listening on %s", ", ".join(options.listen) or "(config)"
+            "router listening on %s%s",
+            ", ".join(options.listen) or "(config)",
+            f" with config {options.config}" if options.config else "",
         )
         stop.wait()
     return 0
@@ -191,8 +273,25 @@ def add_stack_args(parser: argparse.ArgumentParser) -> None:
     add_session_args(parser)
 
 
+def _config_listen(options: SessionOptions) -> list[str]:
+    """The listen endpoints named in ``options.config`` (empty if none)."""
+    import zenoh
+
+    if options.config is None:
+        return []
+    raw = zenoh.Config.from_file(str(options.config)).get_json("listen/endpoints")
+    value = json.loads(raw) if raw else []
+    return [str(e) for e in value] if isinstance(value, list) else []
+
+
 def open_stack(args: argparse.Namespace) -> tuple[Any, Any, Any]:
-    """Build the launch context, router session options and process list for ``up``/``demo``."""
+    """Build the launch context, router session options and process list for ``up``/``demo``.
+
+    With ``args.secure`` (a folder holding ``router.json5`` and its credentials dictionary),
+    this process is the secure router and every service is started as a client with its
+    own user name (``--user <service>``) and password (``AMBER_PASSWORD`` in its
+    environment, read from the dictionary).
+    """
     from amber.common.world import load_world
     from amber.processes import LaunchContext, available_processes
 
@@ -219,17 +318,50 @@ def open_stack(args: argparse.Namespace) -> tuple[Any, Any, Any]:
         seed=args.seed,
     )
     options = SessionOptions.from_args(args)
+    secure_dir: Path | None = getattr(args, "secure", None)
+    if secure_dir is not None:
+        if options.connect:
+            raise AmberError(
+                "--secure makes this process the router: do not combine it with --connect",
+                code="invalid_config",
+            )
+        options.config = options.config or _resolve(secure_dir) / "router.json5"
+        options.mode = "router"
     if options.connect:
         child_connect = options.connect
     else:
         options.mode = options.mode or "router"
-        options.listen = options.listen or [DEFAULT_ROUTER]
-        child_connect = [endpoint.replace("0.0.0.0", "127.0.0.1") for endpoint in options.listen]
+        options.listen = options.listen or ([] if _config_listen(options) else [DEFAULT_ROUTER])
+        child_connect = [
+            endpoint.replace("0.0.0.0", "127.0.0.1")
+            for endpoint in (options.listen or _config_listen(options))
+        ]
     child = SessionOptions(
         robot=options.robot, connect=child_connect, user=options.user, password=options.password
     )
+    if secure_dir is not None:
+        # Every service is a client of this router (the ACL polices only routed traffic).
+        child.mode = "client"
     common_args = child.to_args()
-    return context, options, (specs, common_args)
+    service_args: dict[str, list[str]] = {}
+    service_env: dict[str, dict[str, str]] = {}
+    if secure_dir is not None:
+        dictionary = dictionary_file_of(options)
+        if dictionary is None:
+            raise AmberError(
+                f"{options.config} names no transport/auth/usrpwd/dictionary_file",
+                code="invalid_config",
+            )
+        credentials = read_credentials(dictionary)
+        for spec in specs:
+            if spec.name not in credentials:
+                raise AmberError(
+                    f"{dictionary} has no password for service user {spec.name!r}",
+                    code="invalid_config",
+                )
+            service_args[spec.name] = ["--user", spec.name]
+            service_env[spec.name] = {"AMBER_PASSWORD": credentials[spec.name]}
+    return context, options, (specs, common_args, service_args, service_env)
 
 
 def cmd_up(argv: list[str]) -> int:
@@ -242,16 +374,29 @@ def cmd_up(argv: list[str]) -> int:
         prog="amber up", description="Run all services under supervision."
     )
     add_stack_args(parser)
+    parser.add_argument(
+        "--secure",
+        type=Path,
+        metavar="DIR",
+        help="run the secure deployment: DIR/router.json5 (auth + ACL) for this router, "
+        "each service a client with its own user (e.g. deploy/secure)",
+    )
     args = parser.parse_args(argv)
     setup_logging("up")
-    context, options, (specs, common_args) = open_stack(args)
+    context, options, (specs, common_args, service_args, service_env) = open_stack(args)
     stop = _wait_for_signal()
-    with open_session(options) as session:
+    session_cm = open_router_session(options) if options.mode == "router" else open_session(options)
+    with session_cm as session:
         view = LivelinessView(session, options.robot)
         supervisor = Supervisor(
             specs,
             context,
-            SupervisorOptions(log_dir=args.log_dir, common_args=common_args),
+            SupervisorOptions(
+                log_dir=args.log_dir,
+                common_args=common_args,
+                service_args=service_args,
+                service_env=service_env,
+            ),
             view.is_alive,
         )
         names = ", ".join(spec.name for spec in specs)
@@ -269,7 +414,7 @@ def cmd_up(argv: list[str]) -> int:
 def cmd_status(argv: list[str]) -> int:
     """``amber status``: services alive, rates, last errors."""
     from amber.common.bus import subscribe
-    from amber.common.keys import Keys
+    from amber.common.keys import SERVICES, Keys
     from amber.common.messages.core import Status
     from amber.common.session import open_session
 
@@ -290,7 +435,10 @@ def cmd_status(argv: list[str]) -> int:
         view = LivelinessView(session, options.robot)
         time.sleep(args.wait)  # status is published at 1 Hz: listen for a few periods
         alive = view.alive()
-    names = sorted(alive | set(statuses))
+    found = alive | set(statuses)
+    # Every known service is listed, so one that is frozen or gone (no token, no status)
+    # shows as DOWN instead of silently missing; unknown extra names are listed too.
+    names = [n for n in SERVICES if found] + sorted(found - set(SERVICES))
     if args.json:
         print(
             json.dumps(
@@ -311,8 +459,8 @@ def cmd_status(argv: list[str]) -> int:
                 }
             )
         )
-        return 0 if names else 1
-    if not names:
+        return 0 if found else 1
+    if not found:
         print("no AMBER services found (is `amber up` running? --connect ENDPOINT?)")
         return 1
     for name in names:
@@ -320,7 +468,7 @@ def cmd_status(argv: list[str]) -> int:
         rates = (
             ", ".join(f"{k} {v:.1f} Hz" for k, v in sorted(status.rates.items())) if status else ""
         )
-        state = status.state if status else "?"
+        state = status.state if status else "no status"
         error = f"  last error: {status.last_error}" if status and status.last_error else ""
         print(f"{name:14s} {'alive' if name in alive else 'DOWN ':5s} {state:9s} {rates}{error}")
     return 0
@@ -335,6 +483,7 @@ COMMANDS: dict[str, Any] = {
     "status": cmd_status,
     "bench": cmd_bench,
     "router": cmd_router,
+    "record": "amber.record",
 }
 
 USAGE = """usage: amber COMMAND [options]
@@ -347,7 +496,8 @@ commands:
   map       build a map from simulated lidar (amber map build --world W --out maps/N.yaml)
   status    services alive, rates, last errors
   bench     benchmarks (amber bench NAME [--json])
-  router    a Zenoh router (Python session in router mode)
+  router    a Zenoh router (Python session in router mode; --config deploy/secure/router.json5)
+  record    record the bus to an MCAP file for Foxglove (amber record --out F.mcap)
 """
 
 

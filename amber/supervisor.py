@@ -3,7 +3,8 @@
 Starts each service of the process list as its own OS process (never forked from a
 process that holds a Zenoh session — DESIGN §10 — but spawned with ``subprocess``),
 once the services it needs are alive; restarts a crashed service with exponential
-backoff; reports a crash loop; stops everything on request: SIGTERM to each process
+backoff; kills and restarts a service that runs but has lost its liveliness for too
+long (hung); reports a crash loop; stops everything on request: SIGTERM to each process
 group, then SIGKILL after a deadline, so nothing is left behind. Each service logs to
 ``<log_dir>/<name>.log`` (appended across restarts).
 
@@ -43,6 +44,13 @@ class SupervisorOptions:
         stop_deadline_s: After SIGTERM, SIGKILL whatever is still running after this long.
         start_timeout_s: How long a dependency may take to become alive before the
             dependant is started anyway (and the wait is reported).
+        service_args: Extra flags per service name (e.g. ``--user sim`` in the secure
+            deployment), placed after ``common_args``.
+        service_env: Extra environment per service name (e.g. ``AMBER_PASSWORD``: a password
+            in the environment is not visible in ``ps`` like a ``--password`` flag would be).
+        hang_timeout_s: A service whose process runs but whose liveliness token has been gone
+            this long (after it was alive once) is hung: it is killed (SIGKILL to its group)
+            and restarted like a crash. 0 disables the watchdog.
     """
 
     log_dir: Path = Path("logs")
@@ -53,6 +61,9 @@ class SupervisorOptions:
     crash_loop_window_s: float = 60.0
     stop_deadline_s: float = 10.0
     start_timeout_s: float = 120.0
+    service_args: dict[str, list[str]] = field(default_factory=dict)
+    service_env: dict[str, dict[str, str]] = field(default_factory=dict)
+    hang_timeout_s: float = 30.0
 
 
 @dataclass
@@ -68,6 +79,9 @@ class ManagedProcess:
     crash_loop: bool = False
     last_exit: int | None = None
     started: bool = False
+    was_alive: bool = False
+    lost_since: float | None = None
+    hang_kills: int = 0
 
 
 class Supervisor:
@@ -101,6 +115,7 @@ class Supervisor:
             "service",
             spec.name,
             *self.options.common_args,
+            *self.options.service_args.get(spec.name, []),
             *spec.args(self.context),
         ]
 
@@ -114,7 +129,11 @@ class Supervisor:
                 stdout=log_file,
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
-                env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                env=dict(
+                    os.environ,
+                    PYTHONUNBUFFERED="1",
+                    **self.options.service_env.get(proc.spec.name, {}),
+                ),
                 start_new_session=True,  # own process group: signals reach its children too
             )
         proc.started = True
@@ -179,11 +198,45 @@ class Supervisor:
         proc.backoff_s = self.options.backoff_initial_s
         proc.crash_loop = False
 
+    def check_hangs(self, now: float | None = None) -> None:
+        """Kill services that run but lost liveliness for ``hang_timeout_s`` (see options).
+
+        A frozen process (deadlock, SIGSTOP, swapped out) keeps its PID, so :meth:`poll`
+        sees no exit; its liveliness token vanishes after the Zenoh lease. Killing it hands
+        it to the normal restart-with-backoff path on the next :meth:`poll`.
+        """
+        if self.options.hang_timeout_s <= 0:
+            return
+        now = time.monotonic() if now is None else now
+        for proc in self.processes.values():
+            if proc.popen is None or proc.popen.poll() is not None:
+                proc.was_alive, proc.lost_since = False, None
+                continue
+            if self.is_alive(proc.spec.name):
+                proc.was_alive, proc.lost_since = True, None
+                continue
+            if not proc.was_alive:
+                continue  # still starting: dependency waits and start-up are not hangs
+            if proc.lost_since is None:
+                proc.lost_since = now
+            elif now - proc.lost_since >= self.options.hang_timeout_s:
+                log.error(
+                    "%s (pid %d) runs but has not been alive for %.0f s: hung; killing it",
+                    proc.spec.name,
+                    proc.popen.pid,
+                    now - proc.lost_since,
+                )
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.popen.pid, signal.SIGKILL)
+                proc.hang_kills += 1
+                proc.was_alive, proc.lost_since = False, None
+
     def run(self, until: Callable[[], bool] | None = None, period_s: float = 0.2) -> None:
         """Supervise until :meth:`stop` is called or ``until()`` returns True."""
         healthy_since: dict[str, float] = {}
         while not self.stopping.is_set():
             self.poll()
+            self.check_hangs()
             now = time.monotonic()
             for name, proc in self.processes.items():
                 if proc.popen is not None and self.is_alive(name):

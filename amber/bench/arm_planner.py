@@ -119,27 +119,31 @@ def pyroboplan_rrt(
     time_limit: float,
 ) -> dict[str, Any]:
     """pyroboplan's RRT-Connect (bidirectional, connect) on the same (start, goal, wall x)
-    problems, with the same Pinocchio model and collision GeometryModel (rebuilt per wall) and
-    padding = our environment padding. Its time covers its own direct-connection check and
-    tree search (it has no shortcutting or timing inside ``plan``)."""
+    problems, with the same Pinocchio model and collision GeometryModel (rebuilt per wall).
+    Its time covers its own direct-connection check and tree search (it has no shortcutting,
+    re-validation or timing inside ``plan``, which ours include)."""
     try:
         from pyroboplan.planning.rrt import RRTPlanner, RRTPlannerOptions
     except ImportError:
         return {"available": False}
+    # Its defaults except: RRT-Connect, bidirectional, our time limit and seed, a 0.02 rad
+    # collision-check step (ours: 0.02 rad in OMPL, 0.01 rad in the dense re-validation), and
+    # one padding for every pair (it has no per-pair margins): our self padding, 5 mm, so it
+    # is never stricter than ours (against the wall ours is 10 mm).
     options = RRTPlannerOptions(
         max_step_size=0.02,
-        max_connection_dist=0.8,
         rrt_connect=True,
         bidirectional_rrt=True,
         max_planning_time=time_limit,
         rng_seed=seed,
         fast_return=True,
-        collision_distance_padding=planner.config.environment_padding,
+        collision_distance_padding=planner.config.self_padding,
     )
     times: list[float] = []
     per_problem: list[float | None] = []
     ratios: list[float] = []
     failures = 0
+    endpoint_rejections = 0
     current_wall = None
     rrt = None
     for start, goal, x_wall in problems:
@@ -148,9 +152,12 @@ def pyroboplan_rrt(
             rrt = RRTPlanner(planner.arm.model, planner.collision.geometry, options=options)
             current_wall = x_wall
         began = time.perf_counter()
-        with contextlib.redirect_stdout(io.StringIO()):  # it prints progress to stdout
+        printed = io.StringIO()
+        with contextlib.redirect_stdout(printed):  # it prints progress to stdout
             path = rrt.plan(start, goal)
         elapsed = time.perf_counter() - began
+        if "in collision" in printed.getvalue():
+            endpoint_rejections += 1
         if path is None or len(path) == 0:  # pyroboplan returns [] when it times out
             failures += 1
             per_problem.append(None)
@@ -164,6 +171,7 @@ def pyroboplan_rrt(
         "available": True,
         "problems": len(problems),
         "failures": failures,
+        "start_or_goal_rejected": endpoint_rejections,
         "plan_ms_median": median(times),
         "plan_ms_p95": percentile(times, 95),
         "times_ms": per_problem,

@@ -14,7 +14,9 @@ navigation with the sim and localisation cores in-process (no Zenoh).
 * Closed loop: per room, ``--goals`` random goals, each reachable (A* finds a path),
   with the footprint ≥ 0.15 m from static obstacles and room to turn in place (centre
   ≥ 0.655 m from obstacles), driven one after another from where the last ended. Errors
-  are against the sim's ground truth.
+  are against the sim's ground truth, split into the controller's part (localised pose
+  vs goal) and the localisation's part (localised pose vs truth). ``time_ratio``: sim
+  time to the goal over ``max(straight distance / v_max, |Δyaw| / ω_max)``.
 """
 
 from __future__ import annotations
@@ -248,6 +250,8 @@ def closed_loop(room: str, goals: int, seed: int, max_goal_time: float = 120.0) 
         for _ in range(10):  # let it come to rest before measuring
             tick()
         truth = SE2.from_pose(sim.ground_truth().pose.pose)
+        assert pose_msg is not None
+        estimate = SE2.from_pose(pose_msg.pose.pose)
         straight = math.hypot(goal[0] - truth0.x, goal[1] - truth0.y)
         lower = max(
             straight / BASE.max_linear_speed,
@@ -262,6 +266,10 @@ def closed_loop(room: str, goals: int, seed: int, max_goal_time: float = 120.0) 
                 else (out.error.code if out.error else "timeout"),
                 "xy": math.hypot(truth.x - goal[0], truth.y - goal[1]),
                 "yaw": abs(math.degrees(wrap_angle(truth.yaw - goal[2]))),
+                "controller_xy": math.hypot(estimate.x - goal[0], estimate.y - goal[1]),
+                "controller_yaw": abs(math.degrees(wrap_angle(estimate.yaw - goal[2]))),
+                "localization_xy": math.hypot(estimate.x - truth.x, estimate.y - truth.y),
+                "localization_yaw": abs(math.degrees(wrap_angle(estimate.yaw - truth.yaw))),
                 "reversals": nav.approach.reversals,
                 "time_ratio": (sim.time - t_start) / max(lower, 1e-3),
             }
@@ -274,6 +282,13 @@ def closed_loop(room: str, goals: int, seed: int, max_goal_time: float = 120.0) 
         "worst_xy_m": max((r["xy"] for r in ok), default=math.nan),
         "worst_yaw_deg": max((r["yaw"] for r in ok), default=math.nan),
         "median_xy_m": statistics.median([r["xy"] for r in ok]) if ok else math.nan,
+        "worst_controller_xy_m": max((r["controller_xy"] for r in ok), default=math.nan),
+        "worst_controller_yaw_deg": max((r["controller_yaw"] for r in ok), default=math.nan),
+        "median_localization_xy_m": statistics.median([r["localization_xy"] for r in ok])
+        if ok
+        else math.nan,
+        "worst_localization_xy_m": max((r["localization_xy"] for r in ok), default=math.nan),
+        "worst_localization_yaw_deg": max((r["localization_yaw"] for r in ok), default=math.nan),
         "worst_reversals": max((r["reversals"] for r in records), default=0),
         "median_time_ratio": statistics.median([r["time_ratio"] for r in ok]) if ok else math.nan,
         "worst_time_ratio": max((r["time_ratio"] for r in ok), default=math.nan),

@@ -5,19 +5,22 @@ odometry noise (encoder noise, correlated slip, wheel-radius error) and lidar no
 ``default_room`` and ``l_room`` with their committed maps. Per world:
 
 * **drive**: from the start pose with the start pose given to the filter, a loop route is
-  driven (pure pursuit on ground truth — the driver is the harness, not the pipeline)
+  driven (steering on ground truth — the driver is the harness, not the pipeline)
   for at least ``--drive-m`` metres; RMS position and yaw error of the published pose
   over every scan of the drive.
 * **stations**: the base then drives to station poses facing walls (as the mission
   does), stops, and stands still; the error is the worst over the scans between 4.5 and
   5 s after arriving, and the worst over stations is reported.
-* **global**: fresh runs from a uniform prior (global localisation), one from the start
-  and one from each station, driving the route for ``--global-s``; the convergence time
+* **global**: fresh runs from a uniform prior (global localisation), one starting at each
+  route waypoint, driving the route from there for ``--global-s``; the convergence time
   of a run is the sim time (from the prior) after which the error stays below 0.1 m and
   3° for the rest of the run; the worst run is reported (NaN if any run fails).
 * **update_ms**: median wall time of one full filter update (predict, likelihood, KLD
   resampling when due, cluster estimate, Gauss–Newton refinement) with exactly 1000
   particles and 60 beams, on the drive's scans (a second filter fed the same data).
+
+Each figure is also given for the particle filter's own (cluster-mean) estimate before
+the Gauss–Newton refinement (``filter_only_*``), from the same run.
 
 The JSON object has the per-world figures under ``worlds`` and at the top level the
 worst (max) over worlds of each error and of ``global_convergence_s``, the median
@@ -126,6 +129,13 @@ class Harness:
                         "phase": phase,  # type: ignore[dict-item]
                         "pos": estimate.distance(truth),
                         "yaw": abs(wrap_angle(estimate.yaw - truth.yaw)),
+                        # The particle filter's own estimate, before refinement.
+                        "pf_pos": core.last_estimate.cluster_pose.distance(truth)
+                        if core.last_estimate
+                        else math.nan,
+                        "pf_yaw": abs(wrap_angle(core.last_estimate.cluster_pose.yaw - truth.yaw))
+                        if core.last_estimate
+                        else math.nan,
                     }
                 )
 
@@ -139,7 +149,7 @@ class Harness:
         tolerance: float = 0.08,
         timeout: float = 60.0,
     ) -> None:
-        """Pure pursuit to (x, y) on ground truth."""
+        """Drive to (x, y): turn on the spot, then a heading controller, on ground truth."""
         t_end = self.sim.time + timeout
         while self.sim.time < t_end:
             truth = self.truth()
@@ -148,11 +158,13 @@ class Harness:
             if distance < tolerance:
                 return
             alpha = wrap_angle(math.atan2(dy, dx) - truth.yaw)
-            if abs(alpha) > 0.6:
-                v, w = 0.0, 0.8 * math.copysign(1.0, alpha)
+            # Turn on the spot towards the goal, then drive with a heading controller, so
+            # the legs between waypoints stay straight (and clear of the walls).
+            if abs(alpha) > 0.25:
+                v, w = 0.0, max(-0.8, min(0.8, 2.0 * alpha))
             else:
                 v = min(speed, 0.8 * distance + 0.05) * math.cos(alpha)
-                w = 2.0 * v * math.sin(alpha) / max(distance, 0.3)
+                w = max(-0.8, min(0.8, 2.5 * alpha))
             self.step(v, w, phase)
 
     def turn_to(
@@ -181,22 +193,26 @@ def _global_run(
     world: World,
     grid: OccupancyMap,
     route: list[tuple[float, float]],
-    start: SE2,
+    first: int,
     *,
     seed: int,
     duration: float,
 ) -> float:
     """Sim seconds from a uniform prior until the error stays below the convergence bound
-    (NaN if it never does, or only at the last scan)."""
+    (NaN if it never does, or only at the last scan). The base starts at route waypoint
+    ``first``, facing the next one, and drives the route from there."""
     from amber.common.messages.localization import SetPoseRequest
 
     core = LocalizationCore(grid, seed=seed)
     core.set_pose(SetPoseRequest(global_=True))
     harness = Harness(world, grid, seed, [core])
-    harness.sim.teleport_base(start.x, start.y, start.yaw)
+    x0, y0 = route[first]
+    x1, y1 = route[(first + 1) % len(route)]
+    harness.sim.teleport_base(x0, y0, math.atan2(y1 - y0, x1 - x0))
     t0 = harness.sim.time
+    legs = route[first + 1 :] + route[: first + 1]
     while harness.sim.time < t0 + duration:
-        for x, y in route[1:] + route[:1]:
+        for x, y in legs:
             harness.drive_to(x, y, "global", timeout=max(0.1, t0 + duration - harness.sim.time))
             if harness.sim.time >= t0 + duration:
                 break
@@ -236,6 +252,8 @@ def run_world(name: str, *, drive_m: float, seed: int, global_s: float) -> dict[
     drive_distance = harness.distance
     drive = [r for r in harness.records if r["phase"] == "drive"]
     station_pos: list[float] = []
+    pf_station_pos: list[float] = []
+    pf_station_yaw: list[float] = []
     station_yaw: list[float] = []
     for k, (x, y, yaw) in enumerate(STATIONS[name]):
         for vx, vy in VIAS[name][k]:
@@ -251,6 +269,8 @@ def run_world(name: str, *, drive_m: float, seed: int, global_s: float) -> dict[
         ]
         station_pos.append(max(r["pos"] for r in window))
         station_yaw.append(max(r["yaw"] for r in window))
+        pf_station_pos.append(max(r["pf_pos"] for r in window))
+        pf_station_yaw.append(max(r["pf_yaw"] for r in window))
     update_ms = statistics.median(harness.update_s[1]) * 1000.0
     kld_ms = statistics.median(harness.update_s[0]) * 1000.0
     particles = main.last_estimate.particles if main.last_estimate else 0
@@ -258,8 +278,8 @@ def run_world(name: str, *, drive_m: float, seed: int, global_s: float) -> dict[
     # Global localisation from a uniform prior, from the start and from every station,
     # while driving the route.
     global_times = [
-        _global_run(world, grid, route, SE2(*pose), seed=seed + 2 + k, duration=global_s)
-        for k, pose in enumerate([world.start, *STATIONS[name]])
+        _global_run(world, grid, route, k, seed=seed + 2 + k, duration=global_s)
+        for k in range(len(route))
     ]
     converged_at = math.nan if any(math.isnan(t) for t in global_times) else max(global_times)
     return {
@@ -268,6 +288,10 @@ def run_world(name: str, *, drive_m: float, seed: int, global_s: float) -> dict[
         "drive_rms_position_m": _rms([r["pos"] for r in drive]),
         "drive_rms_yaw_deg": math.degrees(_rms([r["yaw"] for r in drive])),
         "drive_max_position_m": max(r["pos"] for r in drive),
+        "filter_only_drive_rms_position_m": _rms([r["pf_pos"] for r in drive]),
+        "filter_only_drive_rms_yaw_deg": math.degrees(_rms([r["pf_yaw"] for r in drive])),
+        "filter_only_station_position_error_m": max(pf_station_pos),
+        "filter_only_station_yaw_error_deg": math.degrees(max(pf_station_yaw)),
         "station_position_error_m": max(station_pos),
         "station_errors_m": [round(v, 4) for v in station_pos],
         "station_yaw_error_deg": math.degrees(max(station_yaw)),
@@ -313,6 +337,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         "global_convergence_s": worst("global_convergence_s"),
         "update_ms": statistics.median(float(r["update_ms"]) for r in results),
         "particles_for_update_ms": 1000,
+        "filter_only_drive_rms_position_m": worst("filter_only_drive_rms_position_m"),
+        "filter_only_drive_rms_yaw_deg": worst("filter_only_drive_rms_yaw_deg"),
+        "filter_only_station_position_error_m": worst("filter_only_station_position_error_m"),
+        "filter_only_station_yaw_error_deg": worst("filter_only_station_yaw_error_deg"),
         "beams": dataclasses.asdict(AmclConfig())["beams"],
         "worlds": results,
         "wall_s": round(time.perf_counter() - began, 1),

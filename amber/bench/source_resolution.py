@@ -49,6 +49,7 @@ def _run(
     yaw_sigma: float,
     match_radius: float,
     mu: float | None,
+    corrected: bool = False,
 ) -> dict[str, object]:
     world = load_world(world_path)
     spec = MissionSpec(spacing=spacing)
@@ -75,6 +76,10 @@ def _run(
                 float(rng.normal(0, pose_sigma)),
                 float(rng.normal(0, yaw_sigma)),
             )
+            if corrected:
+                # The runner's wall-line correction removes the yaw and the offset across
+                # the wall; only the along-wall offset stays (base_link y lies along it).
+                d = SE2(0.0, d.y, 0.0)
             errors[key] = station * d * station.inverse()
         reported[i, :2] = errors[key].apply(true_xyz[i, :2].reshape(1, 2))[0]
     readings = Readings(
@@ -117,6 +122,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--attenuation", type=float, default=None, help="wall μ, 1/m, if known to the estimator"
     )
+    parser.add_argument(
+        "--corrected",
+        action="store_true",
+        help="model the runner's wall-line pose correction (only the along-wall error remains)",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(list(argv) if argv is not None else None)
     runs = [
@@ -128,6 +138,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             math.radians(args.yaw_sigma_deg),
             args.match_radius,
             args.attenuation,
+            args.corrected,
         )
         for spacing in args.spacing
         for seed in range(args.seeds)
@@ -153,6 +164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "world": args.world,
         "pose_sigma_m": args.pose_sigma,
         "yaw_sigma_deg": args.yaw_sigma_deg,
+        "corrected": args.corrected,
         "by_spacing": by_spacing,
         "runs": runs,
     }

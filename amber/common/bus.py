@@ -45,6 +45,10 @@ Req = TypeVar("Req", bound=msgspec.Struct)
 Rep = TypeVar("Rep", bound=msgspec.Struct)
 M = TypeVar("M", bound=msgspec.Struct)
 
+ZENOH_TIMEOUT_REPLY = b"Timeout"
+"""Payload of the error reply Zenoh itself delivers when a matched queryable does not
+answer before the query's timeout (as opposed to an :class:`ErrorReply` from a service)."""
+
 DEFAULT_TIMEOUT_S = 5.0
 """Default wall-clock timeout of a query, s (a query is a network round trip)."""
 
@@ -244,6 +248,9 @@ def call(
         if reply.ok is not None:
             return decode(_payload_bytes(reply.ok.payload), reply_type)
         raw = _payload_bytes(reply.err.payload if reply.err is not None else None)
+        if raw == ZENOH_TIMEOUT_REPLY:
+            # A queryable matched but did not answer in time (e.g. a frozen process).
+            raise ServiceUnavailable(f"{key} did not answer within {timeout:.1f} s")
         try:
             error = decode(raw, ErrorReply)
         except CodecError:

@@ -9,16 +9,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT, Stack
 from PIL import Image
 
 from amber.common.bus import ActionClient, Latest, call, subscribe
 from amber.common.errors import RemoteError
 from amber.common.geometry import SE2, wrap_angle
-from amber.common.messages.base_planner import NavigateGoal, NavigateResult, PlanRequest
+from amber.common.messages.base_planner import (
+    NavigateFeedback,
+    NavigateGoal,
+    NavigateResult,
+    PlanRequest,
+)
 from amber.common.messages.core import Odometry, PoseWithCovariance, Twist
 from amber.common.messages.core import Path as PathMsg
-
-ROOT = Path(__file__).resolve().parents[2]
 
 pytestmark = pytest.mark.integration
 
@@ -47,7 +51,7 @@ def planner_map(tmp_path: Path) -> Path:
     return tmp_path / "closed.yaml"
 
 
-def test_navigate_around_obstacle_and_refuse_unreachable(stack, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_navigate_around_obstacle_and_refuse_unreachable(stack: Stack, tmp_path: Path) -> None:
     map_path = planner_map(tmp_path)
     stack.start("sim", "--world", "worlds/default_room.toml", "--rtf", "2")
     stack.start(
@@ -121,7 +125,28 @@ def test_navigate_around_obstacle_and_refuse_unreachable(stack, tmp_path: Path) 
     final = SE2.from_pose(truth.wait(lambda m: m.stamp >= result.stamp, timeout=10.0).pose.pose)
     assert math.hypot(final.x - goal.x, final.y - goal.y) < 0.06
     assert abs(wrap_angle(final.yaw - goal.yaw)) < math.radians(2.0)
-    # the last command sent ended the goal with the base stopped
+    # the goal ended with a zero command (it may arrive just after the result reply)
+    commands.wait(
+        lambda c: c.stamp >= result.stamp and (c.linear_x, c.angular_z) == (0.0, 0.0), timeout=5.0
+    )
+
+    # cancel: a goal across the room is stopped on request, with a zero command
+    feedback: Latest[NavigateFeedback] = Latest()
+    subs.append(subscribe(session, keys.base_planner_navigate.feedback, NavigateFeedback, feedback))
+    goal_id = client.send(NavigateGoal(goal=SE2(2.5, 3.8, math.pi).to_pose()))
+    feedback.wait(
+        lambda f: f.goal_id == goal_id and f.state == "follow" and abs(f.linear) > 0.05,
+        timeout=30.0,
+    )
+    client.cancel(goal_id)
+    status = client.wait(goal_id, timeout=10.0)
+    assert status.state == "canceled"
+    stopped_at = commands.wait(lambda c: (c.linear_x, c.angular_z) == (0.0, 0.0), timeout=5.0).stamp
+    # no motion command after the stop, and the base comes to rest (sim watchdog or braking)
+    rest = truth.wait(
+        lambda m: m.stamp > stopped_at + 1.5 and abs(m.twist.twist.linear.x) < 0.01, timeout=20.0
+    )
+    assert rest.stamp > stopped_at
     last = commands.get()
     assert last is not None and (last.linear_x, last.angular_z) == (0.0, 0.0)
     del subs

@@ -8,10 +8,10 @@ pyroboplan baseline of the benchmark) can use the very same model.
 Shapes, in ``base_link`` (m):
 
 * Arm links: the convex hulls of example-robot-data's STL collision meshes. A hull
-  contains its mesh, so it never misses a contact the mesh would have; GJK on a hull is
-  several times faster than a mesh BVH (measured: see ``docs/BENCHMARKS.md``). The UR5
-  links are nearly convex (cylindrical joint housings and tubes), so the added volume is
-  a few cm around the elbow and wrist housings.
+  contains its mesh, so it never misses a contact the mesh would have; checking a
+  configuration is ~18× faster than with the mesh BVHs (``docs/BENCHMARKS.md``). The UR5
+  links are nearly convex (cylindrical joint housings and tubes): on 1000 random
+  configurations the hulls reported 39 contacts the meshes did not, and missed none.
 * Detector: a cylinder (``MOUNTS.detector_radius``) from ``tool0`` to the ``detector``
   frame.
 * Chassis and pedestal: boxes from :data:`amber.common.robot.BASE` and ``MOUNTS``.

@@ -270,14 +270,17 @@ class TimeOptimalParameterization:
     pass computes the largest controllable x at each grid point (ending at rest), a forward
     pass takes the largest admissible u (starting at rest). With only per-joint box
     constraints each step has a closed form (|q'_j| u + … bounds are linear in x), so no LP
-    is solved: ~1 ms for a Cartesian neighbour move instead of ~10 ms with the ``toppra``
+    is solved: ~3 ms for a Cartesian neighbour move instead of ~9 ms with the ``toppra``
     package (whose debug logging formats arrays even when disabled).
 
     Args:
         velocity_limit, acceleration_limit: Per joint, rad/s and rad/s².
         dt: Sample period, s.
         densify_step: Largest joint step between spline knots, rad.
-        grid_points: Grid size bounds (min, max); about three grid points per knot.
+        grid_points: Grid size bounds (min, max).
+        grid_per_knot: Grid points per spline knot. The constraints hold at grid points; a
+            finer grid leaves less overshoot between them to remove by time scaling (3 per
+            knot made curved paths 15–20 % slower than ``toppra``, 10 per knot matches it).
         limit_margin: Fraction of the limits planned with (constraints hold at the grid
             points; between them the samples are checked and rescaled if needed).
     """
@@ -291,7 +294,8 @@ class TimeOptimalParameterization:
         *,
         dt: float = 0.02,
         densify_step: float = 0.05,
-        grid_points: tuple[int, int] = (30, 300),
+        grid_points: tuple[int, int] = (30, 1000),
+        grid_per_knot: int = 10,
         limit_margin: float = 0.97,
     ) -> None:
         self.velocity_limit = np.asarray(velocity_limit, dtype=np.float64)
@@ -299,6 +303,7 @@ class TimeOptimalParameterization:
         self.dt = dt
         self.densify_step = densify_step
         self.grid_points = grid_points
+        self.grid_per_knot = grid_per_knot
         self.limit_margin = limit_margin
 
     def parameterize(self, waypoints: FloatArray) -> TimedTrajectory:
@@ -313,7 +318,7 @@ class TimeOptimalParameterization:
             knots = np.array([knots[0], 0.5 * (knots[0] + knots[1]), knots[1]])
         chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(knots, axis=0), axis=1))])
         spline = CubicSpline(chord / chord[-1], knots, bc_type="not-a-knot")
-        n = int(np.clip(3 * len(knots), *self.grid_points))
+        n = int(np.clip(self.grid_per_knot * len(knots), *self.grid_points))
         grid = np.linspace(0.0, 1.0, n + 1)
         delta = 1.0 / n
         qs = spline(grid, 1)

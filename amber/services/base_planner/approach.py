@@ -5,13 +5,15 @@ The seed's base oscillated at goals because position and heading were servoed at
 same time with a tolerance tighter than its control could hold. Here the phases are
 separated and each ends in a latch:
 
-1. ``translate``: when the base faces roughly along the goal yaw (the global plan
-   ends on a straight lead-in along it), it tracks the goal's heading line —
-   a desired heading ``−atan(k_y·y)`` makes the lateral error ``y`` decay by
-   ``exp(−k_y)`` per metre driven — with a speed profile ``min(v_max, k·s, √(2·a·s))`` on the distance ``s`` left
-   along the line (never more than it can stop from), forward or backward; if it ends
-   off the line by more than the stop radius it backs up and tries again (at most
-   ``max_retries``). Otherwise it steers at the goal point, and within
+1. ``translate``: when the base is behind the goal within a 45° cone and faces
+   roughly along the goal yaw (the global plan ends on a straight lead-in along it),
+   it tracks the goal's heading line — a desired heading ``−atan(k_y·y)`` makes the
+   lateral error ``y`` decay by ``exp(−k_y)`` per metre driven — with a speed profile
+   ``min(v_max, k·s, √(2·a·s))`` on the distance ``s`` left along the line (never more
+   than it can stop from), forward or backward; if it ends off the line by more than
+   ``retry_fraction · xy_tolerance`` it backs up and tries again (at most
+   ``max_retries``, then finishes like the next case). Otherwise it steers at the goal
+   point, and within
    ``near_distance`` (where the bearing of the point is ill-conditioned for steering
    while driving) it turns in place to face the point, forward or backward, then drives
    straight at it. The xy latch closes when the distance falls below
@@ -37,7 +39,9 @@ Phase = Literal["translate", "rotate", "done"]
 
 @dataclass(frozen=True)
 class ApproachConfig:
-    """Final-approach parameters (m, s, rad)."""
+    """Final-approach parameters: speeds m/s and rad/s, gains 1/s (``line_lateral_gain``
+    1/m), decelerations m/s² and rad/s², distances m, angles rad, fractions of the goal
+    tolerances."""
 
     max_speed: float = 0.20
     linear_gain: float = 1.2
@@ -89,6 +93,7 @@ class FinalApproach:
     _backing_up: bool = False
     _aligning: bool = False
     _near_turning: bool = False
+    _line_exhausted: bool = False
     _turn_sign: float = 0.0
     _last_w_sign: float = 0.0
     _yaw_rate_scale: float = 1.0
@@ -153,7 +158,10 @@ class FinalApproach:
             if self._aligning:
                 rate = min(c.max_yaw_rate, c.yaw_gain * abs(align_err))
                 return 0.0, math.copysign(max(rate, c.min_yaw_rate), align_err)
-            return self._track_line(s, lateral, heading)
+            if not self._line_exhausted:
+                v, w = self._track_line(s, lateral, heading)
+                if not self._line_exhausted:
+                    return v, w
         return self._seek_point(pose, dist)
 
     def _track_line(self, s: float, lateral: float, heading: float) -> tuple[float, float]:
@@ -165,10 +173,14 @@ class FinalApproach:
         """
         c = self.config
         if abs(s) <= c.along_stop:
-            if abs(lateral) > c.retry_fraction * self.xy_tolerance and self.retries < c.max_retries:
-                self.retries += 1
-                self._backing_up = True  # too far off the line: back up and try again
-                return -c.retry_speed, 0.0
+            if abs(lateral) > c.retry_fraction * self.xy_tolerance:
+                if self.retries < c.max_retries:
+                    self.retries += 1
+                    self._backing_up = True  # too far off the line: back up and try again
+                    return -c.retry_speed, 0.0
+                # still off after the retries: finish with turn-drive on the point
+                self._line_exhausted = True
+                return 0.0, 0.0
             return 0.0, 0.0
         speed = min(c.max_speed, c.linear_gain * abs(s), math.sqrt(2.0 * c.linear_decel * abs(s)))
         speed = max(speed, c.min_speed)

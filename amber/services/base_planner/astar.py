@@ -209,13 +209,11 @@ class AStarPlanner:
             raise OffMap(f"goal cell {goal} is outside the {costmap.width}×{costmap.height} map")
         labels = costmap.labels()
         if labels[start[1], start[0]] == 0:
-            raise StartInObstacle(
-                f"start cell {start} has cost {costmap.cost[start[1], start[0]]} (obstacle or inscribed)"
-            )
+            cost = costmap.cost[start[1], start[0]]
+            raise StartInObstacle(f"start cell {start} has cost {cost} (obstacle or inscribed)")
         if labels[goal[1], goal[0]] == 0:
-            raise InObstacle(
-                f"goal cell {goal} has cost {costmap.cost[goal[1], goal[0]]} (obstacle or inscribed)"
-            )
+            cost = costmap.cost[goal[1], goal[0]]
+            raise InObstacle(f"goal cell {goal} has cost {cost} (obstacle or inscribed)")
         if labels[start[1], start[0]] != labels[goal[1], goal[0]]:
             raise Unreachable(f"goal cell {goal} is not connected to start cell {start}")
 

@@ -246,8 +246,9 @@ class Navigator:
         if not cm.contains(*cell):
             raise OffMap(f"goal ({goal[0]:.2f}, {goal[1]:.2f}) is outside the map")
         if bool(self.footprint.collides(cm, np.array([goal]))[0]):
+            x, y, yaw = goal
             raise InObstacle(
-                f"the footprint at goal ({goal[0]:.2f}, {goal[1]:.2f}, {goal[2]:.2f}) touches an obstacle"
+                f"the footprint at goal ({x:.2f}, {y:.2f}, {yaw:.2f}) touches an obstacle"
             )
 
     # ----------------------------------------------------------------- sensing

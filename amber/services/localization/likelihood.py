@@ -2,11 +2,12 @@
 
 The likelihood-field ("end point") model of Probabilistic Robotics (Thrun, Burgard, Fox
 2005, §6.4, table 6.3): a beam's end point ``z`` is scored by its distance ``d`` to the
-nearest occupied cell, ``p(z) = z_hit · N(d; 0, σ_hit²) + z_rand / z_max``. Beams at or
-beyond the range limit carry no end point and are skipped (as in ROS AMCL). End points
-off the map get the distance ``max_distance``, i.e. only the random term; unknown cells
-keep their distance to the nearest occupied cell (see :class:`DistanceField`). ``d`` is precomputed for every cell with ``scipy.ndimage.distance_transform_edt``
-(distance between cell centres, m), so scoring a beam is one table lookup.
+mapped surface, ``p(z) = z_hit · N(d; 0, σ_hit²) + z_rand / z_max``. Beams at or beyond
+the range limit carry no end point and are skipped (as in ROS AMCL). End points off the
+map get the distance ``max_distance``, i.e. only the random term. ``d`` is precomputed
+for every cell with ``scipy.ndimage.distance_transform_edt`` (distances between cell
+centres, m; inside walls and behind them, the depth from the face: see
+:class:`DistanceField`), so scoring a beam is one table lookup.
 
 The same distance field, bilinearly interpolated with its gradient, is the cost that the
 scan-to-map refinement (:mod:`.refine`) minimises.
@@ -44,7 +45,21 @@ class LikelihoodParams:
 
 
 class DistanceField:
-    """Distance (m) from every cell centre to the nearest occupied cell centre.
+    """Distance (m) from every cell centre to the mapped surface.
+
+    The surface is the layer of occupied cells that faces free space (the cells a beam
+    from free space ends in). Walls in a lidar map are usually two or more cells thick —
+    returns with positive range noise land in the cell behind the face, and nothing ever
+    clears it — so a plain distance to the nearest occupied cell would be zero throughout
+    the wall's thickness: points *behind* the face would cost nothing while points in
+    front of it would, and alignment would pull every pose towards the wall by about the
+    range noise (measured: 5–10 mm forward at every station). Hence:
+
+    * free cells: distance to the nearest occupied cell centre;
+    * occupied cells: distance to the nearest free cell centre minus one cell, i.e. zero
+      on the face layer and growing with depth into the wall;
+    * unknown cells: the larger of the two (behind a wall: depth; an unobserved hole in
+      free space: the plain distance, so it does not act as a wall).
 
     ``distance[row, col]``, clipped at ``max_distance``; off-map queries return
     ``max_distance``.
@@ -53,15 +68,20 @@ class DistanceField:
     def __init__(self, grid: OccupancyMap, max_distance: float = 1.0) -> None:
         self.grid = grid
         self.max_distance = float(max_distance)
+        res = grid.resolution
         occupied = grid.occupied()
+        free = grid.free()
+        unknown = ~(occupied | free)
         if occupied.any():
-            distance = ndimage.distance_transform_edt(~occupied) * grid.resolution
+            to_occupied = ndimage.distance_transform_edt(~occupied) * res
         else:
-            distance = np.full(occupied.shape, self.max_distance)
-        # Unknown cells keep their distance to the nearest occupied cell (as ROS AMCL
-        # does): the unknown space right behind a mapped wall face is still "at the wall",
-        # and treating it as far away would cut exactly the points that pull a pose that
-        # sits too close to a wall back into place.
+            to_occupied = np.full(occupied.shape, self.max_distance)
+        if free.any():
+            depth = np.maximum(ndimage.distance_transform_edt(~free) * res - res, 0.0)
+        else:
+            depth = np.zeros(occupied.shape)
+        distance = np.where(occupied, depth, to_occupied)
+        distance = np.where(unknown, np.maximum(to_occupied, depth), distance)
         distance = np.minimum(distance, self.max_distance)
         self.distance: FloatArray = np.ascontiguousarray(distance, dtype=np.float64)
         self._flat = self.distance.ravel()

@@ -132,19 +132,23 @@ class LogOddsGrid:
         step = p.resolution / 4.0
         samples = math.ceil(r.max() / step)
         t = np.arange(samples) * step
-        ray_len = t[None, :] < r[:, None]
-        xs = sensor.x + t[None, :] * np.cos(a)[:, None]
-        ys = sensor.y + t[None, :] * np.sin(a)[:, None]
-        ray_id = np.broadcast_to(np.arange(len(r))[:, None], xs.shape)
-        pts = np.column_stack([xs[ray_len], ys[ray_len]])
-        ids = ray_id[ray_len]
-        cc, rr = self._cells(pts)
-        not_end = (cc != end_c[ids]) | (rr != end_r[ids])
-        inside = not_end & (cc >= 0) & (cc < w) & (rr >= 0) & (rr < h)
-        # A cell counts once per ray however many samples fall in it.
-        flat = rr[inside] * w + cc[inside]
-        per_ray = np.unique(ids[inside].astype(np.int64) * (h * w) + flat) % (h * w)
-        free_hits = np.bincount(per_ray, minlength=h * w).reshape(h, w)
+        # Grid coordinates (cells) of every sample of every ray, (rays, samples).
+        inv = self.origin.inverse()
+        c, s = math.cos(inv.yaw), math.sin(inv.yaw)
+        ox = (c * sensor.x - s * sensor.y + inv.x) / p.resolution
+        oy = (s * sensor.x + c * sensor.y + inv.y) / p.resolution
+        dir_x = (c * np.cos(a) - s * np.sin(a)) / p.resolution
+        dir_y = (s * np.cos(a) + c * np.sin(a)) / p.resolution
+        cc = np.floor(ox + t[None, :] * dir_x[:, None]).astype(np.int64)
+        rr = np.floor(oy + t[None, :] * dir_y[:, None]).astype(np.int64)
+        valid = (t[None, :] < r[:, None]) & (cc >= 0) & (cc < w) & (rr >= 0) & (rr < h)
+        valid &= (cc != end_c[:, None]) | (rr != end_r[:, None])
+        flat = np.where(valid, rr * w + cc, -1)
+        # A straight ray never re-enters a cell, so a cell counts once per ray when only
+        # the first of its consecutive samples is kept.
+        first = valid.copy()
+        first[:, 1:] &= flat[:, 1:] != flat[:, :-1]
+        free_hits = np.bincount(flat[first], minlength=h * w).reshape(h, w)
         end_in = (end_c >= 0) & (end_c < w) & (end_r >= 0) & (end_r < h)
         occ_hits = np.bincount(end_r[end_in] * w + end_c[end_in], minlength=h * w).reshape(h, w)
         self.logodds += p.l_free * free_hits + p.l_occ * occ_hits

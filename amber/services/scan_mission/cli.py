@@ -136,6 +136,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     report.add_argument(
         "--world", help="score the estimate against this world's sources (evaluation only)"
     )
+    report.add_argument(
+        "--wall-attenuation", type=float, default=None, help="wall μ, 1/m, if known"
+    )
     for p in (start, *[sub.choices[n] for n in ("resume",)]):
         p.add_argument("--wait", action="store_true", help="follow progress until the mission ends")
         p.add_argument("--timeout", type=float, default=24 * 3600.0, help="wall s to follow")
@@ -170,7 +173,8 @@ def _remote(args: argparse.Namespace) -> int:
                 keys.scan_mission_srv_start,
                 StartRequest(spec=_spec_from_args(args), mission_id=args.id),
                 MissionProgress,
-                timeout=60.0,
+                # Planning (map, walls, stations) runs in the start query.
+                timeout=180.0,
             )
         elif args.command == "list":
             reply = call(session, keys.scan_mission_srv_list, ListRequest(), MissionListing)
@@ -207,7 +211,11 @@ def _report(args: argparse.Namespace) -> int:
     store_path = Path(args.results_dir) / STORE_NAME
     if not store_path.is_file():
         raise AmberError(f"no results store at {store_path}", code="unknown_mission")
-    from amber.services.scan_mission.estimate import PoissonMLEstimator, readings_from_rows
+    from amber.services.scan_mission.estimate import (
+        EstimatorConfig,
+        PoissonMLEstimator,
+        readings_from_rows,
+    )
     from amber.services.scan_mission.report import write_report
 
     with ResultsStore(store_path) as store:
@@ -216,9 +224,8 @@ def _report(args: argparse.Namespace) -> int:
             raise AmberError("no mission stored", code="unknown_mission")
         plan = store.plan(mission_id)
         readings = readings_from_rows(store.rows(mission_id))
-        estimate = (
-            PoissonMLEstimator().estimate(readings, plan.walls) if len(readings.counts) else None
-        )
+        estimator = PoissonMLEstimator(EstimatorConfig(attenuation_per_m=args.wall_attenuation))
+        estimate = estimator.estimate(readings, plan.walls) if len(readings.counts) else None
         evaluation = evaluate_sources(estimate, args.world) if args.world else None
         folder = Path(args.out) if args.out else Path(args.results_dir) / mission_id
         files = write_report(store, mission_id, folder, estimate=estimate, evaluation=evaluation)

@@ -30,7 +30,8 @@ the measured point's wall location whose best single-amplitude addition explains
 most weighted residual; all parameters are then refitted, and the source is kept only
 if the BIC (``2 NLL + k ln N``) drops by more than ``bic_margin``. A backward pass then
 removes any source that fewer than ``min_support`` readings see above 3σ of their noise
-(an outlier, not a source) and any source whose removal costs less than ``bic_margin``.
+(an outlier, not a source), any source the data do not localise (1σ position radius
+above ``max_position_sigma``) and any source whose removal costs less than ``bic_margin``.
 On background-only data no source survives.
 """
 
@@ -124,6 +125,8 @@ class EstimatorConfig:
         min_support: A source must raise at least this many readings by more than 3σ of
             their noise (one hot reading is an outlier or a position error, not a source
             at 5–10 cm spacing, where a real source lights up several neighbours).
+        max_position_sigma: A source whose 1σ position radius exceeds this is dropped as
+            not localised by the data, m.
         max_sources: Largest model order tried.
         bic_margin: Extra BIC drop a new source must bring (guards the look-elsewhere
             effect of picking the best of many start positions).
@@ -138,6 +141,7 @@ class EstimatorConfig:
     position_sigma: float = 0.02
     relative_sigma: float = 0.03
     min_support: int = 3
+    max_position_sigma: float = 0.25
     max_sources: int = 6
     bic_margin: float = 10.0
     initial_depth: float = 0.03
@@ -361,6 +365,12 @@ class PoissonMLEstimator:
                 # Seen above the noise by too few readings: an outlier, not a source.
                 best = self._without(model, theta, weakest, counts, log_n)
                 continue
+            spread = self._position_sigmas(model, theta)
+            vaguest = int(np.argmax(spread))
+            if spread[vaguest] > self.config.max_position_sigma:
+                # The data do not localise it (e.g. one row of heights leaves z free).
+                best = self._without(model, theta, vaguest, counts, log_n)
+                continue
             trials = []
             for k in range(len(model.source_walls)):
                 trials.append(self._without(model, theta, k, counts, log_n))
@@ -381,6 +391,15 @@ class PoissonMLEstimator:
         keep = self._refit(reduced, keep, counts)
         objective = self._objective(reduced, keep, counts)
         return (objective + reduced.size * log_n, reduced, keep, objective)
+
+    def _position_sigmas(self, model: _Model, theta: FloatArray) -> FloatArray:
+        """Per source: the 1σ radius of its position (m) from the inverse Fisher information."""
+        cov = self._covariance(model, theta)
+        out = np.zeros(len(model.source_walls))
+        for k in range(len(model.source_walls)):
+            block = cov[model.per * k : model.per * k + 3, model.per * k : model.per * k + 3]
+            out[k] = math.sqrt(max(float(np.trace(block)), 0.0))
+        return out
 
     def _support(self, model: _Model, theta: FloatArray) -> FloatArray:
         """Per source: how many readings it raises by more than 3σ of their noise."""

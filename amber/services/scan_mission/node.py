@@ -52,6 +52,7 @@ from amber.common.messages.mission import (
 from amber.common.node import NodeContext, run_node
 from amber.common.robot import ARM_HOME, ARM_JOINTS
 from amber.services.scan_mission.errors import DependencyUnavailable, MissionError, MoveFailed
+from amber.services.scan_mission.estimate import EstimatorConfig, PoissonMLEstimator
 from amber.services.scan_mission.kinematics import DetectorKinematics
 from amber.services.scan_mission.runner import MissionRunner, RunnerConfig, Tolerances
 from amber.services.scan_mission.service import MissionService, ServiceConfig
@@ -303,6 +304,12 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         default=300.0,
         help="wall s a dependency may be away before the mission fails",
     )
+    parser.add_argument(
+        "--wall-attenuation",
+        type=float,
+        default=None,
+        help="linear attenuation of the wall material, 1/m, if known (else fitted per source)",
+    )
 
 
 def body(ctx: NodeContext) -> None:
@@ -336,6 +343,10 @@ def body(ctx: NodeContext) -> None:
         except (DependencyUnavailable, TimeoutExpired) as exc:
             raise MissionError(f"no localised pose: {exc}", code="dependency_unavailable") from exc
 
+    def on_progress(progress: MissionProgress) -> None:
+        service.note_progress(progress)
+        state_pub.put(progress)
+
     def make_runner(store: ResultsStore, mission_id: str) -> MissionRunner:
         return MissionRunner(
             store,
@@ -346,13 +357,14 @@ def body(ctx: NodeContext) -> None:
             kinematics=kinematics,
             clock=clock,
             config=runner_config,
-            on_progress=state_pub.put,
+            on_progress=on_progress,
             on_measurement=measurement_pub.put,
             true_pose=sensors.true_pose,
         )
 
+    estimator = PoissonMLEstimator(EstimatorConfig(attenuation_per_m=args.wall_attenuation))
     service = MissionService(
-        ServiceConfig(results_dir=Path(args.results_dir)),
+        ServiceConfig(results_dir=Path(args.results_dir), estimator=estimator),
         get_map=get_map,
         get_pose=get_pose,
         make_runner=make_runner,
@@ -364,6 +376,7 @@ def body(ctx: NodeContext) -> None:
         QueryServer(ctx.session, ctx.keys.scan_mission_srv_resume, MissionRef, service.resume),
         QueryServer(ctx.session, ctx.keys.scan_mission_srv_list, ListRequest, service.list),
     ]
+    ctx.health.state = "ok"
     ctx.log.info("scan mission ready; results in %s", args.results_dir)
     try:
         while not ctx.stop.wait(1.0):

@@ -10,7 +10,6 @@ inside the node).
 from __future__ import annotations
 
 import csv
-import itertools
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -21,6 +20,7 @@ from typing import Any
 import numpy as np
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
+from matplotlib.ticker import LogFormatter
 from scipy.interpolate import RBFInterpolator
 from scipy.optimize import linear_sum_assignment
 
@@ -57,15 +57,23 @@ class ReportFiles:
     top_view: Path
 
 
-def wall_coverage(rows: Sequence[Mapping[str, Any]], wall: Wall, spacing: float) -> float:
-    """Share of the wall's length within half a spacing of a measured column (0–1)."""
+def wall_coverage(
+    rows: Sequence[Mapping[str, Any]], wall: Wall, spacing: float, standoff: float = 0.0
+) -> float:
+    """Share of the wall's length a measured column covers (0–1).
+
+    A column covers ``max(spacing / 2, standoff)`` either side: half the way to its
+    neighbours, and at least the strip the detector sees at ≥ half its on-axis response
+    (``1/(s² + x²)`` halves at ``x = s``) — which includes the corner strips the
+    detector cannot face squarely.
+    """
     us = sorted(
         {float(r["u"]) for r in rows if r["wall_id"] == wall.wall_id and r["status"] == "measured"}
     )
     if not us or wall.length <= 0:
         return 0.0
     covered = 0.0
-    half = spacing / 2
+    half = max(spacing / 2, standoff)
     start, end = max(0.0, us[0] - half), min(wall.length, us[0] + half)
     for u in us[1:]:
         lo, hi = max(0.0, u - half), min(wall.length, u + half)
@@ -79,18 +87,27 @@ def wall_coverage(rows: Sequence[Mapping[str, Any]], wall: Wall, spacing: float)
 
 
 def section_gaps(rows: Sequence[Mapping[str, Any]], plan: RoomPlan) -> float:
-    """Largest along-wall gap between measured columns of consecutive stations, m."""
+    """Largest along-wall gap between measured columns of consecutive stations, m.
+
+    A gap over points that were skipped or unreachable is not a section gap (those are
+    reported as such); only measured neighbours from different stations count.
+    """
     station_of = {pid: s.index for s in plan.stations for pid in s.point_ids}
     worst = 0.0
     for wall in plan.walls:
-        measured = sorted(
-            (float(r["u"]), station_of.get(int(r["point_id"]), -1))
+        mine = sorted(
+            (float(r["u"]), r["status"] == "measured", station_of.get(int(r["point_id"]), -1))
             for r in rows
-            if r["wall_id"] == wall.wall_id and r["status"] == "measured"
+            if r["wall_id"] == wall.wall_id
         )
-        for (u_a, s_a), (u_b, s_b) in itertools.pairwise(measured):
-            if s_a != s_b:
-                worst = max(worst, u_b - u_a)
+        previous: tuple[float, int] | None = None
+        for u, measured, station in mine:
+            if not measured:
+                previous = None
+                continue
+            if previous is not None and previous[1] != station:
+                worst = max(worst, u - previous[0])
+            previous = (u, station)
     return worst
 
 
@@ -205,7 +222,7 @@ def write_report(
                 "points_measured": sum(
                     1 for r in rows if r["wall_id"] == w.wall_id and r["status"] == "measured"
                 ),
-                "coverage": wall_coverage(rows, w, spacing),
+                "coverage": wall_coverage(rows, w, spacing, header.spec.standoff),
             }
             for w in plan.walls
         ],
@@ -316,7 +333,12 @@ def _wall_heatmap(
                 cmap="inferno",
                 norm=LogNorm(vmin=max(dose.min(), 1e-3), vmax=dose.max()),
             )
-            fig.colorbar(mesh, ax=ax, label="dose rate µSv/h")
+            # Plain-number log ticks: the default 10^x labels go through mathtext (slow).
+            bar = fig.colorbar(mesh, ax=ax, label="dose rate µSv/h")
+            bar.ax.yaxis.set_major_formatter(LogFormatter(labelOnlyBase=False))
+            bar.ax.yaxis.set_minor_formatter(
+                LogFormatter(labelOnlyBase=False, minor_thresholds=(2, 0.5))
+            )
         except (np.linalg.LinAlgError, ValueError):
             pass  # degenerate layout (e.g. one column): points only
         ax.scatter(
@@ -377,7 +399,8 @@ def _wall_heatmap(
     unique = dict(zip(labels, handles, strict=True))
     if unique:
         ax.legend(unique.values(), unique.keys(), loc="upper right", fontsize=7)
-    fig.tight_layout()
+    # Fixed margins instead of tight_layout (which re-measures every tick label).
+    fig.subplots_adjust(left=0.09, right=0.97, bottom=0.14, top=0.9)
     fig.savefig(path, dpi=110)
     return path
 
@@ -474,6 +497,6 @@ def _top_view(
     ax.set_ylabel("y [m] (map)")
     ax.set_title("top view")
     ax.legend(loc="best", fontsize=7)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.1, right=0.97, bottom=0.08, top=0.94)
     fig.savefig(path, dpi=110)
     return path

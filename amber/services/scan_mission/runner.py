@@ -47,6 +47,7 @@ from amber.services.scan_mission.scan_points import (
     ScanPoint,
     Wall,
     refine_with_lines,
+    wall_correction,
     wall_from_segment,
 )
 from amber.services.scan_mission.stations import ReachModel, RoomPlan, Station
@@ -136,6 +137,9 @@ class RunnerConfig:
         arm_attempts: (planner, ik_seed) tried per point after the Cartesian move.
         lidar_radius: Scan points farther than this from the shoulder are ignored, m.
         use_lidar: Re-place points against the lidar lines at each station.
+        correct_pose: Correct the localised pose at each station by fitting the lidar
+            lines onto the map's walls (rotation and the offsets the walls constrain);
+            measurement positions use the corrected pose.
         pause_poll_s: Wall seconds between polls while paused.
         pause_timeout_s: Wall seconds of unavailability before the mission fails.
     """
@@ -148,6 +152,7 @@ class RunnerConfig:
     )
     lidar_radius: float = 1.3
     use_lidar: bool = True
+    correct_pose: bool = True
     pause_poll_s: float = 1.0
     pause_timeout_s: float = 300.0
     reach: ReachModel = field(default_factory=ReachModel)
@@ -200,6 +205,7 @@ class MissionRunner:
         self._points = {p.point_id: p for p in self.plan.points}
         self._walls = {w.wall_id: w for w in self.plan.walls}
         self._extractor = SplitAndMerge()
+        self._correction = SE2(0.0, 0.0, 0.0)
 
     # ------------------------------------------------------------ control
 
@@ -241,7 +247,7 @@ class MissionRunner:
             for point in self.plan.points:
                 if point.point_id not in done:
                     self._store_outcome(point, "unreachable", "no station could reach it")
-            self._call(self.arm.stow)
+            self._stow()
             self._finish("completed", "all stations visited", "", sim_start, wall_start)
             return "completed"
         except MissionError as exc:
@@ -255,7 +261,7 @@ class MissionRunner:
     ) -> None:
         self._station, self._wall = station.index, station.wall_id
         self._progress(f"station {station.index + 1}/{len(self.plan.stations)}: driving")
-        self._call(self.arm.stow)
+        self._stow()
         reached, reasons = None, []
         for pose in [station.pose, *station.alternatives]:
             if self.canceled:
@@ -272,6 +278,19 @@ class MissionRunner:
             return
         arrived = self._call(self.clock.now)
         localised = self._call(partial(self.sensors.pose_at, arrived))
+        fitted = self._fitted_walls(localised) if self.config.use_lidar else []
+        self._correction = SE2(0.0, 0.0, 0.0)
+        if fitted and self.config.correct_pose:
+            found = wall_correction(self.plan.walls, fitted, np.array([localised.x, localised.y]))
+            if found is not None:
+                d_theta, shift, _ = found
+                # p ↦ R(p − r) + r + t as a transform composed on the left of map poses.
+                r = np.array([localised.x, localised.y])
+                c, s = np.cos(d_theta), np.sin(d_theta)
+                offset = r + shift - np.array([c * r[0] - s * r[1], s * r[0] + c * r[1]])
+                self._correction = SE2(float(offset[0]), float(offset[1]), float(d_theta))
+                fitted = [_moved(w, self._correction) for w in fitted]
+                localised = self._correction * localised
         self.store.record_base_pose(
             self.mission_id,
             station.index,
@@ -279,7 +298,6 @@ class MissionRunner:
             localised,
             self.true_pose() if self.true_pose else None,
         )
-        fitted = self._fitted_walls(localised) if self.config.use_lidar else []
         self._progress(
             f"station {station.index + 1}/{len(self.plan.stations)}: scanning {len(pending)} points"
         )
@@ -315,6 +333,14 @@ class MissionRunner:
                         self._points[pid], "unreachable", "arm: " + reasons_by_id[pid]
                     )
 
+    def _stow(self) -> None:
+        """Stow the arm; a failed stow is reported in the progress, not fatal (the readings
+        do not depend on it, and the base planner still checks the footprint)."""
+        try:
+            self._call(self.arm.stow)
+        except MoveFailed as exc:
+            self._progress(f"stow failed: {exc.message}", exc.code)
+
     def _move_arm(self, tool: FloatArray, previous_ok: bool) -> str | None:
         """Try the arm moves; ``None`` on success, else the joined failure reasons."""
         attempts: list[tuple[str, int]] = ([("cartesian", 0)] if previous_ok else []) + list(
@@ -337,6 +363,8 @@ class MissionRunner:
         pose = self._call(
             partial(self.sensors.pose_at, max(0.0, reading.stamp - reading.dwell_s / 2))
         )
+        # The station's wall-line correction of the localised pose (identity without lines).
+        pose = self._correction * pose
         detector = se2_to_matrix3d(pose) @ self.kinematics.detector_in_base(joints)
         x, y, z = (float(v) for v in detector[:3, 3])
         record = MeasurementRecord(
@@ -479,3 +507,9 @@ class MissionRunner:
                 error_code=error_code,
             )
         )
+
+
+def _moved(wall: Wall, transform: SE2) -> Wall:
+    """``wall`` with both ends moved by ``transform`` (``map`` → ``map``)."""
+    a, b = transform.apply(np.array([wall.start, wall.end]))
+    return Wall(wall.wall_id, (float(a[0]), float(a[1])), (float(b[0]), float(b[1])))

@@ -318,3 +318,76 @@ def refine_with_lines(
     )
     angle = math.acos(max(-1.0, min(1.0, float(line.direction @ wall.direction))))
     return Refinement(refined, True, float(line.distance(face)), angle)
+
+
+def match_lines(
+    walls: Sequence[Wall],
+    fitted: Sequence[Wall],
+    *,
+    max_angle: float = math.radians(12.0),
+    max_offset: float = 0.25,
+) -> list[tuple[Wall, Wall]]:
+    """Pairs (map wall, fitted line) that are the same wall: directions within
+    ``max_angle``, the fitted line's midpoint within ``max_offset`` of the map wall's line
+    and within its extent (plus the offset)."""
+    pairs: list[tuple[Wall, Wall]] = []
+    for line in fitted:
+        mid = (np.asarray(line.start) + np.asarray(line.end)) / 2
+        best: tuple[float, Wall] | None = None
+        for wall in walls:
+            cos = float(line.direction @ wall.direction)
+            if math.acos(max(-1.0, min(1.0, cos))) > max_angle:
+                continue
+            offset = abs(wall.distance(mid))
+            u = wall.along(mid)
+            if offset > max_offset or u < -max_offset or u > wall.length + max_offset:
+                continue
+            if best is None or offset < best[0]:
+                best = (offset, wall)
+        if best is not None:
+            pairs.append((best[1], line))
+    return pairs
+
+
+def wall_correction(
+    walls: Sequence[Wall],
+    fitted: Sequence[Wall],
+    robot_xy: FloatArray,
+    *,
+    max_rotation: float = math.radians(15.0),
+    max_shift: float = 0.30,
+) -> tuple[float, FloatArray, int] | None:
+    """Rigid correction that moves the lidar lines (placed in ``map`` by the localised
+    pose) onto the map's walls: rotation ``dθ`` about ``robot_xy`` then translation ``t``.
+
+    One matched wall fixes the rotation and the offset along its normal; two non-parallel
+    walls (a corner) fix the translation fully; the along-wall component stays as
+    localised otherwise (least-norm solution). Returns ``(dθ, t, matched)`` or ``None``
+    if nothing matches or the correction is implausibly large.
+    """
+    pairs = match_lines(walls, fitted)
+    if not pairs:
+        return None
+    weights = np.array([line.length for _, line in pairs])
+    angles = np.array(
+        [
+            math.remainder(
+                math.atan2(float(w.direction[1]), float(w.direction[0]))
+                - math.atan2(float(line.direction[1]), float(line.direction[0])),
+                2 * math.pi,
+            )
+            for w, line in pairs
+        ]
+    )
+    d_theta = float(np.sum(weights * angles) / np.sum(weights))
+    c, s = math.cos(d_theta), math.sin(d_theta)
+    rot = np.array([[c, -s], [s, c]])
+    rows, rhs = [], []
+    for (wall, line), weight in zip(pairs, weights, strict=True):
+        q = rot @ (np.asarray(line.start) - robot_xy) + robot_xy
+        rows.append(np.sqrt(weight) * wall.normal)
+        rhs.append(np.sqrt(weight) * float(wall.normal @ (np.asarray(wall.start) - q)))
+    shift = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]
+    if abs(d_theta) > max_rotation or float(np.linalg.norm(shift)) > max_shift:
+        return None
+    return d_theta, np.asarray(shift, dtype=np.float64), len(pairs)

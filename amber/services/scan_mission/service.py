@@ -84,6 +84,7 @@ class MissionService:
         self._thread: threading.Thread | None = None
         self._current: str | None = None
         self._grid: GridMap | None = None
+        self._latest: dict[str, MissionProgress] = {}
 
     # ------------------------------------------------------------ handlers
 
@@ -124,8 +125,20 @@ class MissionService:
             return self.store.progress(mission_id)
 
     def status(self, request: MissionRef) -> MissionProgress:
-        """Progress of a mission ("" = the current or latest)."""
-        return self.store.progress(self._resolve(request.mission_id))
+        """Progress of a mission ("" = the current or latest).
+
+        For the running mission this is the runner's latest progress (station, step);
+        otherwise the stored state.
+        """
+        mission_id = self._resolve(request.mission_id)
+        latest = self._latest.get(mission_id)
+        if latest is not None and mission_id == self._current and self._alive():
+            return latest
+        return self.store.progress(mission_id)
+
+    def note_progress(self, progress: MissionProgress) -> None:
+        """Record a runner's progress (wire it into the runner's ``on_progress``)."""
+        self._latest[progress.mission_id] = progress
 
     def cancel(self, request: MissionRef) -> MissionProgress:
         """Ask the running mission to stop (it stays resumable)."""

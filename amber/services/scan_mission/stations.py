@@ -35,7 +35,7 @@ from amber.common.messages.core import OccupancyGrid
 from amber.common.messages.mission import MissionSpec
 from amber.common.robot import BASE, MOUNTS, arm_base_transform
 from amber.services.scan_mission.errors import PlanningError
-from amber.services.scan_mission.lines import SplitAndMerge, intersect_lines
+from amber.services.scan_mission.lines import LineSegment, SplitAndMerge, intersect_lines
 from amber.services.scan_mission.scan_points import ScanPoint, Wall, layout_chain, wall_ranges
 
 FloatArray = NDArray[np.float64]
@@ -147,16 +147,27 @@ def walls_from_boundary(
     boundary: FloatArray,
     *,
     extractor: SplitAndMerge | None = None,
+    face_offset: float = 0.0,
 ) -> list[Wall]:
     """Walls (CCW, room on the left) from a closed CCW boundary loop, m.
 
-    Segments come from split-and-merge; each corner is the intersection of consecutive
-    lines (nearly parallel neighbours — a small step — meet at their midpoint).
+    Segments come from split-and-merge; each line is moved ``face_offset`` m out of the
+    room (see :func:`extract_walls`); each corner is the intersection of consecutive lines
+    (nearly parallel neighbours — a small step — meet at their midpoint).
     """
     sam = extractor or SplitAndMerge(
         split_threshold=0.06, merge_threshold=0.08, min_points=6, min_length=0.30, max_gap=0.5
     )
-    segments = sam.extract(boundary, closed=True)
+    segments = [
+        LineSegment(
+            seg.start - face_offset * seg.normal,
+            seg.end - face_offset * seg.normal,
+            seg.normal,
+            seg.rms,
+            seg.count,
+        )
+        for seg in sam.extract(boundary, closed=True)
+    ]
     if len(segments) < 3:
         raise PlanningError(f"the map's room boundary gave {len(segments)} wall segments; need ≥ 3")
     n = len(segments)
@@ -188,8 +199,17 @@ def canonical_order(walls: Sequence[Wall]) -> list[Wall]:
 def extract_walls(
     grid: GridMap, seed_xy: tuple[float, float], *, extractor: SplitAndMerge | None = None
 ) -> list[Wall]:
-    """The room's walls from the map, seen from the robot at ``seed_xy`` (m, ``map``)."""
-    return walls_from_boundary(room_boundary(grid, seed_xy), extractor=extractor)
+    """The room's walls from the map, seen from the robot at ``seed_xy`` (m, ``map``).
+
+    A map built from lidar marks the cell holding each wall hit occupied, so the wall face
+    lies inside the first occupied cell — on average half a cell beyond the free/occupied
+    boundary. The walls are moved out by that half cell (a 5 cm map would otherwise put
+    every wall, and through the station's wall-line pose correction every measurement,
+    2.5 cm into the room).
+    """
+    return walls_from_boundary(
+        room_boundary(grid, seed_xy), extractor=extractor, face_offset=grid.resolution / 2
+    )
 
 
 # ---------------------------------------------------------------------- reach
@@ -325,7 +345,9 @@ def footprint_free(grid: GridMap, pose: SE2, clearance: float) -> bool:
     return not bool(np.any(grid.blocked_at(samples)))
 
 
-def arm_clear(grid: GridMap, pose: SE2, positions: FloatArray, samples: int = 12) -> NDArray[np.bool_]:
+def arm_clear(
+    grid: GridMap, pose: SE2, positions: FloatArray, samples: int = 12
+) -> NDArray[np.bool_]:
     """Per detector position: the floor under the arm's way from the shoulder is free.
 
     The map is 2D and says nothing about heights, so an obstacle between the base and
@@ -336,7 +358,9 @@ def arm_clear(grid: GridMap, pose: SE2, positions: FloatArray, samples: int = 12
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     shoulder = pose.apply(ReachModel.shoulder_in_base()[:2].reshape(1, 2))[0]
     t = np.linspace(0.0, 1.0, samples)[1:]  # the shoulder itself stands over the base
-    lines = shoulder[None, None, :] + t[None, :, None] * (pos[:, None, :2] - shoulder[None, None, :])
+    lines = shoulder[None, None, :] + t[None, :, None] * (
+        pos[:, None, :2] - shoulder[None, None, :]
+    )
     blocked = grid.blocked_at(lines.reshape(-1, 2)).reshape(len(pos), len(t))
     return np.asarray(~blocked.any(axis=1))
 
@@ -492,7 +516,11 @@ def plan_room(
                     covered = grouped.covered(k, pose, cfg.reach, grid)
                     if covered == 0:
                         continue
-                    margin = bool(np.all(cfg.reach.reachable(pose, back, back_into) & arm_clear(grid, pose, back)))
+                    margin = bool(
+                        np.all(
+                            cfg.reach.reachable(pose, back, back_into) & arm_clear(grid, pose, back)
+                        )
+                    )
                     deviation = abs(shift) + setback + abs(yaw_offset) * 0.5
                     candidates.append((margin, covered, deviation, pose))
         if not candidates:

@@ -3,6 +3,8 @@ end at rest on the path's endpoints, and pass through the waypoints (trapezoidal
 
 from __future__ import annotations
 
+import importlib.util
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -16,6 +18,17 @@ from amber.services.arm_planner.timing import (
     ToppraParameterization,
     TrapezoidalParameterization,
 )
+
+# ``toppra`` is an optional alternative (not a project dependency): its cases skip without it.
+SMOOTH = [
+    TimeOptimalParameterization,
+    pytest.param(
+        ToppraParameterization,
+        marks=pytest.mark.skipif(
+            importlib.util.find_spec("toppra") is None, reason="toppra not installed"
+        ),
+    ),
+]
 
 step = st.lists(st.floats(min_value=-1.0, max_value=1.0, allow_nan=False), min_size=6, max_size=6)
 paths = st.lists(step, min_size=1, max_size=6).map(
@@ -50,7 +63,7 @@ def test_trapezoidal_respects_limits_and_hits_every_waypoint(waypoints: np.ndarr
         assert np.min(np.max(np.abs(trajectory.positions - w), axis=1)) < 1e-9
 
 
-@pytest.mark.parametrize("smooth", [TimeOptimalParameterization, ToppraParameterization])
+@pytest.mark.parametrize("smooth", SMOOTH)
 @settings(max_examples=25, deadline=None, derandomize=True)
 @given(waypoints=paths)
 def test_time_optimal_respects_limits(smooth: type, waypoints: np.ndarray) -> None:
@@ -72,7 +85,7 @@ def test_own_time_optimal_matches_toppra_on_a_straight_move() -> None:
     )
 
 
-@pytest.mark.parametrize("smooth", [TimeOptimalParameterization, ToppraParameterization])
+@pytest.mark.parametrize("smooth", SMOOTH)
 def test_smooth_timing_is_faster_than_stopping_at_every_waypoint(smooth: type) -> None:
     # A 10-waypoint nearly straight path (like a Cartesian plan): no stops needed.
     waypoints = np.linspace(np.zeros(6), np.full(6, 0.5), 10) + np.random.default_rng(0).normal(

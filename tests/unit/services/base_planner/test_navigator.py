@@ -81,9 +81,10 @@ def test_stale_pose_stops_then_aborts(navigator: Navigator) -> None:
     navigator.start((4.5, 3.0, 0.0), 0.03, 0.02, (2.0, 2.0, 0.0), 0.0)
     out = navigator.step(0.1, (2.0, 2.0, 0.0), 0.1)
     assert out.state == "follow"
-    out = navigator.step(1.0, (2.0, 2.0, 0.0), 0.1)  # pose 0.9 s old
+    stale = 0.1 + navigator.config.pose_timeout + 0.05
+    out = navigator.step(stale, (2.0, 2.0, 0.0), 0.1)  # pose just past the timeout
     assert out.state == "waiting_for_pose" and (out.linear, out.angular) == (0.0, 0.0)
-    out = navigator.step(7.0, (2.0, 2.0, 0.0), 0.1)
+    out = navigator.step(0.1 + navigator.config.pose_abort + 0.1, (2.0, 2.0, 0.0), 0.1)
     assert out.state == "aborted" and out.error is not None
     assert out.error.code == "localization_stale"
     assert (out.linear, out.angular) == (0.0, 0.0)

@@ -44,3 +44,19 @@ def test_likelihood_prefers_the_true_pose() -> None:
     poses = np.array([[2.5, 2.5, 0.0], [2.6, 2.5, 0.0], [2.5, 2.42, 0.0]])
     ll = model.log_likelihood(poses, (0.0, 0.0, 0.0), ranges, angles)
     assert ll[0] > ll[1] and ll[0] > ll[2]
+
+
+def test_thick_walls_put_the_surface_on_the_face_layer() -> None:
+    """Returns with positive noise land behind the face; they must cost as much as those
+    in front, or alignment is pulled into the wall."""
+    data = np.full((20, 40), FREE, dtype=np.int8)
+    data[:, 30:33] = OCCUPIED  # a wall three cells thick, face at column 30
+    data[:, 33:] = -1  # unknown behind it
+    grid = OccupancyMap(data, 0.05, SE2(0.0, 0.0, 0.0))
+    field = DistanceField(grid, max_distance=1.0)
+    row = field.distance[10]
+    np.testing.assert_allclose(row[27:37], [0.15, 0.10, 0.05, 0.0, 0.05, 0.10, 0.15, 0.20, 0.25, 0.30])
+    # Symmetric residuals about the face centre (x = 1.525 m).
+    face = 30.5 * 0.05
+    d, _ = field.interpolate(np.array([[face - 0.01, 0.5], [face + 0.01, 0.5]]))
+    np.testing.assert_allclose(d, [0.01, 0.01], atol=1e-12)

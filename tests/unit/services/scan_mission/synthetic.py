@@ -32,7 +32,8 @@ def rasterise(
     ``boxes`` are axis-aligned (min corner, max corner); ``circles`` (centre, radius).
     """
     pts = np.asarray(outline, dtype=np.float64)
-    lo = pts.min(axis=0) - margin
+    # Faces mid-cell, as the typical (average) case of a map built from lidar hits.
+    lo = pts.min(axis=0) - margin - resolution / 2
     hi = pts.max(axis=0) + margin
     width = math.ceil((hi[0] - lo[0]) / resolution)
     height = math.ceil((hi[1] - lo[1]) / resolution)
@@ -48,9 +49,19 @@ def rasterise(
         t = np.clip(((centres - a) @ ab) / float(ab @ ab), 0.0, 1.0)
         d = np.linalg.norm(centres - (a + t[:, None] * ab), axis=1)
         near |= d <= wall_thickness
+    # Like a map built from lidar hits: the cell holding the face is occupied, so a cell
+    # is free only if it lies wholly inside (its centre more than half a cell from a face).
+    face_distance = np.full(len(centres), np.inf)
+    for a, b in zip(pts, np.roll(pts, -1, axis=0), strict=True):
+        ab = b - a
+        t = np.clip(((centres - a) @ ab) / float(ab @ ab), 0.0, 1.0)
+        face_distance = np.minimum(
+            face_distance, np.linalg.norm(centres - (a + t[:, None] * ab), axis=1)
+        )
+    free = inside & (face_distance > resolution / 2 + 1e-9)
     cells = np.full(len(centres), -1, dtype=np.int8)
-    cells[near & ~inside] = 100
-    cells[inside] = 0
+    cells[(near & ~inside) | (inside & ~free)] = 100
+    cells[free] = 0
     for (x0, y0), (x1, y1) in boxes:
         hit = (
             (centres[:, 0] >= x0)

@@ -59,7 +59,7 @@ def test_report_files_from_a_finished_mission(tmp_path: Path) -> None:
     assert summary["points"]["measured"] + summary["points"]["unreachable"] == len(plan.points)
     assert summary["points"]["unreachable"] > 0
     assert [w["id"] for w in summary["walls"]] == [w.wall_id for w in plan.walls]
-    assert all(0.9 < w["coverage"] <= 1.0 for w in summary["walls"])
+    assert all(w["coverage"] > 0.999 for w in summary["walls"])
     assert len(summary["sources"]) == 1
     assert match_sources([tuple(summary["sources"][0]["position"])], [SOURCE])["max_error_m"] < 0.05
     assert summary["sources"][0]["uncertainty"]["position_m"] > 0
@@ -88,6 +88,8 @@ def test_coverage_and_source_matching() -> None:
     wall = Wall(0, (0.0, 0.0), (1.0, 0.0))
     rows = [{"wall_id": 0, "u": u, "status": "measured"} for u in (0.05, 0.15, 0.25, 0.75)]
     assert abs(wall_coverage(rows, wall, 0.1) - 0.4) < 1e-9
+    # With a standoff above half the spacing, each column covers ± the standoff.
+    assert abs(wall_coverage(rows, wall, 0.1, standoff=0.08) - 0.49) < 1e-9
     result = match_sources([(0.0, 0.0, 0.0), (5.0, 5.0, 0.0)], [(0.03, 0.0, 0.0)])
     assert result["false_sources"] == 1 and abs(result["max_error_m"] - 0.03) < 1e-9
     assert match_sources([], [(0.0, 0.0, 0.0)])["missed"] == 1

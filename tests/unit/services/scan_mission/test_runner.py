@@ -211,3 +211,22 @@ def test_lidar_lines_keep_the_standoff_despite_a_localisation_error(tmp_path: Pa
     without = _standoff_errors(blind)
     assert np.percentile(with_lidar, 95) < 0.01
     assert np.percentile(without, 95) > 0.02
+
+
+def test_station_pose_correction_from_wall_lines_fixes_measurement_positions(
+    tmp_path: Path,
+) -> None:
+    error = SE2(0.04, -0.03, np.radians(3.0))
+    results = {}
+    for correct in (True, False):
+        store, mid = _mission(tmp_path / str(correct))
+        robot = _robot(localisation_error=error)
+        config = RunnerConfig(correct_pose=correct)
+        assert MissionRunner(store, mid, **fakes(robot), config=config).run() == "completed"  # type: ignore[arg-type]
+        rows = [r for r in store.rows(mid) if r["status"] == "measured"]
+        reported = np.array([[r["x"], r["y"], r["z"]] for r in rows])
+        true = np.array([pose[:3, 3] for pose in robot.placed])
+        results[correct] = np.linalg.norm(reported - true, axis=1)
+    # 3° at the arm's lever is centimetres; the wall lines bring it to millimetres.
+    assert np.percentile(results[False], 95) > 0.03
+    assert np.percentile(results[True], 95) < 0.01

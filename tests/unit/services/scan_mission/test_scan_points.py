@@ -132,3 +132,30 @@ def test_lidar_refinement_corrects_a_yaw_error_in_the_map_wall() -> None:
     # A line across the room does not match.
     other = Wall(-1, (3.0, 0.0), (3.0, 2.0))
     assert not refine_with_lines(point, wall, [other], 0.08).matched
+
+
+def test_wall_correction_recovers_a_pose_error_at_a_corner() -> None:
+    from amber.common.geometry import SE2
+    from amber.services.scan_mission.scan_points import wall_correction
+
+    # The lidar sees the two walls of the corner (3, 0) through a localised pose that is
+    # off by `error`: the seen lines are the true walls moved by error⁻¹ about the robot.
+    robot = SE2(2.3, 0.7, -0.8)
+    error = SE2(0.03, -0.02, np.radians(2.5))
+    wrong = robot * error  # what the localisation believes
+    seen_in_base = [robot.inverse().apply(np.array([w.start, w.end])) for w in SQUARE[:2]]
+    fitted = []
+    for pts in seen_in_base:
+        a, b = wrong.apply(pts)
+        fitted.append(Wall(-1, (a[0], a[1]), (b[0], b[1])))
+    found = wall_correction(SQUARE, fitted, np.array([wrong.x, wrong.y]))
+    assert found is not None
+    d_theta, shift, matched = found
+    assert matched == 2
+    r = np.array([wrong.x, wrong.y])
+    c, s = math.cos(d_theta), math.sin(d_theta)
+    corrected = np.array([[c, -s], [s, c]]) @ (r - r) + r + shift
+    assert np.allclose(corrected, [robot.x, robot.y], atol=1e-6)
+    assert math.isclose(
+        math.remainder(wrong.yaw + d_theta - robot.yaw, 2 * math.pi), 0.0, abs_tol=1e-9
+    )

@@ -79,7 +79,9 @@ def test_walls_from_an_occupancy_grid_message_built_by_hand() -> None:
         data=cells.tobytes(),
     )
     walls = extract_walls(GridMap.from_message(msg), (0.5, 0.5))
-    _match(walls, [(-0.7, -0.7), (2.3, -0.7), (2.3, 1.3), (-0.7, 1.3)], tol=0.02)
+    # Free cells span x −0.7…2.3, y −0.7…1.3; the faces are taken half a cell beyond (the
+    # cell holding a lidar hit is the occupied one).
+    _match(walls, [(-0.75, -0.75), (2.35, -0.75), (2.35, 1.35), (-0.75, 1.35)], tol=0.02)
 
 
 def test_no_room_around_the_robot_is_an_error() -> None:

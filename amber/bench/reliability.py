@@ -1,0 +1,691 @@
+"""``amber bench reliability [--json]``: fuzzing, the secure deployment, and stack cycles.
+
+Everything runs as real processes over Zenoh on loopback, started by the same
+:class:`~amber.supervisor.Supervisor` as ``amber up``:
+
+* **fuzz** — the available services except the mission (``--services``) run against a
+  router in this process. Malformed payloads (seeded) go to every key of
+  :meth:`Keys.command_keys` those services serve: random bytes, MessagePack scalars of the
+  wrong type, maps with the request's field names and wrong values (NaN, ±inf, strings,
+  nested junk, negative and huge numbers), huge arrays (10⁵–2·10⁵ elements), truncated
+  encodings and maps with unknown fields. Each payload is first checked to be rejected by
+  the key's own schema, so none is accidentally valid. Queryable keys are queried
+  (``ConsolidationMode.NONE``, up to ``--concurrency`` in flight) and every reply is
+  counted; subscriber-only keys (``sim/cmd/base_velocity``) get a put. ``fuzz_crashes``
+  counts queries that got no reply, plus services that died or no longer answered a
+  valid request afterwards. Server-side check for the put fuzz: the sim's ground truth did
+  not move.
+* **security** — the secure router (``deploy/secure/router.json5``) in this process and
+  the sim as client ``sim``. ``unauthenticated_denied``: a session without (or with wrong)
+  credentials cannot be opened, and the robot did not move. ``viewer_denied``: ``viewer``
+  publishing forward commands for 2 sim s does not move the robot (ground truth), and its
+  ``sim/srv/control`` pause gets no reply and does not pause the sim (clock).
+  ``operator_allowed``: ``operator``'s pause is answered and the sim's clock shows it
+  paused, resume likewise (the mission's start/cancel/resume keys are covered once the
+  mission service exists). ``planner_allowed`` is the positive control: ``base_planner``
+  commands do move the robot.
+* **stack cycles** — ``--cycles`` times: start the whole available stack (``--cycle-
+  services``, default every available service), wait until all are alive, stop it
+  (SIGTERM, SIGKILL after the deadline). After each stop, ``/proc`` is scanned for any
+  process carrying this run's marker in its environment (so grandchildren count too):
+  ``leftover_processes`` is the total found.
+
+``kills``, ``lost_measurements`` and ``duplicated_measurements`` need the mission service
+and are reported as ``null`` with a note until it exists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import random
+import socket
+import sys
+import time
+import uuid
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import zenoh
+
+from amber.common.bus import ZENOH_TIMEOUT_REPLY, Latest, TypedPublisher, subscribe
+from amber.common.codec import decode
+from amber.common.errors import CodecError
+from amber.common.keys import Keys
+from amber.common.messages import actions, arm_planner, base_planner, core, localization
+from amber.common.session import SessionOptions, open_session
+
+ROOT = Path(__file__).resolve().parents[2]
+SECURE_DIR = ROOT / "deploy" / "secure"
+
+NOT_MEASURED = "not measured: needs the mission service (amber/services/scan_mission)"
+
+
+# ------------------------------------------------------------------ payloads
+def request_types(keys: Keys) -> dict[str, type[msgspec.Struct] | None]:
+    """The request type each command key decodes (None: the request carries no payload)."""
+    types: dict[str, type[msgspec.Struct] | None] = {
+        keys.sim_cmd_base_velocity: core.Twist,
+        keys.sim_cmd_arm_trajectory: core.JointTrajectory,
+        keys.sim_srv_control: core.ControlRequest,
+        keys.localization_srv_set_pose: localization.SetPoseRequest,
+        keys.localization_srv_map: None,
+        keys.base_planner_srv_plan: base_planner.PlanRequest,
+        keys.arm_planner_srv_ik: arm_planner.IkRequest,
+        keys.arm_planner_srv_plan: arm_planner.PlanRequest,
+    }
+    for action, goal in (
+        (keys.base_planner_navigate, base_planner.NavigateGoal),
+        (keys.arm_planner_move, arm_planner.MoveGoal),
+    ):
+        types[action.goal] = goal
+        types[action.cancel] = actions.CancelRequest
+        types[action.result] = actions.ResultRequest
+    return types
+
+
+PUT_ONLY_KEYS = ("sim/cmd/base_velocity",)
+"""Command keys that are subscribers only (no queryable): fuzzed with puts."""
+
+
+def _junk_value(rng: random.Random, depth: int = 0) -> Any:
+    """A value of a random type, biased towards what breaks numeric fields."""
+    choice = rng.randrange(12)
+    if choice == 0:
+        return math.nan
+    if choice == 1:
+        return rng.choice([math.inf, -math.inf])
+    if choice == 2:
+        return rng.choice([-1e308, 1e308, -1.0, -(2**63), 2**64 - 1])
+    if choice == 3:
+        return "".join(rng.choice("abcxyz\x00\xff☢") for _ in range(rng.randrange(0, 40)))
+    if choice == 4:
+        return rng.randbytes(rng.randrange(0, 64))
+    if choice == 5:
+        return None
+    if choice == 6:
+        return rng.choice([True, False])
+    if choice == 7 and depth < 3:
+        return [_junk_value(rng, depth + 1) for _ in range(rng.randrange(0, 6))]
+    if choice == 8 and depth < 3:
+        return {f"k{rng.randrange(9)}": _junk_value(rng, depth + 1) for _ in range(3)}
+    if choice == 9:
+        return [math.nan] * rng.randrange(1, 50)
+    if choice == 10:
+        return rng.randrange(-(2**31), 2**31)
+    return rng.uniform(-1e6, 1e6)
+
+
+def _field_names(message_type: type[msgspec.Struct] | None) -> list[str]:
+    if message_type is None:
+        return ["command", "stamp", "frame_id"]
+    return [f.encode_name for f in msgspec.structs.fields(message_type)]
+
+
+def malformed_payload(rng: random.Random, message_type: type[msgspec.Struct] | None) -> bytes:
+    """One malformed payload for ``message_type`` (one of seven kinds, chosen by ``rng``)."""
+    kind = rng.randrange(100)
+    names = _field_names(message_type)
+    if kind < 20:  # random bytes
+        return rng.randbytes(rng.choice([0, 1, 2, 7, 64, rng.randrange(0, 4096)]))
+    if kind < 32:  # a scalar / array of the wrong type
+        return msgspec.msgpack.encode(_junk_value(rng))
+    if kind < 72:  # the request's field names with wrong values in at least one
+        body = {name: _junk_value(rng) for name in names if rng.random() < 0.8}
+        if not body and names:
+            body[rng.choice(names)] = math.nan
+        return msgspec.msgpack.encode(body)
+    if kind < 80:  # NaN / inf in every field
+        return msgspec.msgpack.encode(
+            {name: rng.choice([math.nan, math.inf, -math.inf]) for name in names}
+        )
+    if kind < 82:  # huge arrays: a top-level array or a field holding one
+        size = rng.randrange(100_000, 200_000)
+        if rng.random() < 0.5:
+            return msgspec.msgpack.encode([0.5] * size)
+        return msgspec.msgpack.encode({rng.choice(names): [1.0] * size} if names else [1] * size)
+    if kind < 92:  # a truncated map
+        full = msgspec.msgpack.encode({name: _junk_value(rng) for name in names})
+        return full[: rng.randrange(0, max(1, len(full)))]
+    # unknown fields next to junk in the known ones
+    body = {name: _junk_value(rng) for name in names}
+    body[f"unknown_{rng.randrange(1000)}"] = _junk_value(rng)
+    return msgspec.msgpack.encode(body)
+
+
+def is_malformed(payload: bytes, message_type: type[msgspec.Struct] | None) -> bool:
+    """True if the key's schema rejects ``payload`` (a key without a request is always so)."""
+    if message_type is None:
+        return True
+    try:
+        decode(payload, message_type)
+    except CodecError:
+        return True
+    return False
+
+
+def malformed_payloads(
+    rng: random.Random, message_type: type[msgspec.Struct] | None
+) -> Iterator[bytes]:
+    """Endless malformed payloads for ``message_type``, each checked by :func:`is_malformed`."""
+    while True:
+        payload = malformed_payload(rng, message_type)
+        if is_malformed(payload, message_type):
+            yield payload
+
+
+# ------------------------------------------------------------------ processes
+def free_endpoint() -> str:
+    """A TCP endpoint on 127.0.0.1 with a port that is free right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+
+
+def processes_with_marker(marker: str) -> list[int]:
+    """PIDs (from ``/proc``) whose environment holds ``AMBER_BENCH_MARKER=<marker>``."""
+    needle = f"AMBER_BENCH_MARKER={marker}".encode()
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            environ = (entry / "environ").read_bytes()
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+        if needle in environ.split(b"\0"):
+            found.append(int(entry.name))
+    return found
+
+
+@dataclass
+class RunningStack:
+    """A router session in this process and services started by the supervisor."""
+
+    session: zenoh.Session
+    keys: Keys
+    endpoint: str
+    supervisor: Any
+    view: Any
+    marker: str
+
+    def wait_all_alive(self, timeout_s: float) -> bool:
+        """Supervise until every service is alive (True) or ``timeout_s`` passes (False)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.supervisor.poll()
+            if self.supervisor.all_alive():
+                return True
+            time.sleep(0.1)  # supervision period
+        return False
+
+
+@contextlib.contextmanager
+def running_stack(
+    services: Sequence[str],
+    log_dir: Path,
+    *,
+    robot: str,
+    secure: bool = False,
+    rtf: float = 1.0,
+) -> Iterator[RunningStack]:
+    """Start ``services`` under the supervisor against a router in this process."""
+    from amber.cli import LivelinessView, map_path_for, open_router_session, read_credentials
+    from amber.common.world import load_world
+    from amber.processes import LaunchContext, available_processes
+    from amber.supervisor import Supervisor, SupervisorOptions
+
+    world_path = ROOT / "worlds" / "default_room.toml"
+    world = load_world(world_path)
+    specs = [spec for spec in available_processes() if spec.name in services]
+    specs = [
+        type(spec)(spec.name, spec.args, tuple(n for n in spec.needs if n in services))
+        for spec in specs
+    ]
+    context = LaunchContext(
+        world=world,
+        world_path=world_path,
+        map_path=map_path_for(world.name),
+        real_time_factor=rtf,
+        seed=1,
+    )
+    endpoint = free_endpoint()
+    marker = uuid.uuid4().hex
+    options = SessionOptions(mode="router", listen=[endpoint], robot=robot)
+    child_args = ["--connect", endpoint, "--robot", robot]
+    service_args: dict[str, list[str]] = {}
+    service_env = {spec.name: {"AMBER_BENCH_MARKER": marker} for spec in specs}
+    if secure:
+        options.config = SECURE_DIR / "router.json5"
+        credentials = read_credentials(SECURE_DIR / "credentials.txt")
+        child_args += ["--mode", "client"]
+        for spec in specs:
+            service_args[spec.name] = ["--user", spec.name]
+            service_env[spec.name]["AMBER_PASSWORD"] = credentials[spec.name]
+    with open_router_session(options) as session:
+        view = LivelinessView(session, robot)
+        supervisor = Supervisor(
+            specs,
+            context,
+            SupervisorOptions(
+                log_dir=log_dir,
+                common_args=child_args,
+                service_args=service_args,
+                service_env=service_env,
+                stop_deadline_s=10.0,
+            ),
+            view.is_alive,
+        )
+        stack = RunningStack(session, Keys(robot), endpoint, supervisor, view, marker)
+        try:
+            yield stack
+        finally:
+            supervisor.stop()
+
+
+# ----------------------------------------------------------------------- fuzz
+@dataclass
+class FuzzResult:
+    """Counts of a fuzz run."""
+
+    inputs: int = 0
+    queries: int = 0
+    puts: int = 0
+    ok_replies: int = 0
+    error_replies: int = 0
+    no_reply: int = 0
+    error_codes: Counter[str] = field(default_factory=Counter)
+    per_key: dict[str, int] = field(default_factory=dict)
+    no_reply_keys: Counter[str] = field(default_factory=Counter)
+    dead_services: list[str] = field(default_factory=list)
+    unresponsive_services: list[str] = field(default_factory=list)
+    robot_moved_m: float = 0.0
+    skipped_keys: list[str] = field(default_factory=list)
+    never_served: list[str] = field(default_factory=list)
+    ready_s: float = 0.0
+    duration_s: float = 0.0
+
+    @property
+    def crashes(self) -> int:
+        """Queries without a reply, keys never served, services that died or stopped answering."""
+        return (
+            self.no_reply
+            + len(self.never_served)
+            + len(self.dead_services)
+            + len(self.unresponsive_services)
+        )
+
+
+def _answered(replies: Any) -> bool:
+    """True if any reply came from the service (not Zenoh's own timeout reply)."""
+    answered = False
+    for reply in replies:
+        if reply.ok is not None or (
+            reply.err is not None and bytes(reply.err.payload.to_bytes()) != ZENOH_TIMEOUT_REPLY
+        ):
+            answered = True
+    return answered
+
+
+def _collect(handler: Any, key: str, result: FuzzResult) -> None:
+    got = False
+    for reply in handler:
+        if reply.ok is not None:
+            got = True
+            result.ok_replies += 1
+            continue
+        raw = bytes(reply.err.payload.to_bytes()) if reply.err is not None else b""
+        if raw == ZENOH_TIMEOUT_REPLY:  # Zenoh's own reply: the service did not answer
+            continue
+        got = True
+        result.error_replies += 1
+        try:
+            result.error_codes[decode(raw, core.ErrorReply).code] += 1
+        except CodecError:
+            result.error_codes["<undecodable error reply>"] += 1
+    if not got:
+        result.no_reply += 1
+        result.no_reply_keys[key] += 1
+
+
+def _probe(stack: RunningStack, service: str) -> bool:
+    """A valid request the service must answer (any reply counts), or its liveliness."""
+    keys = stack.keys
+    probes: dict[str, tuple[str, bytes | None]] = {
+        "sim": (keys.sim_srv_control, msgspec.msgpack.encode({"command": "status"})),
+        "localization": (keys.localization_srv_map, None),
+        "base_planner": (
+            keys.base_planner_navigate.result,
+            msgspec.msgpack.encode({"goal_id": "probe"}),
+        ),
+        "arm_planner": (
+            keys.arm_planner_move.result,
+            msgspec.msgpack.encode({"goal_id": "probe"}),
+        ),
+    }
+    if service not in probes:
+        return bool(stack.view.is_alive(service))
+    key, payload = probes[service]
+    replies = stack.session.get(
+        key, payload=payload, consolidation=zenoh.ConsolidationMode.NONE, timeout=10.0
+    )
+    return _answered(replies)
+
+
+def _wait_served(session: zenoh.Session, key: str, timeout_s: float) -> bool:
+    """Wait (wall clock) until a query on ``key`` gets any reply."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        replies = session.get(
+            key, payload=b"", consolidation=zenoh.ConsolidationMode.NONE, timeout=2.0
+        )
+        if _answered(replies):
+            return True
+        time.sleep(0.2)  # retry period
+    return False
+
+
+def fuzz(
+    stack: RunningStack, services: Sequence[str], inputs: int, seed: int, concurrency: int
+) -> FuzzResult:
+    """Send ``inputs`` malformed payloads spread over the command keys of ``services``."""
+    keys = stack.keys
+    types = request_types(keys)
+    result = FuzzResult()
+    targets = []
+    for key in keys.command_keys():
+        owner = key.split("/")[1]
+        if owner not in services or key not in types:
+            result.skipped_keys.append(key)
+            continue
+        targets.append(key)
+    rng = random.Random(seed)
+    generators = {
+        key: malformed_payloads(random.Random(rng.random()), types[key]) for key in targets
+    }
+    truth: Latest[core.Odometry] = Latest()
+    _sub = subscribe(stack.session, keys.sim_ground_truth, core.Odometry, truth)
+    start_pose = truth.wait(timeout=30.0).pose.pose.position if "sim" in services else None
+    put_only = {f"{keys.robot}/{suffix}" for suffix in PUT_ONLY_KEYS}
+    publishers = {key: stack.session.declare_publisher(key) for key in targets if key in put_only}
+    # A service's liveliness token is declared before its body declares its queryables:
+    # wait until each queried key answers (an empty request) before fuzzing it.
+    ready_started = time.monotonic()
+    for key in [k for k in targets if k not in publishers]:
+        if not _wait_served(stack.session, key, timeout_s=90.0):
+            result.never_served.append(key)
+    result.ready_s = time.monotonic() - ready_started
+    targets = [k for k in targets if k not in result.never_served]
+    in_flight: list[tuple[Any, str]] = []
+    started = time.monotonic()
+    for i in range(inputs):
+        key = targets[i % len(targets)]
+        payload = next(generators[key])
+        result.inputs += 1
+        result.per_key[key] = result.per_key.get(key, 0) + 1
+        if key in publishers:
+            publishers[key].put(payload)
+            result.puts += 1
+            if result.puts % 50 == 0:
+                time.sleep(0.01)  # let the subscriber keep up: fuzz, not a flood test
+            continue
+        handler = stack.session.get(
+            key, payload=payload, consolidation=zenoh.ConsolidationMode.NONE, timeout=20.0
+        )
+        result.queries += 1
+        in_flight.append((handler, key))
+        if len(in_flight) >= concurrency:
+            for pending, pending_key in in_flight:
+                _collect(pending, pending_key, result)
+            in_flight.clear()
+    for pending, pending_key in in_flight:
+        _collect(pending, pending_key, result)
+    result.duration_s = time.monotonic() - started
+    # Server side: every service still runs and answers a valid request.
+    for name, proc in stack.supervisor.processes.items():
+        if proc.popen is None or proc.popen.poll() is not None or proc.restarts:
+            result.dead_services.append(name)
+        elif not _probe(stack, name):
+            result.unresponsive_services.append(name)
+    if start_pose is not None:
+        end = truth.wait(timeout=10.0).pose.pose.position
+        result.robot_moved_m = math.hypot(end.x - start_pose.x, end.y - start_pose.y)
+    return result
+
+
+# ------------------------------------------------------------------- security
+def security(log_dir: Path) -> dict[str, Any]:
+    """The secure deployment's denials and allowances, each with server-side evidence."""
+    from amber.cli import read_credentials
+    from amber.common.bus import call
+    from amber.common.errors import ConfigError, ServiceUnavailable
+
+    credentials = read_credentials(SECURE_DIR / "credentials.txt")
+    out: dict[str, Any] = {}
+    with running_stack(["sim"], log_dir, robot="amber", secure=True, rtf=2.0) as stack:
+        if not stack.wait_all_alive(90.0):
+            return {"error": "secured sim did not come alive"}
+        keys = stack.keys
+        truth: Latest[core.Odometry] = Latest()
+        clock: Latest[core.Clock] = Latest()
+        _subs = [
+            subscribe(stack.session, keys.sim_ground_truth, core.Odometry, truth),
+            subscribe(stack.session, keys.sim_clock, core.Clock, clock),
+        ]
+
+        def client(user: str | None, password: str | None = None) -> SessionOptions:
+            if user is not None and password is None:
+                password = credentials[user]
+            return SessionOptions(
+                mode="client", connect=[stack.endpoint], user=user, password=password
+            )
+
+        def position() -> tuple[float, float]:
+            p = truth.wait(timeout=10.0).pose.pose.position
+            return p.x, p.y
+
+        def moved_while(action: Callable[[], None], sim_s: float = 2.0) -> float:
+            x0, y0 = position()
+            end = clock.wait(timeout=10.0).stamp + sim_s
+            while clock.wait(timeout=10.0).stamp < end:
+                action()
+                time.sleep(0.05)  # command period, 20 Hz
+            t = clock.wait(timeout=10.0).stamp
+            clock.wait(lambda c: c.stamp >= t + 1.5, timeout=20.0)  # watchdog brakes
+            x1, y1 = position()
+            return math.hypot(x1 - x0, y1 - y0)
+
+        # Unauthenticated: no session at all; the robot stays put meanwhile.
+        refused = 0
+        x0, y0 = position()
+        for options in (client(None), client("operator", "wrong-password")):
+            try:
+                with open_session(options):
+                    pass
+            except ConfigError:
+                refused += 1
+        t = clock.wait(timeout=10.0).stamp
+        clock.wait(lambda c: c.stamp >= t + 1.0, timeout=20.0)
+        x1, y1 = position()
+        out["unauthenticated_denied"] = refused == 2 and math.hypot(x1 - x0, y1 - y0) < 1e-3
+
+        forward = core.Twist(linear_x=0.3)
+        with open_session(client("viewer")) as viewer:
+            seen: Latest[core.Clock] = Latest()
+            _vsub = subscribe(viewer, keys.sim_clock, core.Clock, seen)
+            viewer_reads = True
+            try:
+                seen.wait(timeout=10.0)
+            except ServiceUnavailable:
+                viewer_reads = False
+            publisher = TypedPublisher(viewer, keys.sim_cmd_base_velocity, core.Twist)
+            viewer_moved = moved_while(lambda: publisher.put(forward))
+            try:
+                call(
+                    viewer,
+                    keys.sim_srv_control,
+                    core.ControlRequest(command="pause"),
+                    core.ControlReply,
+                    timeout=2.0,
+                )
+                viewer_query_answered = True
+            except ServiceUnavailable:
+                viewer_query_answered = False
+            t = clock.wait(timeout=10.0).stamp
+            after = clock.wait(lambda c: c.stamp >= t + 0.5, timeout=20.0)
+        out["viewer_denied"] = (
+            viewer_moved < 1e-3 and not viewer_query_answered and not after.paused
+        )
+        out["viewer_can_subscribe"] = viewer_reads
+        out["viewer_moved_m"] = round(viewer_moved, 6)
+
+        with open_session(client("operator")) as operator:
+            try:
+                paused = call(
+                    operator,
+                    keys.sim_srv_control,
+                    core.ControlRequest(command="pause"),
+                    core.ControlReply,
+                    timeout=5.0,
+                ).paused
+                clock.wait(lambda c: c.paused, timeout=5.0)  # server side
+                resumed = not call(
+                    operator,
+                    keys.sim_srv_control,
+                    core.ControlRequest(command="resume"),
+                    core.ControlReply,
+                    timeout=5.0,
+                ).paused
+                clock.wait(lambda c: not c.paused, timeout=5.0)
+                out["operator_allowed"] = paused and resumed
+            except ServiceUnavailable:
+                out["operator_allowed"] = False
+        out["operator_allowed_note"] = (
+            "proven on sim/srv/control (pause/resume seen on the sim clock); "
+            "scan_mission start/cancel/resume get covered once the mission service exists"
+        )
+
+        with open_session(client("base_planner")) as planner:
+            publisher = TypedPublisher(planner, keys.sim_cmd_base_velocity, core.Twist)
+            planner_moved = moved_while(lambda: publisher.put(forward))
+        out["planner_allowed"] = planner_moved > 0.2
+        out["planner_moved_m"] = round(planner_moved, 3)
+    return out
+
+
+# --------------------------------------------------------------------- cycles
+def stack_cycles(services: Sequence[str], cycles: int, log_dir: Path) -> dict[str, Any]:
+    """Start and stop the stack ``cycles`` times; leftover processes found via ``/proc``."""
+    durations_up: list[float] = []
+    durations_down: list[float] = []
+    leftovers = 0
+    failed = 0
+    for _ in range(cycles):
+        started = time.monotonic()
+        with running_stack(services, log_dir, robot="relcycle") as stack:
+            if stack.wait_all_alive(120.0):
+                durations_up.append(time.monotonic() - started)
+            else:
+                failed += 1
+            stopping = time.monotonic()
+        durations_down.append(time.monotonic() - stopping)
+        found = processes_with_marker(stack.marker)
+        leftovers += len(found)
+    durations_up.sort()
+    durations_down.sort()
+    return {
+        "stack_cycles": cycles - failed,
+        "stack_cycles_attempted": cycles,
+        "leftover_processes": leftovers,
+        "stack_services": list(services),
+        "stack_up_median_s": round(durations_up[len(durations_up) // 2], 2)
+        if durations_up
+        else None,
+        "stack_down_max_s": round(durations_down[-1], 2) if durations_down else None,
+    }
+
+
+# ----------------------------------------------------------------------- main
+def main(argv: Sequence[str] | None = None) -> int:
+    """``amber bench reliability``."""
+    from amber.processes import available_processes
+
+    parser = argparse.ArgumentParser(prog="amber bench reliability", description=__doc__)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--fuzz-inputs", type=int, default=10_000)
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--concurrency", type=int, default=32, help="fuzz queries in flight")
+    parser.add_argument(
+        "--services",
+        default="sim,localization,base_planner,arm_planner",
+        help="services fuzzed (the mission is not ready yet)",
+    )
+    parser.add_argument("--cycles", type=int, default=20)
+    parser.add_argument(
+        "--cycle-services", help="services of the stack cycles (default: every available)"
+    )
+    parser.add_argument("--log-dir", type=Path, default=Path("logs/bench_reliability"))
+    parser.add_argument("--skip", default="", help="comma list of fuzz,security,cycles to skip")
+    args = parser.parse_args(list(argv) if argv is not None else None)
+    skip = {s.strip() for s in args.skip.split(",") if s.strip()}
+    available = [spec.name for spec in available_processes()]
+    services = [s for s in args.services.split(",") if s in available]
+    cycle_services = (
+        [s for s in args.cycle_services.split(",") if s in available]
+        if args.cycle_services
+        else available
+    )
+    started = time.monotonic()
+    report: dict[str, Any] = {
+        "kills": None,
+        "lost_measurements": None,
+        "duplicated_measurements": None,
+        "mission_fault_note": NOT_MEASURED,
+    }
+    if "fuzz" not in skip:
+        with running_stack(services, args.log_dir / "fuzz", robot="relfuzz") as stack:
+            if not stack.wait_all_alive(120.0):
+                report["fuzz_error"] = "stack did not come alive"
+            else:
+                result = fuzz(stack, services, args.fuzz_inputs, args.seed, args.concurrency)
+                report.update(
+                    fuzz_inputs=result.inputs,
+                    fuzz_crashes=result.crashes,
+                    fuzz_queries=result.queries,
+                    fuzz_puts=result.puts,
+                    fuzz_error_replies=result.error_replies,
+                    fuzz_ok_replies=result.ok_replies,
+                    fuzz_no_reply=result.no_reply,
+                    fuzz_no_reply_keys=dict(result.no_reply_keys),
+                    fuzz_error_codes=dict(result.error_codes),
+                    fuzz_dead_services=result.dead_services,
+                    fuzz_unresponsive_services=result.unresponsive_services,
+                    fuzz_robot_moved_m=round(result.robot_moved_m, 6),
+                    fuzz_keys=len(result.per_key),
+                    fuzz_skipped_keys=result.skipped_keys,
+                    fuzz_never_served_keys=result.never_served,
+                    fuzz_wait_served_s=round(result.ready_s, 1),
+                    fuzz_services=services,
+                    fuzz_wall_s=round(result.duration_s, 1),
+                )
+    if "security" not in skip:
+        report.update(security(args.log_dir / "security"))
+    if "cycles" not in skip:
+        report.update(stack_cycles(cycle_services, args.cycles, args.log_dir / "cycles"))
+    report["wall_s"] = round(time.monotonic() - started, 1)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        for key, value in report.items():
+            print(f"{key:28s} {value}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
