@@ -103,6 +103,8 @@ class Supervisor:
             spec.name: ManagedProcess(spec, backoff_s=options.backoff_initial_s) for spec in specs
         }
         self.stopping = threading.Event()
+        self.killed_at_stop: list[str] = []
+        """Services that ignored SIGTERM for ``stop_deadline_s`` and were SIGKILLed."""
         self._waiting_since: dict[str, float] = {}
         options.log_dir.mkdir(parents=True, exist_ok=True)
 
@@ -278,6 +280,7 @@ class Supervisor:
                 )
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(proc.popen.pid, signal.SIGKILL)
+                self.killed_at_stop.append(proc.spec.name)
                 proc.popen.wait(5)
             log.info("stopped %s (exit %s)", proc.spec.name, proc.popen.returncode)
             proc.popen = None

@@ -26,7 +26,8 @@ Everything runs as real processes over Zenoh on loopback, started by the same
   commands do move the robot.
 * **stack cycles** — ``--cycles`` times: start the whole available stack (``--cycle-
   services``, default every available service), wait until all are alive, stop it
-  (SIGTERM, SIGKILL after the deadline). After each stop, ``/proc`` is scanned for any
+  (SIGTERM, SIGKILL after the deadline; ``stack_stop_sigkilled`` counts, per service, the
+  stops that needed the SIGKILL). After each stop, ``/proc`` is scanned for any
   process carrying this run's marker in its environment (so grandchildren count too):
   ``leftover_processes`` is the total found.
 
@@ -586,6 +587,7 @@ def stack_cycles(services: Sequence[str], cycles: int, log_dir: Path) -> dict[st
     durations_down: list[float] = []
     leftovers = 0
     failed = 0
+    sigkilled: Counter[str] = Counter()
     for _ in range(cycles):
         started = time.monotonic()
         with running_stack(services, log_dir, robot="relcycle") as stack:
@@ -595,6 +597,7 @@ def stack_cycles(services: Sequence[str], cycles: int, log_dir: Path) -> dict[st
                 failed += 1
             stopping = time.monotonic()
         durations_down.append(time.monotonic() - stopping)
+        sigkilled.update(stack.supervisor.killed_at_stop)
         found = processes_with_marker(stack.marker)
         leftovers += len(found)
     durations_up.sort()
@@ -603,6 +606,7 @@ def stack_cycles(services: Sequence[str], cycles: int, log_dir: Path) -> dict[st
         "stack_cycles": cycles - failed,
         "stack_cycles_attempted": cycles,
         "leftover_processes": leftovers,
+        "stack_stop_sigkilled": dict(sigkilled),
         "stack_services": list(services),
         "stack_up_median_s": round(durations_up[len(durations_up) // 2], 2)
         if durations_up

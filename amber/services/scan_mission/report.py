@@ -263,7 +263,7 @@ def write_report(
         summary["evaluation"] = {**(localisation or {}), **(dict(evaluation) if evaluation else {})}
     summary_path = out / "summary.json"
     summary_path.write_text(
-        json.dumps(summary, indent=2, default=_json_default) + "\n", encoding="utf-8"
+        json.dumps(_finite(summary), indent=2, default=_json_default) + "\n", encoding="utf-8"
     )
     csv_path = out / "measurements.csv"
     with csv_path.open("w", newline="", encoding="utf-8") as handle:
@@ -279,6 +279,17 @@ def write_report(
     ]
     top = _top_view(out / "top_view.png", plan, rows, store.base_poses(mission_id), grid, sources)
     return ReportFiles(summary_path, csv_path, heatmaps, top)
+
+
+def _finite(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by ``None`` (JSON has no inf/NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
 
 
 def _json_default(value: object) -> object:

@@ -220,18 +220,22 @@ class ReachModel:
     """Conservative reachability of a detector pose for the UR5 on the base.
 
     The detector is reachable if the tool flange (``tool_offset`` behind the detector,
-    along its axis) lies in a spherical shell around the shoulder and in front of the
-    arm (the detector must look away from the base). The UR5 reaches 0.85 m; the
-    margin keeps wrist orientations and IK solutions comfortable.
+    along its axis) lies in a spherical shell around the shoulder, in front of the arm
+    (the detector must look away from the base) and outside the chassis grown by
+    ``chassis_margin`` (the wrist and tool would hit it: a low point straight ahead of a
+    base parked close to the wall is out of reach although within the shell). The UR5
+    reaches 0.85 m; the margin keeps wrist orientations and IK solutions comfortable.
 
     Attributes:
         max_reach, min_reach: Shell radii around the shoulder, m.
         tool_offset: Flange to detector along the tool axis, m.
+        chassis_margin: Clearance of the flange from the chassis box, m (wrist size).
     """
 
     max_reach: float = 0.75
     min_reach: float = 0.25
     tool_offset: float = MOUNTS.detector_offset
+    chassis_margin: float = 0.10
 
     @staticmethod
     def shoulder_in_base() -> FloatArray:
@@ -255,7 +259,15 @@ class ReachModel:
         dist = np.linalg.norm(rel, axis=1)
         ahead = rel[:, 0] > 0.05  # in front of the shoulder, where the base is not
         facing = into_b[:, 0] > -0.2  # the detector does not look back at the robot
-        return np.asarray((dist <= self.max_reach) & (dist >= self.min_reach) & ahead & facing)
+        m = self.chassis_margin
+        in_chassis = (
+            (np.abs(flange[:, 0]) < BASE.length / 2 + m)
+            & (np.abs(flange[:, 1]) < BASE.width / 2 + m)
+            & (flange[:, 2] < BASE.chassis_top + m)
+        )
+        return np.asarray(
+            (dist <= self.max_reach) & (dist >= self.min_reach) & ahead & facing & ~in_chassis
+        )
 
 
 # -------------------------------------------------------------------- stations
@@ -266,18 +278,22 @@ class StationConfig:
     """Station layout parameters.
 
     Attributes:
-        front_clearance: Gap between the base's front and the wall face, m.
+        front_clearance: Gap between the base's front and the wall face, m: the flange of
+            a low point straight ahead must clear the chassis front by the reach model's
+            margin (standoff + tool 0.1 + margin 0.1 ≈ 0.28 m).
         footprint_clearance: Margin around the footprint that must be free in the map, m.
         shifts: Along-wall shifts of alternative poses, m.
-        setbacks: Extra distances from the wall of alternative poses, m.
+        setbacks: Extra distances from the wall of alternative poses (negative: closer, for
+            when an obstacle behind the base leaves no room; the reach model then rules out
+            the low points straight ahead), m.
         yaw_offsets: Yaw offsets of alternative poses, rad.
         max_alternatives: Alternatives kept per station.
     """
 
-    front_clearance: float = 0.12
+    front_clearance: float = 0.28
     footprint_clearance: float = 0.05
     shifts: tuple[float, ...] = (0.0, -0.1, 0.1, -0.2, 0.2, -0.35, 0.35, -0.5, -0.65)
-    setbacks: tuple[float, ...] = (0.0, 0.1, 0.2)
+    setbacks: tuple[float, ...] = (0.0, 0.1, -0.08, 0.2, -0.16)
     yaw_offsets: tuple[float, ...] = (0.0, -0.35, 0.35)
     max_alternatives: int = 4
     reach: ReachModel = field(default_factory=ReachModel)
@@ -521,7 +537,7 @@ def plan_room(
                             cfg.reach.reachable(pose, back, back_into) & arm_clear(grid, pose, back)
                         )
                     )
-                    deviation = abs(shift) + setback + abs(yaw_offset) * 0.5
+                    deviation = abs(shift) + abs(setback) + abs(yaw_offset) * 0.5
                     candidates.append((margin, covered, deviation, pose))
         if not candidates:
             for p in col:

@@ -96,3 +96,27 @@ def test_a_source_on_another_wall_is_attributed_to_it() -> None:
     assert len(estimate.sources) == 1
     assert estimate.sources[0].wall_id == north.wall_id
     assert math.dist(estimate.sources[0].position, truth[0].position) < 0.05
+
+
+def test_sources_the_data_cannot_localise_are_not_reported() -> None:
+    # One row of heights: a source's height (and depth) is barely constrained.
+    east = WALLS[1]
+    truth = [PointSource(_behind(east, 1.5, 0.9, 0.03), 5.0)]
+    layout = layout_chain([east], spacing=0.4, heights=[0.9], standoff=0.08, closed=False)
+    positions = np.array([p.position for p in layout.points])
+    rate = dose_rate(
+        positions,
+        truth,
+        slabs=wall_slabs(ROOM),
+        attenuation_per_m=15.0,
+        background=0.1,
+        detector_radius=MOUNTS.detector_radius,
+    )
+    rng = np.random.default_rng(4)
+    counts = np.array([sample_counts(r, 1.0, rng) for r in rate], dtype=np.float64)
+    readings = Readings(
+        positions, counts, np.ones(len(counts)), np.array([p.wall_id for p in layout.points])
+    )
+    config = EstimatorConfig()
+    estimate = PoissonMLEstimator(config).estimate(readings, WALLS)
+    assert all(s.position_uncertainty <= config.max_position_sigma for s in estimate.sources)

@@ -230,3 +230,20 @@ def test_station_pose_correction_from_wall_lines_fixes_measurement_positions(
     # 3° at the arm's lever is centimetres; the wall lines bring it to millimetres.
     assert np.percentile(results[False], 95) > 0.03
     assert np.percentile(results[True], 95) < 0.01
+
+
+def test_a_failed_stow_is_reported_but_does_not_fail_the_mission(tmp_path: Path) -> None:
+    from amber.services.scan_mission.errors import MoveFailed
+
+    store, mid = _mission(tmp_path)
+    robot = _robot()
+    parts = fakes(robot)
+
+    def stow() -> None:
+        raise MoveFailed("goal configuration is in collision")
+
+    parts["arm"].stow = stow  # type: ignore[attr-defined]
+    progress: list[MissionProgress] = []
+    assert MissionRunner(store, mid, **parts, on_progress=progress.append).run() == "completed"  # type: ignore[arg-type]
+    assert any("stow failed" in p.detail for p in progress)
+    assert store.counts(mid).measured == store.counts(mid).planned
