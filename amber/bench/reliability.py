@@ -59,7 +59,7 @@ from amber.common.bus import ZENOH_TIMEOUT_REPLY, Latest, TypedPublisher, subscr
 from amber.common.codec import decode
 from amber.common.errors import CodecError
 from amber.common.keys import Keys
-from amber.common.messages import actions, arm_planner, base_planner, core, localization
+from amber.common.messages import actions, arm_planner, base_planner, core, localization, mission
 from amber.common.session import SessionOptions, open_session
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -80,6 +80,11 @@ def request_types(keys: Keys) -> dict[str, type[msgspec.Struct] | None]:
         keys.base_planner_srv_plan: base_planner.PlanRequest,
         keys.arm_planner_srv_ik: arm_planner.IkRequest,
         keys.arm_planner_srv_plan: arm_planner.PlanRequest,
+        keys.scan_mission_srv_start: mission.StartRequest,
+        keys.scan_mission_srv_status: mission.MissionRef,
+        keys.scan_mission_srv_cancel: mission.MissionRef,
+        keys.scan_mission_srv_resume: mission.MissionRef,
+        keys.scan_mission_srv_list: mission.ListRequest,
     }
     for action, goal in (
         (keys.base_planner_navigate, base_planner.NavigateGoal),

@@ -1,6 +1,7 @@
 """Service health: a liveliness token and a 1 Hz status message.
 
-Every service declares ``<robot>/<service>/alive`` while it runs and publishes a
+Every service declares ``<robot>/<service>/alive`` once it is ready to serve (its
+state first becomes ``ok`` or ``degraded``) until it stops, and publishes a
 :class:`~amber.common.messages.core.Status` on ``<robot>/<service>/status`` once per
 wall second: state, last error, and the rates it measures (:class:`RateMeter`).
 """
@@ -11,6 +12,7 @@ import os
 import threading
 import time
 from collections import deque
+from typing import Any
 
 import zenoh
 
@@ -59,15 +61,31 @@ class Health:
         self, session: zenoh.Session, keys: Keys, service: str, *, period_s: float = 1.0
     ) -> None:
         self.service = service
-        self.state = "starting"
+        self._session = session
+        self._alive_key = keys.alive(service)
+        self._token: Any = None
+        self._state = "starting"
         self.last_error = ""
         self.meters: dict[str, RateMeter] = {}
         self.sim_time = 0.0
         self._period_s = period_s
-        self._token = session.liveliness().declare_token(keys.alive(service))
         self._publisher = TypedPublisher(session, keys.status(service), Status)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"health:{service}", daemon=True)
+
+    @property
+    def state(self) -> str:
+        """``starting`` | ``ok`` | ``degraded`` | ``error`` | ``stopping``."""
+        return self._state
+
+    @state.setter
+    def state(self, value: str) -> None:
+        self._state = value
+        # The liveliness token means "ready to serve": it is declared only once the
+        # node has set up its queryables and reports ok/degraded, so the supervisor
+        # never starts a dependant against a service that cannot answer yet.
+        if value in ("ok", "degraded") and self._token is None:
+            self._token = self._session.liveliness().declare_token(self._alive_key)
 
     def meter(self, name: str) -> RateMeter:
         """The rate meter named ``name`` (created on first use)."""
@@ -102,7 +120,9 @@ class Health:
         self._stop.set()
         self._thread.join(timeout=2.0)
         self._publisher.put(self.snapshot())
-        self._token.undeclare()
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
 
     def _run(self) -> None:
         while not self._stop.is_set():

@@ -49,14 +49,18 @@ class Recorder:
             self.stamps.append(stamp)
             self.poses.append(pose)
 
-    def at(self, stamp: float) -> SE2 | None:
-        """Pose interpolated at ``stamp``, None outside the record."""
+    def at(self, stamp: float, max_gap: float = 0.045) -> SE2 | None:
+        """Pose interpolated at ``stamp``; None outside the record or where the bracketing
+        samples are more than ``max_gap`` s apart (a publisher may drop samples under
+        load, and interpolating a curve across a gap is not the truth)."""
         with self.lock:
             i = bisect.bisect_left(self.stamps, stamp)
             if i == 0 or i >= len(self.stamps):
                 return self.poses[i] if i < len(self.stamps) and self.stamps[i] == stamp else None
             t0, t1 = self.stamps[i - 1], self.stamps[i]
             p0, p1 = self.poses[i - 1], self.poses[i]
+        if t1 - t0 > max_gap:
+            return None
         f = (stamp - t0) / (t1 - t0)
         return SE2(
             p0.x + f * (p1.x - p0.x),
@@ -134,14 +138,16 @@ def test_pose_follows_ground_truth_while_driving(stack) -> None:  # type: ignore
         true_pose = truth.at(stamp)
         if true_pose is not None:
             errors.append((pose.distance(true_pose), abs(wrap_angle(pose.yaw - true_pose.yaw))))
-    assert len(errors) > 0.9 * len(samples)
+    assert len(errors) > 0.8 * len(samples)
     error = np.array(errors)
     travelled = sum(a.distance(b) for a, b in zip(truth.poses, truth.poses[1:]))
     assert travelled > 0.5 * 0.3 * DRIVE_S, f"base moved only {travelled:.2f} m"
     worst = int(np.argmax(error[:, 0]))
     assert error[:, 0].max() < 0.05, (
         f"max position error {error[:, 0].max():.3f} m at sim {samples[worst][0]:.2f} s: "
-        f"{np.round(error[max(0, worst - 5) : worst + 5, 0], 3).tolist()}"
+        f"{np.round(error[max(0, worst - 5) : worst + 5, 0], 3).tolist()} at stamps "
+        f"{[round(t, 3) for t, _ in samples[max(0, worst - 5) : worst + 5]]}; truth stamps "
+        f"near: {[round(t, 3) for t in truth.stamps if abs(t - samples[worst][0]) < 0.3]}"
     )
     assert math.degrees(error[:, 1].max()) < 1.0, (
         f"max yaw error {math.degrees(error[:, 1].max()):.2f} deg"

@@ -22,6 +22,12 @@ The filter (all numpy-vectorised over particles and beams):
   sample is replaced by a pose drawn uniformly over free space with probability
   ``max(0, 1 − w_fast/w_slow)``. The average likelihood is the per-beam geometric mean
   ``exp(log p(z|x)/B)`` so it does not depend on the number of beams.
+* **Global localisation / recovery**: while the cloud is spread out (position std dev >
+  ``anneal_spread``), the ``mode_seeking`` most likely particles are moved to their local
+  optimum by batched Gauss–Newton on the distance field (:meth:`Amcl._seek_modes`) and the
+  likelihood is tempered to keep the ESS at ``anneal_ess_fraction`` × N
+  (:meth:`Amcl._temperature`): from a uniform prior the peaked likelihood would otherwise
+  lock onto whichever mode a random particle happened to fit best.
 * **Estimate**: the weighted mean and covariance of the dominant cluster (the histogram
   bin with most weight and the particles around it), so a multi-modal cloud during global
   localisation reports its best hypothesis instead of a meaningless average.

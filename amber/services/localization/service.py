@@ -14,6 +14,7 @@ dropped by the caller.
 from __future__ import annotations
 
 import bisect
+import logging
 import math
 import threading
 from collections import deque
@@ -34,6 +35,8 @@ from amber.common.robot import MOUNTS
 from amber.services.localization.amcl import Amcl, AmclConfig, Estimate, ScanData
 from amber.services.localization.errors import InvalidPoseError
 from amber.services.localization.occupancy import OccupancyMap
+
+log = logging.getLogger(__name__)
 
 DEFAULT_INITIAL_STD = (0.25, 0.25, 0.15)
 """Spread used when a set_pose request carries an all-zero covariance (m, m, rad)."""
@@ -156,6 +159,13 @@ class LocalizationCore:
                 self.scans_dropped += 1
                 return None
             if self.odometry.resets != self._odom_resets_seen or scan.stamp < self.last_stamp:
+                log.warning(
+                    "time went backwards (odometry resets %d, scan %.3f after %.3f): "
+                    "restarting odometry increments",
+                    self.odometry.resets,
+                    scan.stamp,
+                    self.last_stamp,
+                )
                 self._odom_resets_seen = self.odometry.resets
                 self.filter.reset_odometry()
             if scan.range_max != self._range_max:

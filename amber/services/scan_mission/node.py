@@ -21,7 +21,9 @@ from __future__ import annotations
 import argparse
 import bisect
 import contextlib
+import faulthandler
 import math
+import signal
 import threading
 from collections import deque
 from pathlib import Path
@@ -314,6 +316,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 def body(ctx: NodeContext) -> None:
     """Wire the service to the bus and serve until stopped."""
+    # `kill -USR1 <pid>` prints every thread's stack to the log (diagnosing a stuck query).
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     args = ctx.args
     clock, clock_sub = SimClock.attach(ctx.session, ctx.keys)
     sensors = BusSensors(ctx, clock)

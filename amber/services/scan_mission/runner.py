@@ -135,7 +135,8 @@ class RunnerConfig:
     Attributes:
         tolerances: Base goal tolerances.
         arm_attempts: (planner, ik_seed) tried per point after the Cartesian move.
-        lidar_radius: Scan points farther than this from the shoulder are ignored, m.
+        lidar_radius: Scan points farther than this from the shoulder are ignored, m (wide
+            enough to see a second wall near corners, which fixes the along-wall pose).
         use_lidar: Re-place points against the lidar lines at each station.
         correct_pose: Correct the localised pose at each station by fitting the lidar
             lines onto the map's walls (rotation and the offsets the walls constrain);
@@ -150,7 +151,7 @@ class RunnerConfig:
         ("rrt_connect", 1),
         ("rrt_connect", 2),
     )
-    lidar_radius: float = 1.3
+    lidar_radius: float = 2.5
     use_lidar: bool = True
     correct_pose: bool = True
     pause_poll_s: float = 1.0

@@ -55,7 +55,9 @@ def test_thick_walls_put_the_surface_on_the_face_layer() -> None:
     grid = OccupancyMap(data, 0.05, SE2(0.0, 0.0, 0.0))
     field = DistanceField(grid, max_distance=1.0)
     row = field.distance[10]
-    np.testing.assert_allclose(row[27:37], [0.15, 0.10, 0.05, 0.0, 0.05, 0.10, 0.15, 0.20, 0.25, 0.30])
+    np.testing.assert_allclose(
+        row[27:37], [0.15, 0.10, 0.05, 0.0, 0.05, 0.10, 0.15, 0.20, 0.25, 0.30]
+    )
     # Symmetric residuals about the face centre (x = 1.525 m).
     face = 30.5 * 0.05
     d, _ = field.interpolate(np.array([[face - 0.01, 0.5], [face + 0.01, 0.5]]))
