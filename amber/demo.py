@@ -9,8 +9,10 @@ mission and writes the results; otherwise it shows what the running services pub
 from __future__ import annotations
 
 import argparse
+import json
 import socket
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -97,6 +99,68 @@ def observe(session: Any, robot: str, sim_seconds: float) -> dict[str, int]:
     return counts
 
 
+def mission_spec(args: argparse.Namespace, world_name: str) -> Any:
+    """The demo's mission spec from its flags (DESIGN §8 defaults otherwise)."""
+    from amber.services.scan_mission.spec import spec_from_mapping
+
+    data: dict[str, Any] = {"world": world_name, "name": "demo"}
+    walls = args.walls.strip()
+    if walls != "all":
+        parts = [p for p in walls.replace(" ", ",").split(",") if p]
+        if len(parts) == 3 and any("." in p for p in parts):
+            data["goal"] = [float(p) for p in parts]
+        else:
+            data["walls"] = [int(p) for p in parts]
+    if args.spacing is not None:
+        data["spacing"] = args.spacing
+    return spec_from_mapping(data, source="amber demo flags")
+
+
+def run_demo_mission(session: Any, args: argparse.Namespace, world_path: Path) -> int:
+    """Start the mission, follow it with a progress bar, then score and print the report."""
+    from amber.common.bus import call
+    from amber.common.keys import Keys
+    from amber.common.messages.mission import MissionProgress, StartRequest
+    from amber.services.scan_mission import cli as mission_cli
+
+    world_name = world_path.stem
+    keys = Keys(args.robot)
+    spec = mission_spec(args, world_name)
+    started = call(
+        session,
+        keys.scan_mission_srv_start,
+        StartRequest(spec=spec),
+        MissionProgress,
+        timeout=180.0,
+    )
+    print(f"mission {started.mission_id}: {started.points.planned} points planned", file=sys.stderr)
+    final = mission_cli._follow(session, keys, started.mission_id, timeout=6 * 3600.0)
+    # Score against the world's true sources (evaluation only: the pipeline never read them).
+    mission_cli.main(
+        ["report", final.mission_id, "--results-dir", str(args.out), "--world", str(world_path)]
+    )
+    folder = args.out / final.mission_id
+    summary_path = folder / "summary.json"
+    if summary_path.is_file():
+        summary = json.loads(summary_path.read_text())
+        points = summary.get("points", {})
+        print(f"results: {folder}/")
+        print(
+            f"  status {summary.get('status')}: {points.get('measured')} of {points.get('planned')} "
+            f"points measured, {points.get('unreachable')} unreachable, "
+            f"{len(summary.get('walls', []))} walls, {len(summary.get('sources', []))} sources"
+        )
+        for source in summary.get("sources", []):
+            x, y, z = source["position"]
+            print(
+                f"  source at ({x:.3f}, {y:.3f}, {z:.3f}) m, {source['dose_rate_1m']:.2f} µSv/h at 1 m"
+            )
+        evaluation = summary.get("evaluation")
+        if evaluation:
+            print(f"  evaluation: {json.dumps(evaluation)[:400]}")
+    return 0 if final.state == "completed" else 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; returns 0 on a completed mission (or a healthy observation)."""
     from amber.common.world import load_world
@@ -118,6 +182,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         map_path=map_path,
         real_time_factor=args.rtf,
         seed=args.seed,
+        extra={"results_dir": str(args.out)},
     )
     child = SessionOptions(robot=args.robot, connect=[endpoint])
     with open_session(
@@ -143,10 +208,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f"services not alive after 180 s: {', '.join(missing)}; see {args.log_dir}/",
                     code="startup_failed",
                 )
+            # Keep supervising (restarts) while the mission runs.
+            watcher = threading.Thread(target=supervisor.run, name="supervisor", daemon=True)
+            watcher.start()
             if any(s.name == "scan_mission" for s in specs):
-                from amber.services.scan_mission.demo import run_demo_mission
-
-                return int(run_demo_mission(session, args, world, supervisor))
+                return run_demo_mission(session, args, world_path)
             observe(session, args.robot, args.observe_s)
             return 0
         finally:

@@ -75,6 +75,10 @@ def _map_args(ctx: LaunchContext) -> list[str]:
     return ["--map", str(ctx.map_path)]
 
 
+def _mission_args(ctx: LaunchContext) -> list[str]:
+    return ["--results-dir", ctx.extra.get("results_dir", "results")]
+
+
 def _no_args(_ctx: LaunchContext) -> list[str]:
     return []
 
@@ -84,7 +88,9 @@ PROCESSES: tuple[ProcessSpec, ...] = (
     ProcessSpec("localization", _localization_args, needs=("sim",)),
     ProcessSpec("base_planner", _map_args, needs=("localization",)),
     ProcessSpec("arm_planner", _no_args, needs=("sim",)),
-    ProcessSpec("scan_mission", _no_args, needs=("localization", "base_planner", "arm_planner")),
+    ProcessSpec(
+        "scan_mission", _mission_args, needs=("localization", "base_planner", "arm_planner")
+    ),
 )
 """Every service, in start order."""
 

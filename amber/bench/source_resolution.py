@@ -50,9 +50,14 @@ def _run(
     match_radius: float,
     mu: float | None,
     corrected: bool = False,
+    standoff: float | None = None,
 ) -> dict[str, object]:
     world = load_world(world_path)
-    spec = MissionSpec(spacing=spacing)
+    spec = (
+        MissionSpec(spacing=spacing)
+        if standoff is None
+        else MissionSpec(spacing=spacing, standoff=standoff)
+    )
     walls = [Wall(i, a, b) for i, (a, b) in enumerate(world.room.walls())]
     layout = layout_chain(
         walls, spacing=spacing, heights=spec.heights, standoff=spec.standoff, closed=True
@@ -127,6 +132,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="model the runner's wall-line pose correction (only the along-wall error remains)",
     )
+    parser.add_argument("--standoff", type=float, default=None, help="m (default: the spec's)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(list(argv) if argv is not None else None)
     runs = [
@@ -139,6 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.match_radius,
             args.attenuation,
             args.corrected,
+            args.standoff,
         )
         for spacing in args.spacing
         for seed in range(args.seeds)
@@ -165,6 +172,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "pose_sigma_m": args.pose_sigma,
         "yaw_sigma_deg": args.yaw_sigma_deg,
         "corrected": args.corrected,
+        "standoff_m": args.standoff if args.standoff is not None else MissionSpec().standoff,
         "by_spacing": by_spacing,
         "runs": runs,
     }

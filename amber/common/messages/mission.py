@@ -53,7 +53,10 @@ class MissionSpec(Message, kw_only=True):
             the wall, and continues wall after wall around the room.
         spacing: Along-wall distance between scan columns, m (the actual spacing is ≤ it).
         heights: Detector heights above the floor, m, strictly increasing.
-        standoff: Detector face to wall distance, m.
+        standoff: Detector centre to wall distance, m. 0.12 by default: at 0.08 the arm
+            planner found no collision-free IK for the lowest row (0.5 m) on the real stack
+            (the detector then sits within the depth octree's resolution + padding of the
+            wall); 0.12 reaches it.
         overlap: Along-wall overlap between consecutive station sections, m.
         dwell: Detector integration time per point, s.
         name: Free label stored with the mission.
@@ -71,7 +74,7 @@ class MissionSpec(Message, kw_only=True):
     heights: Annotated[
         list[Annotated[float, Meta(gt=0.0, le=5.0)]], Meta(min_length=1, max_length=MAX_HEIGHTS)
     ] = msgspec.field(default_factory=lambda: [0.5, 0.9, 1.3])
-    standoff: Annotated[float, Meta(ge=0.01, le=0.5)] = 0.08
+    standoff: Annotated[float, Meta(ge=0.01, le=0.5)] = 0.12
     overlap: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.10
     dwell: Annotated[float, Meta(gt=0.0, le=600.0)] = 1.0
     name: Name = ""

@@ -156,6 +156,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
 
 
+def _wait_for_service(session: Any, keys: Any, timeout: float = 15.0) -> None:
+    """Wait until the mission service's liveliness token is visible.
+
+    A query sent right after the session opens can find no route to the queryable yet
+    and end at once with no reply; waiting for the token first avoids that race (seen as
+    a spurious "no reply" on the first command of a fresh client).
+    """
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for reply in session.liveliness().get(keys.alive("scan_mission"), timeout=1.0):
+            if reply.ok is not None:
+                return
+        time.sleep(0.2)  # poll interval of the liveliness query, not a fixed wait
+    raise AmberError("the scan_mission service is not alive", code="service_unavailable")
+
+
 def _remote(args: argparse.Namespace) -> int:
     import msgspec
 
@@ -166,6 +182,7 @@ def _remote(args: argparse.Namespace) -> int:
     options = SessionOptions.from_args(args)
     keys = Keys(options.robot)
     with open_session(options) as session:
+        _wait_for_service(session, keys)
         reply: MissionProgress | MissionListing
         if args.command == "start":
             reply = call(

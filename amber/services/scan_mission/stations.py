@@ -278,9 +278,9 @@ class StationConfig:
     """Station layout parameters.
 
     Attributes:
-        front_clearance: Gap between the base's front and the wall face, m: the flange of
-            a low point straight ahead must clear the chassis front by the reach model's
-            margin (standoff + tool 0.1 + margin 0.1 ≈ 0.28 m).
+        front_clearance: Gap between the base's front and the wall face, m; ``None``: the
+            least that lets the flange of a low point straight ahead clear the chassis
+            front by the reach model's margin (standoff + tool offset + margin + 2 cm).
         footprint_clearance: Margin around the footprint that must be free in the map, m.
         shifts: Along-wall shifts of alternative poses, m.
         setbacks: Extra distances from the wall of alternative poses (negative: closer, for
@@ -290,7 +290,7 @@ class StationConfig:
         max_alternatives: Alternatives kept per station.
     """
 
-    front_clearance: float = 0.28
+    front_clearance: float | None = None
     footprint_clearance: float = 0.05
     shifts: tuple[float, ...] = (0.0, -0.1, 0.1, -0.2, 0.2, -0.35, 0.35, -0.5, -0.65)
     setbacks: tuple[float, ...] = (0.0, 0.1, -0.08, 0.2, -0.16)
@@ -389,12 +389,19 @@ def facing_pose(wall: Wall, u: float, distance: float, yaw_offset: float = 0.0) 
     return SE2(float(at[0]), float(at[1]), math.atan2(float(into[1]), float(into[0])) + yaw_offset)
 
 
+def front_gap(standoff: float, config: StationConfig) -> float:
+    """Gap between the base's front and the wall at a station, m (see ``front_clearance``)."""
+    if config.front_clearance is not None:
+        return config.front_clearance
+    return standoff + config.reach.tool_offset + config.reach.chassis_margin + 0.02
+
+
 def section_half_width(
     spec_heights: Sequence[float], standoff: float, config: StationConfig
 ) -> float:
     """Along-wall half-width a facing station reaches at every height, m (reach model)."""
     shoulder = ReachModel.shoulder_in_base()
-    arm_to_face = BASE.length / 2 + config.front_clearance - shoulder[0]
+    arm_to_face = BASE.length / 2 + front_gap(standoff, config) - shoulder[0]
     depth = arm_to_face - standoff - config.reach.tool_offset
     worst = max(abs(h - shoulder[2]) for h in spec_heights)
     rest = config.reach.max_reach**2 - depth**2 - worst**2
@@ -501,7 +508,7 @@ def plan_room(
             columns.append([p])
     walls_by_id = {w.wall_id: w for w in all_walls}
     half = section_half_width(spec.heights, spec.standoff, cfg)
-    base_distance = BASE.length / 2 + cfg.front_clearance
+    base_distance = BASE.length / 2 + front_gap(spec.standoff, cfg)
     # No station reaches farther along than two reach radii: bound the columns checked.
     window = math.ceil(2 * (cfg.reach.max_reach + 0.5) / spec.spacing) + len(all_walls) + 2
     grouped = _Columns(columns, window)

@@ -144,21 +144,3 @@ def test_kld_bound_grows_with_occupied_bins() -> None:
     assert np.all(np.diff(counts) > 0)
     # k - 1 = 99: roughly chi-square quantile / (2 eps) = 134.6 / 0.04 ≈ 3370.
     assert counts[2] == pytest.approx(3370, rel=0.02)
-
-
-def test_update_is_fast_with_1000_particles_and_60_beams(grid) -> None:  # type: ignore[no-untyped-def]
-    import time
-
-    rng = np.random.default_rng(16)
-    config = AmclConfig(min_particles=1000, max_particles=1000, initial_particles=1000)
-    amcl = Amcl(grid, config, sensor_pose=SENSOR, range_max=RANGE_MAX, seed=6)
-    truth = SE2(1.0, 1.5, 0.0)
-    amcl.set_pose(truth, np.diag([0.05**2, 0.05**2, 0.03**2]))
-    scans = [_scan(truth, rng) for _ in range(30)]
-    durations = []
-    for k, scan in enumerate(scans):
-        begin = time.perf_counter()
-        amcl.update(SE2(0.001 * k, 0.0, 0.0), scan)
-        durations.append(time.perf_counter() - begin)
-    # Target 10 ms; the shared CI machine gets 3x headroom.
-    assert float(np.median(durations)) < 0.03

@@ -173,7 +173,10 @@ def test_selected_walls_and_goal_start() -> None:
     goal_spec = MissionSpec(goal=[4.3, 2.0, 0.0], spacing=0.2, heights=[1.0])
     plan = plan_room(grid, goal_spec, SE2(2.5, 2.0, 0.0), walls=walls)
     first = plan.points[0]
-    assert abs(first.position[0] - (5.0 - 0.08)) < 0.02 and 1.9 <= first.position[1] <= 2.25
+    assert (
+        abs(first.position[0] - (5.0 - goal_spec.standoff)) < 0.02
+        and 1.9 <= first.position[1] <= 2.25
+    )
     assert len(plan.points) == len({(p.wall_id, round(p.u, 6), p.v) for p in plan.points})
     with pytest.raises(PlanningError):
         plan_room(grid, MissionSpec(walls=[9]), SE2(2.5, 2.0, 0.0), walls=walls)
