@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import socket
 import sys
 import threading
@@ -169,6 +170,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     args = build_parser().parse_args(list(argv) if argv is not None else None)
     setup_logging("demo")
+
+    def on_terminate(signum: int, _frame: Any) -> None:
+        # Unwind through the finally below so every service is stopped, not orphaned.
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, on_terminate)
     world_path = (
         args.world if args.world.exists() else Path(__file__).resolve().parents[1] / args.world
     )
