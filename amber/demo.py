@@ -134,7 +134,9 @@ def run_demo_mission(session: Any, args: argparse.Namespace, world_path: Path) -
         MissionProgress,
         timeout=180.0,
     )
-    print(f"mission {started.mission_id}: {started.points.planned} points planned", file=sys.stderr)
+    # The service accepts at once and plans in its worker (state "planning"); the planned
+    # point count is in the progress that follows.
+    print(f"mission {started.mission_id}: {started.state}", file=sys.stderr)
     final = mission_cli._follow(session, keys, started.mission_id, timeout=6 * 3600.0)
     # Score against the world's true sources (evaluation only: the pipeline never read them).
     mission_cli.main(

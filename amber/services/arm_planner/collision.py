@@ -321,6 +321,29 @@ class CollisionModel:
             margin = self.environment_padding if ({a, b} & fixed) else self.self_padding
             self.geometry_data.collisionRequests[k].security_margin = margin
 
+    def wrist_depth_behind_flange(self) -> float:
+        """How far the wrist bodies reach behind the tool flange along the tool axis, m.
+
+        With the detector axis horizontal, the wrist_2 housing (centred ``d6`` behind the
+        flange, plus its radius) is the rearmost part of the wrist: a detector target lower
+        than the chassis top is reachable only if its flange stands at least this far (plus
+        ``self_padding``) in front of the chassis front face. Computed from the collision
+        hulls in the ``tool0`` frame, so it holds for every wrist roll.
+        """
+        # Any configuration will do: the only joint between these bodies and the flange
+        # (wrist_3) turns about the tool axis, which leaves depths along that axis unchanged.
+        pin.framesForwardKinematics(self.arm.model, self.data, self.arm.home)
+        to_tool0 = self.data.oMf[self.arm.tool0_frame_id].inverse()
+        deepest = 0.0
+        for name in ("wrist_2_link", "wrist_3_link"):
+            obj = self.geometry.geometryObjects[self.geometry.getGeometryId(name)]
+            local = np.asarray(obj.geometry.points(), dtype=np.float64)
+            body = to_tool0 * self.data.oMi[obj.parentJoint] * obj.placement
+            in_tool0 = local @ body.rotation.T + body.translation
+            # tool0's z is the tool axis with the flange at z = 0: depth is −min z.
+            deepest = max(deepest, -float(in_tool0[:, 2].min()))
+        return deepest
+
     # -- environment ------------------------------------------------------------------
 
     def set_environment(

@@ -192,7 +192,10 @@ class ArmPlanner:
                 target, seed_q, mode=mode, max_solutions=max_solutions, max_attempts=max_attempts
             )
         if not solutions:
-            raise IkFailed(f"no collision-free IK solution ({mode}) after {max_attempts} attempts")
+            raise IkFailed(
+                f"no collision-free IK solution ({mode}) after {max_attempts} attempts: "
+                f"{self.ik.failure_summary()}"
+            )
         return solutions
 
     def plan(
@@ -249,7 +252,10 @@ class ArmPlanner:
             t1 = time.perf_counter()
             timings["plan_s"] += t1 - t0
             if path.fraction < 1.0:
-                raise PlanFailed(f"cartesian path achieved only {path.fraction:.0%} of the line")
+                raise PlanFailed(
+                    f"cartesian path achieved only {path.fraction:.0%} of the line"
+                    + (f" ({path.stop_reason})" if path.stop_reason else "")
+                )
             trajectory = self._timed(path.waypoints)
             timings["timing_s"] += time.perf_counter() - t1
             if trajectory is not None:

@@ -20,6 +20,7 @@ The target is a 4×4 pose of ``detector`` in ``base_link`` (m).
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -127,6 +128,11 @@ class LevenbergMarquardtIK:
         self.max_step = max_step
         self.rng = np.random.default_rng(seed_rng)
         self.data = arm.create_data()
+        # What the last solve() discarded, for failure messages: solutions that converged
+        # but were in collision, counted by the body pairs in contact.
+        self.last_converged = 0
+        self.last_rejected: Counter[tuple[str, str]] = Counter()
+        self.last_rejected_count = 0
         # Restarts sample each joint in [−π, π] ∩ limits: every pose of the UR5 has its
         # solutions there, and the 2π-equivalent nearest the seed is taken afterwards.
         self._sample_low = np.maximum(arm.lower, -math.pi)
@@ -182,6 +188,9 @@ class LevenbergMarquardtIK:
         target = np.asarray(target, dtype=np.float64)
         seed = np.asarray(seed, dtype=np.float64)
         found: list[IkSolution] = []
+        self.last_converged = 0
+        self.last_rejected = Counter()
+        self.last_rejected_count = 0
         # Attempt order: the seed (nearest branch), the home posture (a well-conditioned
         # forward-facing configuration), then uniform random restarts.
         fixed_starts = [seed, self.arm.home]
@@ -197,7 +206,10 @@ class LevenbergMarquardtIK:
             q = self.arm.nearest_equivalent(q, seed)
             if any(float(np.max(np.abs(q - other.q))) < 1e-3 for other in found):
                 continue
+            self.last_converged += 1
             if check_collisions and self.collision is not None and self.collision.in_collision(q):
+                self.last_rejected_count += 1
+                self.last_rejected.update(self.collision.contacts(q))
                 continue
             position_error, angle_error = pose_error(self.arm, q, target, mode, self.data)
             found.append(
@@ -207,6 +219,17 @@ class LevenbergMarquardtIK:
                 break
         found.sort(key=lambda s: s.distance)
         return found
+
+    def failure_summary(self) -> str:
+        """Why the last :meth:`solve` found nothing: no convergence (out of reach or joint
+        limits), or every converged solution in collision, naming the pairs most often hit."""
+        if self.last_converged == 0:
+            return "no attempt converged (pose out of reach or beyond the joint limits)"
+        top = ", ".join(f"{a}–{b} ×{n}" for (a, b), n in self.last_rejected.most_common(3))
+        return (
+            f"{self.last_rejected_count} of {self.last_converged} converged solutions "
+            f"in collision ({top})"
+        )
 
 
 IK_SOLVERS = {"levenberg_marquardt": LevenbergMarquardtIK}

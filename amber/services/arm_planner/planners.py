@@ -81,6 +81,8 @@ class PlannedPath:
     fraction: float = 1.0
     planning_time_s: float = 0.0
     details: dict[str, float] = field(default_factory=dict)
+    stop_reason: str = ""
+    """Why a Cartesian plan stopped early (empty when it did not)."""
 
     @property
     def length(self) -> float:
@@ -127,7 +129,9 @@ def resolve_goal(
         max_attempts=max_attempts,
     )
     if not solutions:
-        raise IkFailed(f"no collision-free IK solution for the goal ({problem.mode})")
+        raise IkFailed(
+            f"no collision-free IK solution for the goal ({problem.mode}): {ik.failure_summary()}"
+        )
     return solutions[0].q
 
 
@@ -202,6 +206,7 @@ class CartesianPlanner:
         waypoints = [start]
         q = start
         achieved = 0
+        stop_reason = ""
         for k in range(1, steps + 1):
             t = k / steps
             target = np.eye(4)
@@ -216,12 +221,19 @@ class CartesianPlanner:
                 target = goal
             q_next = self.ik.converge(target, q, problem.mode)
             if q_next is None:
+                stop_reason = f"IK did not converge at step {k}/{steps}"
                 break
             if float(np.max(np.abs(q_next - q))) > self.max_joint_jump:
+                stop_reason = f"joint jump at step {k}/{steps}"
                 break
             # Only the waypoint (≤ 2 cm / 6° of tool motion from the last) is checked here;
             # the segments are covered by the dense re-validation of the timed result.
             if not self.collision.is_valid(q_next):
+                if not self.arm.within_limits(q_next):
+                    stop_reason = f"joint limit at step {k}/{steps}"
+                else:
+                    pairs = ", ".join(f"{a}–{b}" for a, b in self.collision.contacts(q_next))
+                    stop_reason = f"collision {pairs} at step {k}/{steps}"
                 break
             waypoints.append(q_next)
             q = q_next
@@ -232,6 +244,7 @@ class CartesianPlanner:
             fraction=achieved / steps,
             planning_time_s=time.perf_counter() - began,
             details={"steps": float(steps)},
+            stop_reason=stop_reason,
         )
 
 

@@ -190,8 +190,8 @@ def _remote(args: argparse.Namespace) -> int:
                 keys.scan_mission_srv_start,
                 StartRequest(spec=_spec_from_args(args), mission_id=args.id),
                 MissionProgress,
-                # Planning (map, walls, stations) runs in the start query.
-                timeout=180.0,
+                # Accepted at once (state "planning"); the service plans in its worker.
+                timeout=30.0,
             )
         elif args.command == "list":
             reply = call(session, keys.scan_mission_srv_list, ListRequest(), MissionListing)

@@ -42,6 +42,21 @@ class DependencyUnavailable(MissionError):
 
 
 class MoveFailed(MissionError):
-    """A base or arm move ended without reaching its goal (the reason is the message)."""
+    """A base or arm move ended without reaching its goal (the reason is the message).
+
+    ``code`` is the mover's own failure code when it gave one (``goal_unreachable``,
+    ``localization_stale``, ``ik_failed``, ...): the runner uses it to tell a genuine
+    planning failure from a dependency being stale or away (see
+    :data:`BASE_DEPENDENCY_CODES` and :data:`ARM_DEPENDENCY_CODES`).
+    """
 
     code = "move_failed"
+
+
+#: Base-planner failure codes that say a *dependency* is stale or away, not that the
+#: station is unreachable: the mission pauses and retries the same goal.
+BASE_DEPENDENCY_CODES = frozenset(
+    {"localization_stale", "service_unavailable", "timeout", "dependency_unavailable"}
+)
+#: Arm-planner failure codes of the same kind (``ik_failed``/``plan_failed`` are honest).
+ARM_DEPENDENCY_CODES = frozenset({"service_unavailable", "timeout", "dependency_unavailable"})

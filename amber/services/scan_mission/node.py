@@ -229,10 +229,15 @@ class BusBase:
         except ServiceUnavailable as exc:
             raise DependencyUnavailable(f"base planner: {exc.message}") from exc
         except RemoteError as exc:
-            raise MoveFailed(f"navigate rejected: {exc.code}: {exc.message}") from exc
-        if status.state != "succeeded":
             raise MoveFailed(
-                f"navigate {status.state}: {status.error_code} {status.error_message}".strip()
+                f"navigate rejected: {exc.code}: {exc.message}", code=exc.code
+            ) from exc
+        if status.state != "succeeded":
+            # The code lets the runner pause on a stale localisation instead of giving the
+            # station up (BASE_DEPENDENCY_CODES).
+            raise MoveFailed(
+                f"navigate {status.state}: {status.error_code} {status.error_message}".strip(),
+                code=status.error_code or "move_failed",
             )
 
 
@@ -251,9 +256,12 @@ class BusArm:
         except ServiceUnavailable as exc:
             raise DependencyUnavailable(f"arm planner: {exc.message}") from exc
         except RemoteError as exc:
-            raise MoveFailed(f"{exc.code}: {exc.message}") from exc
+            raise MoveFailed(f"{exc.code}: {exc.message}", code=exc.code) from exc
         if status.state != "succeeded":
-            raise MoveFailed(f"{status.error_code or status.state}: {status.error_message}".strip())
+            raise MoveFailed(
+                f"{status.error_code or status.state}: {status.error_message}".strip(),
+                code=status.error_code or "move_failed",
+            )
 
     def move_to(
         self, tool_pose: FloatArray, *, planner: str = "rrt_connect", ik_seed: int = 0
@@ -274,7 +282,7 @@ class BusArm:
         except ServiceUnavailable as exc:
             raise DependencyUnavailable(f"arm planner IK: {exc.message}") from exc
         except RemoteError as exc:
-            raise MoveFailed(f"IK: {exc.code}: {exc.message}") from exc
+            raise MoveFailed(f"IK: {exc.code}: {exc.message}", code=exc.code) from exc
         if len(reply.solutions) <= ik_seed:
             raise MoveFailed(
                 f"IK: only {len(reply.solutions)} solution branch(es), none left to re-seed from"

@@ -15,7 +15,10 @@ A move that fails raises :class:`~amber.services.scan_mission.errors.MoveFailed`
 runner retries, then records the point unreachable with the reason); a dependency that
 does not answer raises :class:`~amber.services.scan_mission.errors.DependencyUnavailable`
 (the runner pauses and polls until it is back, or gives up after ``pause_timeout_s``,
-leaving the mission resumable).
+leaving the mission resumable). A ``MoveFailed`` whose code says a dependency is stale
+or away (the base planner's ``localization_stale``, ``service_unavailable``, a timeout)
+is a pause too, never an unreachable station: the runner waits in sim time for the
+localisation to be fresh again and retries the same goal.
 
 Per point: Cartesian move from the previous point first (neighbours are a spacing
 apart), RRT-Connect with re-seeded IK as fallback. A point the arm cannot reach from a
@@ -41,7 +44,13 @@ from amber.common.geometry import SE2, se2_to_matrix3d
 from amber.common.messages.core import JointState, LaserScan, RadiationReading
 from amber.common.messages.mission import MeasurementRecord, MissionProgress, MissionState
 from amber.common.robot import MOUNTS
-from amber.services.scan_mission.errors import DependencyUnavailable, MissionError, MoveFailed
+from amber.services.scan_mission.errors import (
+    ARM_DEPENDENCY_CODES,
+    BASE_DEPENDENCY_CODES,
+    DependencyUnavailable,
+    MissionError,
+    MoveFailed,
+)
 from amber.services.scan_mission.lines import SplitAndMerge, scan_to_points, within_reach
 from amber.services.scan_mission.scan_points import (
     ScanPoint,
@@ -141,8 +150,10 @@ class RunnerConfig:
         correct_pose: Correct the localised pose at each station by fitting the lidar
             lines onto the map's walls (rotation and the offsets the walls constrain);
             measurement positions use the corrected pose.
-        pause_poll_s: Wall seconds between polls while paused.
-        pause_timeout_s: Wall seconds of unavailability before the mission fails.
+        pause_poll_s: Sim seconds between polls while paused.
+        pause_timeout_s: Sim seconds of unavailability before the mission fails.
+        pause_wall_timeout_s: Wall-clock bound of a pause too (a stalled sim clock never
+            reaches ``pause_timeout_s``).
     """
 
     tolerances: Tolerances = field(default_factory=Tolerances)
@@ -156,6 +167,7 @@ class RunnerConfig:
     correct_pose: bool = True
     pause_poll_s: float = 1.0
     pause_timeout_s: float = 300.0
+    pause_wall_timeout_s: float = 900.0
     reach: ReachModel = field(default_factory=ReachModel)
 
 
@@ -268,7 +280,11 @@ class MissionRunner:
             if self.canceled:
                 return
             try:
-                self._call(partial(self.base.navigate, pose, self.config.tolerances))
+                self._call(
+                    partial(self.base.navigate, pose, self.config.tolerances),
+                    transient=BASE_DEPENDENCY_CODES,
+                    ready=self._localisation_fresh,
+                )
                 reached = pose
                 break
             except MoveFailed as exc:
@@ -338,7 +354,7 @@ class MissionRunner:
         """Stow the arm; a failed stow is reported in the progress, not fatal (the readings
         do not depend on it, and the base planner still checks the footprint)."""
         try:
-            self._call(self.arm.stow)
+            self._call(self.arm.stow, transient=ARM_DEPENDENCY_CODES)
         except MoveFailed as exc:
             self._progress(f"stow failed: {exc.message}", exc.code)
 
@@ -350,7 +366,10 @@ class MissionRunner:
         reasons: list[str] = []
         for planner, seed in attempts:
             try:
-                self._call(partial(self.arm.move_to, tool, planner=planner, ik_seed=seed))
+                self._call(
+                    partial(self.arm.move_to, tool, planner=planner, ik_seed=seed),
+                    transient=ARM_DEPENDENCY_CODES,
+                )
                 return None
             except MoveFailed as exc:
                 reasons.append(f"{planner}#{seed}: {exc.message}")
@@ -448,27 +467,91 @@ class MissionRunner:
 
     # ----------------------------------------------------------- plumbing
 
-    def _call(self, fn: Callable[[], T]) -> T:
-        """Call ``fn``; while it raises ``DependencyUnavailable``, pause and poll."""
-        paused_since: float | None = None
+    def _call(
+        self,
+        fn: Callable[[], T],
+        *,
+        transient: frozenset[str] = frozenset(),
+        ready: Callable[[], object] | None = None,
+    ) -> T:
+        """Call ``fn``; while a dependency is away, pause and retry the same call.
+
+        A dependency is away when ``fn`` raises ``DependencyUnavailable``, or
+        ``MoveFailed`` with a code in ``transient`` (e.g. the base planner rejecting a
+        goal because the localisation lags). While paused the runner waits
+        ``pause_poll_s`` sim seconds between tries and, if ``ready`` is given, retries only
+        once ``ready()`` stops raising ``DependencyUnavailable`` (e.g. the localised pose
+        is fresh). It gives up after ``pause_timeout_s`` sim seconds (or
+        ``pause_wall_timeout_s`` wall seconds if the sim clock stalls) with a
+        resumable ``MissionError``.
+        """
+        paused_sim: float | None = None
+        paused_wall = 0.0
         while True:
             try:
                 result = fn()
-            except DependencyUnavailable as exc:
-                if paused_since is None:
-                    paused_since = time.monotonic()
-                    self._set_state("paused", f"waiting for a dependency: {exc.message}", exc.code)
-                if time.monotonic() - paused_since > self.config.pause_timeout_s:
-                    raise MissionError(
-                        f"dependency unavailable for {self.config.pause_timeout_s:.0f} s: {exc.message}",
-                        code=exc.code,
-                    ) from exc
-                if self._cancel.wait(self.config.pause_poll_s):
-                    raise MissionError("canceled while paused", code="canceled") from exc
+            except (DependencyUnavailable, MoveFailed) as exc:
+                if isinstance(exc, MoveFailed) and exc.code not in transient:
+                    raise
+                code = (
+                    "dependency_unavailable" if isinstance(exc, DependencyUnavailable) else exc.code
+                )
+                if paused_sim is None:
+                    paused_sim, paused_wall = self._now(), time.monotonic()
+                    self._set_state("paused", f"waiting for a dependency: {exc.message}", code)
+                self._wait_while_paused(paused_sim, paused_wall, exc, code, ready)
                 continue
-            if paused_since is not None:
+            if paused_sim is not None:
                 self._set_state("running", "dependency back")
             return result
+
+    def _wait_while_paused(
+        self,
+        paused_sim: float,
+        paused_wall: float,
+        cause: MissionError,
+        code: str,
+        ready: Callable[[], object] | None,
+    ) -> None:
+        """Wait ``pause_poll_s`` sim seconds (and for ``ready``); raise once timed out."""
+        while True:
+            self._check_pause_timeout(paused_sim, paused_wall, cause, code)
+            start_sim, start_wall = self._now(), time.monotonic()
+            # Sim time: the dependency catches up with the sim, not with the wall clock.
+            # Bounded in wall time per poll so a stalled clock still reaches the timeout.
+            while self._now() - start_sim < self.config.pause_poll_s:
+                if time.monotonic() - start_wall > max(1.0, 5 * self.config.pause_poll_s):
+                    break
+                if self._cancel.wait(0.05):
+                    raise MissionError("canceled while paused", code="canceled") from cause
+            if self._cancel.is_set():
+                raise MissionError("canceled while paused", code="canceled") from cause
+            if ready is None:
+                return
+            try:
+                ready()
+                return
+            except DependencyUnavailable as exc:
+                cause = exc
+
+    def _check_pause_timeout(
+        self, paused_sim: float, paused_wall: float, cause: MissionError, code: str
+    ) -> None:
+        sim_paused = self._now() - paused_sim
+        wall_paused = time.monotonic() - paused_wall
+        if (
+            sim_paused >= self.config.pause_timeout_s
+            or wall_paused >= self.config.pause_wall_timeout_s
+        ):
+            raise MissionError(
+                f"dependency unavailable for {sim_paused:.0f} sim s ({wall_paused:.0f} wall s): "
+                f"{cause.message}",
+                code=code,
+            ) from cause
+
+    def _localisation_fresh(self) -> None:
+        """Raises ``DependencyUnavailable`` unless a localised pose at the current sim time exists."""
+        self.sensors.pose_at(float(self.clock.now()))
 
     def _now(self) -> float:
         try:

@@ -43,6 +43,8 @@ log = logging.getLogger("amber.scan_mission")
 
 #: File name of the results database inside the results directory.
 STORE_NAME = "results.sqlite"
+#: Wall seconds a start/resume waits for the ended mission's report to be written.
+REPORT_WAIT_S = 120.0
 
 
 @dataclass
@@ -85,11 +87,23 @@ class MissionService:
         self._current: str | None = None
         self._grid: GridMap | None = None
         self._latest: dict[str, MissionProgress] = {}
+        # Missions accepted but not (yet) stored: planning, or planning failed.
+        self._unplanned: dict[str, MissionProgress] = {}
+        self._cancel_planning = threading.Event()
+        # Set once the running mission has ended and only its report is left to write.
+        self._reporting = threading.Event()
 
     # ------------------------------------------------------------ handlers
 
     def start(self, request: StartRequest) -> MissionProgress:
-        """Plan a new mission from the map and the robot's pose, store it, run it."""
+        """Accept a new mission at once (state ``planning``) and plan + run it in the worker.
+
+        The reply carries the mission id; planning (map → walls → stations, seconds under
+        load) happens off the query thread so the start query never times out. Follow the
+        mission with ``status`` or ``scan_mission/state``: ``planning`` → ``running`` → ...
+        A planning failure ends the mission ``failed`` with code ``planning_failed`` (or
+        ``dependency_unavailable`` if the map/pose could not be had).
+        """
         with self._lock:
             self._ensure_idle()
             mission_id = (
@@ -97,21 +111,74 @@ class MissionService:
             )
             if not valid_mission_id(mission_id):
                 raise MissionError(f"invalid mission id {mission_id!r}", code="invalid_request")
+            if self.store.has_mission(mission_id) or mission_id in self._unplanned:
+                raise MissionError(f"mission {mission_id} already exists", code="invalid_request")
+            progress = MissionProgress(
+                mission_id=mission_id, state="planning", detail="planning from the map"
+            )
+            self._unplanned[mission_id] = progress
+            self._latest[mission_id] = progress
+            self._runner = None
+            self._current = mission_id
+            self._cancel_planning.clear()
+            self._reporting.clear()
+            self._thread = threading.Thread(
+                target=self._plan_and_run,
+                args=(mission_id, request),
+                name=f"mission:{mission_id}",
+                daemon=True,
+            )
+            self._thread.start()
+            return progress
+
+    def _plan_and_run(self, mission_id: str, request: StartRequest) -> None:
+        """Worker: plan from the map and the localised pose, store the plan, run it."""
+        try:
             grid = self.get_map()
             pose = self.get_pose()
             plan = plan_room(grid, request.spec, pose, config=self.config.station)
             if not plan.points:
                 raise MissionError("the plan has no scan points", code="planning_failed")
-            self.store.create_mission(mission_id, request.spec, plan)
-            self._grid = grid
-            self._launch(mission_id)
-            return self.store.progress(mission_id)
+            with self._lock:
+                if self._cancel_planning.is_set():
+                    raise MissionError("canceled while planning", code="canceled")
+                self.store.create_mission(mission_id, request.spec, plan)
+                self._grid = grid
+                runner = self.make_runner(self.store, mission_id)
+                self._runner = runner
+                del self._unplanned[mission_id]
+                # From now on the runner's progress (or the store) tells the state.
+                self._latest.pop(mission_id, None)
+        except Exception as exc:
+            error = exc if isinstance(exc, MissionError) else None
+            if error is None:
+                log.exception("planning mission %s crashed", mission_id)
+            state = "canceled" if error is not None and error.code == "canceled" else "failed"
+            failed = MissionProgress(
+                mission_id=mission_id,
+                state=state,  # type: ignore[arg-type]
+                detail=(error.message if error else "internal error while planning")[:4096],
+                error_code=(error.code if error else "internal_error"),
+            )
+            log.warning("mission %s not started: %s", mission_id, failed.detail)
+            self._unplanned[mission_id] = failed
+            self._latest[mission_id] = failed
+            return
+        finally:
+            self._cancel_planning.clear()
+        self._run(runner, mission_id)
 
     def resume(self, request: MissionRef) -> MissionProgress:
         """Continue a stored mission from its last stored point (nothing redone)."""
         with self._lock:
             self._ensure_idle()
             mission_id = self._resolve(request.mission_id)
+            if mission_id in self._unplanned:
+                raise MissionError(
+                    f"mission {mission_id} was never planned "
+                    f"({self._unplanned[mission_id].detail}); start a new one",
+                    code="not_resumable",
+                )
             if self.store.mission(mission_id).state == "completed":
                 raise MissionError(
                     f"mission {mission_id} is already completed", code="mission_completed"
@@ -131,6 +198,9 @@ class MissionService:
         otherwise the stored state.
         """
         mission_id = self._resolve(request.mission_id)
+        unplanned = self._unplanned.get(mission_id)
+        if unplanned is not None:
+            return unplanned
         latest = self._latest.get(mission_id)
         if latest is not None and mission_id == self._current and self._alive():
             return latest
@@ -144,17 +214,21 @@ class MissionService:
         """Ask the running mission to stop (it stays resumable)."""
         mission_id = self._resolve(request.mission_id)
         with self._lock:
-            if self._runner is not None and self._current == mission_id and self._alive():
-                self._runner.cancel()
+            if self._current == mission_id and self._alive():
+                if self._runner is not None:
+                    self._runner.cancel()
+                else:  # still planning: it ends canceled before running
+                    self._cancel_planning.set()
+                    return self._unplanned[mission_id]
             else:
                 raise MissionError(f"mission {mission_id} is not running", code="not_running")
         return self.store.progress(mission_id)
 
     def list(self, request: ListRequest) -> MissionListing:
         """Stored missions, newest first."""
-        return MissionListing(
-            missions=[self.store.progress(m) for m in self.store.mission_ids(request.limit)]
-        )
+        unplanned = list(reversed(self._unplanned.values()))
+        stored = [self.store.progress(m) for m in self.store.mission_ids(request.limit)]
+        return MissionListing(missions=(unplanned + stored)[: request.limit])
 
     # ------------------------------------------------------------- running
 
@@ -169,6 +243,7 @@ class MissionService:
         """Cancel the running mission, wait for it, close the store."""
         with self._lock:
             runner = self._runner
+            self._cancel_planning.set()
         if runner is not None and self._alive():
             runner.cancel()
         self.wait(timeout)
@@ -178,11 +253,17 @@ class MissionService:
         return self._thread is not None and self._thread.is_alive()
 
     def _ensure_idle(self) -> None:
+        if self._alive() and self._reporting.is_set() and self._thread is not None:
+            # The mission has ended and its report is being written: a resume or a new
+            # start right after "canceled"/"failed" waits for that rather than failing.
+            self._thread.join(REPORT_WAIT_S)
         if self._alive():
             raise MissionBusy(f"mission {self._current} is running; cancel it first")
 
     def _resolve(self, mission_id: str) -> str:
         if mission_id:
+            if mission_id in self._unplanned:
+                return mission_id
             self.store.mission(mission_id)  # raises UnknownMission
             return mission_id
         if self._current is not None:
@@ -196,6 +277,7 @@ class MissionService:
         runner = self.make_runner(self.store, mission_id)
         self._runner = runner
         self._current = mission_id
+        self._reporting.clear()
         self._thread = threading.Thread(
             target=self._run, args=(runner, mission_id), name=f"mission:{mission_id}", daemon=True
         )
@@ -210,6 +292,7 @@ class MissionService:
             self.store.set_state(
                 mission_id, "failed", "internal error (see the service log)", "internal_error"
             )
+        self._reporting.set()
         try:
             self.write_report(mission_id)
         except Exception:

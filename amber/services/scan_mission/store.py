@@ -219,6 +219,14 @@ class ResultsStore:
             if cur.rowcount == 0:
                 raise UnknownMission(f"no mission {mission_id}")
 
+    def has_mission(self, mission_id: str) -> bool:
+        """True if ``mission_id`` is stored."""
+        with self._lock:
+            row = self._db.execute(
+                "SELECT 1 FROM missions WHERE mission_id = ?", (mission_id,)
+            ).fetchone()
+        return row is not None
+
     def mission(self, mission_id: str) -> MissionRow:
         """The mission header. Raises :class:`UnknownMission`."""
         with self._lock:

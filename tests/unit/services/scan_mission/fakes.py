@@ -38,6 +38,10 @@ class FakeRobot:
         cartesian_refuses: Rule for the Cartesian planner only (RRT gets there).
         base_refuses: Rule (goal pose) → True if the base cannot get there.
         outage: Number of upcoming sensor calls that report the sensors unavailable.
+        base_failures: Codes the next navigate calls fail with (one per call, popped
+            first), e.g. ``localization_stale`` while the localisation lags.
+        arm_failures: Codes the next arm moves fail with (one per call, popped first).
+        stale_after_failure: Sim seconds each base failure costs (the planner's time).
         moves: Log of arm (planner, seed) attempts.
         navigations: Log of base goals.
         placed: True detector poses (map) after each successful arm move.
@@ -54,6 +58,9 @@ class FakeRobot:
     cartesian_refuses: Callable[[np.ndarray], bool] = lambda _p: False
     base_refuses: Callable[[SE2], bool] = lambda _p: False
     outage: int = 0
+    base_failures: list[str] = field(default_factory=list)
+    arm_failures: list[str] = field(default_factory=list)
+    stale_after_failure: float = 0.0
     moves: list[tuple[str, int]] = field(default_factory=list)
     navigations: list[SE2] = field(default_factory=list)
     placed: list[np.ndarray] = field(default_factory=list)
@@ -69,6 +76,10 @@ class FakeBase:
 
     def navigate(self, pose: SE2, tolerances: Tolerances) -> None:
         self.robot.navigations.append(pose)
+        if self.robot.base_failures:
+            code = self.robot.base_failures.pop(0)
+            self.robot.now += self.robot.stale_after_failure
+            raise MoveFailed(f"navigate rejected: {code}: fake", code=code)
         if self.robot.base_refuses(pose):
             raise MoveFailed("no path to the goal")
         self.robot.now += pose.distance(self.robot.pose) / 0.5 + 2.0
@@ -83,6 +94,9 @@ class FakeArm:
         self, tool_pose: np.ndarray, *, planner: str = "rrt_connect", ik_seed: int = 0
     ) -> None:
         self.robot.moves.append((planner, ik_seed))
+        if self.robot.arm_failures:
+            code = self.robot.arm_failures.pop(0)
+            raise MoveFailed(f"{code}: fake", code=code)
         target = se2_to_matrix3d(self.robot.pose) @ tool_pose
         if self.robot.arm_refuses(target[:3, 3]):
             raise MoveFailed("IK: no solution")

@@ -38,3 +38,66 @@ def test_radiation_integrator_sums_the_dwell_after_the_start() -> None:
     assert math.isclose(reading.dose_rate_usv_h, 10.0)
     with pytest.raises(DependencyUnavailable):
         integrator.integrate(2.5, 1.0, wall_timeout=0.0)
+
+
+class _ScriptedClient:
+    """Stands in for an ActionClient: rejects with a RemoteError or ends with a status."""
+
+    def __init__(self, reject_code: str = "", status: object = None) -> None:
+        self.reject_code, self.final = reject_code, status
+
+    def send(self, goal: object) -> str:
+        from amber.common.errors import RemoteError
+
+        if self.reject_code:
+            raise RemoteError("rejected", code=self.reject_code)
+        return "g1"
+
+    def wait(self, goal_id: str, *, timeout: float) -> object:
+        return self.final
+
+
+@pytest.mark.parametrize(
+    ("reject", "state", "code", "pauses"),
+    [
+        ("localization_stale", "", "", True),
+        ("", "aborted", "localization_stale", True),
+        ("goal_unreachable", "", "", False),
+        ("", "aborted", "stuck", False),
+    ],
+)
+def test_base_adapter_keeps_the_planner_code_so_stale_localisation_pauses(
+    reject: str, state: str, code: str, pauses: bool
+) -> None:
+    from amber.common.messages.actions import ActionStatus
+    from amber.services.scan_mission.errors import BASE_DEPENDENCY_CODES, MoveFailed
+    from amber.services.scan_mission.node import BusBase
+    from amber.services.scan_mission.runner import Tolerances
+
+    base = BusBase.__new__(BusBase)
+    status = ActionStatus(goal_id="g1", state=state, error_code=code) if state else None  # type: ignore[arg-type]
+    base.client = _ScriptedClient(reject, status)  # type: ignore[assignment]
+    base.wall_timeout = 1.0
+    with pytest.raises(MoveFailed) as failure:
+        base.navigate(SE2(1.0, 1.0, 0.0), Tolerances())
+    assert (failure.value.code in BASE_DEPENDENCY_CODES) is pauses
+    assert (reject or code) in failure.value.message
+
+
+def test_arm_adapter_keeps_ik_failed_honest_and_unavailable_a_pause() -> None:
+    from amber.common.messages.actions import ActionStatus
+    from amber.services.scan_mission.errors import ARM_DEPENDENCY_CODES, MoveFailed
+    from amber.services.scan_mission.node import BusArm
+
+    arm = BusArm.__new__(BusArm)
+    arm.wall_timeout = 1.0
+    arm.client = _ScriptedClient(
+        status=ActionStatus(goal_id="g1", state="aborted", error_code="ik_failed")
+    )  # type: ignore[assignment]
+    with pytest.raises(MoveFailed) as failure:
+        arm.stow()
+    assert failure.value.code == "ik_failed" and failure.value.code not in ARM_DEPENDENCY_CODES
+    arm.client = _ScriptedClient(reject_code="service_unavailable")  # type: ignore[assignment]
+    with pytest.raises(MoveFailed) as failure:
+        arm.stow()
+    assert failure.value.code in ARM_DEPENDENCY_CODES

@@ -247,3 +247,83 @@ def test_a_failed_stow_is_reported_but_does_not_fail_the_mission(tmp_path: Path)
     assert MissionRunner(store, mid, **parts, on_progress=progress.append).run() == "completed"  # type: ignore[arg-type]
     assert any("stow failed" in p.detail for p in progress)
     assert store.counts(mid).measured == store.counts(mid).planned
+
+
+def test_stale_localisation_pauses_and_retries_the_same_station(tmp_path: Path) -> None:
+    store, mid = _mission(tmp_path)
+    plan = store.plan(mid)
+    robot = _robot(base_failures=["localization_stale"] * 4, stale_after_failure=2.0)
+    progress: list[MissionProgress] = []
+    config = RunnerConfig(pause_poll_s=0.0)
+    runner = MissionRunner(store, mid, **fakes(robot), config=config, on_progress=progress.append)  # type: ignore[arg-type]
+    assert runner.run() == "completed"
+    # The first station was retried (not its alternatives) until the base accepted it.
+    assert robot.navigations[:5] == [plan.stations[0].pose] * 5
+    paused = [p for p in progress if p.state == "paused"]
+    assert paused and paused[0].error_code == "localization_stale"
+    assert "localization_stale" in paused[0].detail
+    counts = store.counts(mid)
+    assert counts.measured == counts.planned and counts.unreachable == 0
+    assert all("localization_stale" not in r["reason"] for r in store.rows(mid))
+
+
+def test_stale_localisation_for_too_long_fails_resumably_without_unreachable_rows(
+    tmp_path: Path,
+) -> None:
+    store, mid = _mission(tmp_path)
+    # Every try costs 2 sim s; the pause gives up after 5 sim s (not after stations).
+    robot = _robot(base_failures=["localization_stale"] * 50, stale_after_failure=2.0)
+    config = RunnerConfig(pause_poll_s=0.0, pause_timeout_s=5.0)
+    assert MissionRunner(store, mid, **fakes(robot), config=config).run() == "failed"  # type: ignore[arg-type]
+    mission = store.mission(mid)
+    assert mission.state == "failed" and mission.error_code == "localization_stale"
+    assert 3 <= len(robot.navigations) <= 5
+    assert len(set(robot.navigations)) == 1
+    assert store.counts(mid).unreachable == 0 and store.counts(mid).measured == 0
+    robot.base_failures.clear()
+    assert MissionRunner(store, mid, **fakes(robot)).run() == "completed"  # type: ignore[arg-type]
+    assert store.counts(mid).measured == store.counts(mid).planned
+
+
+def test_genuine_base_failure_still_tries_alternatives(tmp_path: Path) -> None:
+    store, mid = _mission(tmp_path)
+    plan = store.plan(mid)
+    first = plan.stations[0]
+    robot = _robot(base_failures=["goal_unreachable"])
+    config = RunnerConfig(pause_poll_s=0.0)
+    assert MissionRunner(store, mid, **fakes(robot), config=config).run() == "completed"  # type: ignore[arg-type]
+    assert robot.navigations[0] == first.pose and robot.navigations[1] == first.alternatives[0]
+
+
+def test_arm_planner_unavailable_pauses_but_ik_failure_is_an_honest_failure(
+    tmp_path: Path,
+) -> None:
+    store, mid = _mission(tmp_path)
+    progress: list[MissionProgress] = []
+    # The first point's move finds the arm planner away, then timing out: a pause, retried.
+    robot = _robot(arm_failures=["service_unavailable", "timeout"])
+    config = RunnerConfig(pause_poll_s=0.0)
+    runner = MissionRunner(store, mid, **fakes(robot), config=config, on_progress=progress.append)  # type: ignore[arg-type]
+    assert runner.run() == "completed"
+    assert [p.error_code for p in progress if p.state == "paused"][:1] == ["service_unavailable"]
+    counts = store.counts(mid)
+    assert counts.measured == counts.planned
+
+    # Three ik_failed answers = every attempt at the first point failed honestly: no pause,
+    # the point is deferred to the next station or stored unreachable with the reason.
+    (tmp_path / "b").mkdir()
+    store2, mid2 = _mission(tmp_path / "b")
+    progress2: list[MissionProgress] = []
+    robot2 = _robot(arm_failures=["ik_failed"] * 3)
+    runner2 = MissionRunner(
+        store2, mid2, **fakes(robot2), config=config, on_progress=progress2.append
+    )  # type: ignore[arg-type]
+    assert runner2.run() == "completed"
+    assert not any(p.state == "paused" for p in progress2)
+    assert robot2.moves[:3] == [("rrt_connect", 0), ("rrt_connect", 1), ("rrt_connect", 2)]
+    rows = store2.rows(mid2)
+    assert len(rows) == len(store2.plan(mid2).points)
+    for row in rows:
+        if row["status"] != "measured":
+            assert row["status"] == "unreachable" and "ik_failed" in row["reason"]
+            assert row["dose_rate_usv_h"] is None

@@ -40,7 +40,10 @@ class GatedArm(FakeArm):
 
 
 def _service(
-    tmp_path: Path, gate: threading.Event | None = None, entered: threading.Event | None = None
+    tmp_path: Path,
+    gate: threading.Event | None = None,
+    entered: threading.Event | None = None,
+    get_map: object = None,
 ) -> MissionService:
     robot = FakeRobot(
         outline=ROOM, sources=[PointSource((3.03, 1.2, 0.9), 5.0)], pose=SE2(1.5, 1.2, 0.0)
@@ -55,7 +58,7 @@ def _service(
 
     return MissionService(
         ServiceConfig(results_dir=tmp_path),
-        get_map=lambda: grid,
+        get_map=get_map or (lambda: grid),  # type: ignore[arg-type]
         get_pose=lambda: robot.pose,
         make_runner=make_runner,
     )
@@ -65,10 +68,11 @@ def test_start_runs_to_completion_and_writes_the_report(tmp_path: Path) -> None:
     service = _service(tmp_path)
     try:
         started = service.start(StartRequest(spec=SPEC, mission_id="room1"))
-        assert started.mission_id == "room1" and started.points.planned > 0
+        assert started.mission_id == "room1" and started.state == "planning"
         assert service.wait(60)
         status = service.status(MissionRef())
         assert status.state == "completed" and status.fraction == 1.0
+        assert status.points.planned > 0
         summary = json.loads((tmp_path / "room1" / "summary.json").read_text())
         assert summary["status"] == "completed" and len(summary["sources"]) == 1
         assert (tmp_path / "room1" / "measurements.csv").is_file()
@@ -104,4 +108,101 @@ def test_busy_cancel_resume_and_list(tmp_path: Path) -> None:
         assert [m.mission_id for m in listing.missions] == ["a"]
     finally:
         gate.set()
+        service.shutdown()
+
+
+def test_start_answers_at_once_and_plans_in_the_worker(tmp_path: Path) -> None:
+    map_gate, map_asked = threading.Event(), threading.Event()
+    grid = rasterise(ROOM)
+
+    def slow_map() -> object:
+        # Planning that takes longer than any query timeout: start must not wait for it.
+        map_asked.set()
+        assert map_gate.wait(30)
+        return grid
+
+    service = _service(tmp_path, get_map=slow_map)
+    try:
+        started = service.start(StartRequest(spec=SPEC, mission_id="slow"))
+        assert started.state == "planning" and started.mission_id == "slow"
+        assert map_asked.wait(30)
+        assert service.status(MissionRef()).state == "planning"
+        assert service.status(MissionRef(mission_id="slow")).state == "planning"
+        assert [m.state for m in service.list(ListRequest()).missions] == ["planning"]
+        with pytest.raises(MissionBusy):
+            service.start(StartRequest(spec=SPEC, mission_id="other"))
+        map_gate.set()
+        assert service.wait(60)
+        final = service.status(MissionRef(mission_id="slow"))
+        assert final.state == "completed" and final.points.done == final.points.planned > 0
+    finally:
+        map_gate.set()
+        service.shutdown()
+
+
+def test_planning_failure_and_cancel_while_planning_end_the_mission(tmp_path: Path) -> None:
+    def no_map() -> object:
+        raise MissionError("no map from the localisation", code="dependency_unavailable")
+
+    service = _service(tmp_path, get_map=no_map)
+    try:
+        service.start(StartRequest(spec=SPEC, mission_id="nomap"))
+        assert service.wait(30)
+        status = service.status(MissionRef(mission_id="nomap"))
+        assert status.state == "failed" and status.error_code == "dependency_unavailable"
+        with pytest.raises(MissionError):
+            service.resume(MissionRef(mission_id="nomap"))
+    finally:
+        service.shutdown()
+
+    map_gate = threading.Event()
+    grid = rasterise(ROOM)
+
+    def gated_map() -> object:
+        assert map_gate.wait(30)
+        return grid
+
+    service = _service(tmp_path / "b", get_map=gated_map)
+    try:
+        service.start(StartRequest(spec=SPEC, mission_id="c"))
+        assert service.cancel(MissionRef(mission_id="c")).state == "planning"
+        map_gate.set()
+        assert service.wait(30)
+        assert service.status(MissionRef(mission_id="c")).state == "canceled"
+        assert not service.store.has_mission("c")  # nothing was stored or run
+    finally:
+        map_gate.set()
+        service.shutdown()
+
+
+def test_resume_right_after_cancel_waits_for_the_report_instead_of_failing(
+    tmp_path: Path,
+) -> None:
+    gate, entered = threading.Event(), threading.Event()
+    service = _service(tmp_path, gate, entered)
+    report_gate, reporting = threading.Event(), threading.Event()
+    write_report = service.write_report
+
+    def slow_report(mission_id: str, out_dir: Path | None = None) -> Path:
+        reporting.set()
+        assert report_gate.wait(30)
+        return write_report(mission_id, out_dir)
+
+    service.write_report = slow_report  # type: ignore[method-assign]
+    try:
+        service.start(StartRequest(spec=SPEC, mission_id="r"))
+        assert entered.wait(30)
+        service.cancel(MissionRef())
+        gate.set()
+        assert reporting.wait(30)
+        assert service.status(MissionRef(mission_id="r")).state == "canceled"
+        threading.Timer(0.5, report_gate.set).start()
+        # The mission says canceled: resume must not answer "busy" while the report is written.
+        resumed = service.resume(MissionRef(mission_id="r"))
+        assert resumed.mission_id == "r"
+        assert service.wait(60)
+        assert service.status(MissionRef(mission_id="r")).state == "completed"
+    finally:
+        gate.set()
+        report_gate.set()
         service.shutdown()

@@ -1,0 +1,164 @@
+"""Benchmark of the whole scan mission: the full stack as ``amber demo`` runs it.
+
+``amber bench mission [--json] [--world W] [--spacing M] [--walls all|IDS] [--rtf R]``
+
+Starts every service under the supervisor (via :func:`amber.demo.main`, into a fresh
+results directory), runs the mission to its end, then reads the results store and the
+report's ``summary.json``. The world's true sources are used for the evaluation only
+(the demo's report scores the estimate against them; the pipeline never reads them).
+
+Figures:
+
+* ``points_planned`` / ``points_measured``; ``coverage``: length-weighted mean of the
+  per-wall coverage of the report (share of each wall's length within a measured
+  column's strip).
+* ``sources_true``, ``sources_found``, ``source_position_error_m_max`` (largest distance
+  from a true source to its matched estimate; ``None`` if one is missed).
+* ``station_position_error_m``: largest distance between the corrected localised pose
+  and the sim's ground truth at the stations (``..._median`` too).
+* ``section_gap_m_max``: largest along-wall gap between measured columns of two stations.
+* ``sim_duration_s`` / ``wall_duration_s``: the mission's sim and wall time (store);
+  ``bench_wall_s``: the whole benchmark including start-up and shutdown.
+* ``motion_lower_bound_s``: sim seconds no schedule could beat with these stations —
+  base legs between consecutive stations at the drive limits (straight line,
+  ``max(distance / v_max, |Δyaw| / ω_max)``) plus one dwell per measured point; arm
+  motion is not counted, so the bound is loose. ``sim_over_lower_bound`` is the ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import json
+import math
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from amber.common.robot import BASE
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def motion_lower_bound(base_poses: Sequence[dict[str, Any]], measured: int, dwell: float) -> float:
+    """Sim seconds of base legs between the stations at the drive limits plus the dwells.
+
+    ``base_poses``: stored station poses in visiting order (``x``, ``y`` m, ``yaw`` rad,
+    ``map``); the leg to the first station is not counted (its start is not stored).
+    """
+    total = measured * dwell
+    for a, b in itertools.pairwise(base_poses):
+        distance = math.hypot(float(b["x"]) - float(a["x"]), float(b["y"]) - float(a["y"]))
+        turn = abs(math.remainder(float(b["yaw"]) - float(a["yaw"]), 2 * math.pi))
+        total += max(distance / BASE.max_linear_speed, turn / BASE.max_angular_speed)
+    return total
+
+
+def figures(results_dir: Path, mission_id: str) -> dict[str, Any]:
+    """The benchmark's figures from the store and the report of ``mission_id``."""
+    from amber.services.scan_mission.service import STORE_NAME
+    from amber.services.scan_mission.store import ResultsStore
+
+    summary = json.loads((results_dir / mission_id / "summary.json").read_text())
+    with ResultsStore(results_dir / STORE_NAME) as store:
+        header = store.mission(mission_id)
+        counts = store.counts(mission_id)
+        base_poses = store.base_poses(mission_id)
+    walls = summary.get("walls", [])
+    length = sum(float(w["length"]) for w in walls)
+    coverage = (
+        sum(float(w["length"]) * float(w["coverage"]) for w in walls) / length if length else 0.0
+    )
+    evaluation = summary.get("evaluation") or {}
+    bound = motion_lower_bound(base_poses, counts.measured, header.spec.dwell)
+    return {
+        "mission_id": mission_id,
+        "state": header.state,
+        "points_planned": counts.planned,
+        "points_measured": counts.measured,
+        "points_unreachable": counts.unreachable,
+        "points_skipped": counts.skipped,
+        "coverage": coverage,
+        "sources_true": evaluation.get("sources_true"),
+        "sources_found": len(summary.get("sources", [])),
+        "source_position_error_m_max": evaluation.get("source_position_error_m_max"),
+        "station_position_error_m": evaluation.get("station_position_error_m"),
+        "station_position_error_m_median": evaluation.get("station_position_error_m_median"),
+        "section_gap_m_max": summary.get("section_gap_m_max"),
+        "stations_visited": len(base_poses),
+        "sim_duration_s": header.sim_elapsed,
+        "motion_lower_bound_s": bound,
+        "sim_over_lower_bound": header.sim_elapsed / bound if bound > 0 else None,
+        "wall_duration_s": header.wall_elapsed,
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the benchmark; prints one JSON object with ``--json``."""
+    parser = argparse.ArgumentParser(prog="amber bench mission", description=__doc__)
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--world", type=Path, default=Path("worlds/default_room.toml"))
+    parser.add_argument("--spacing", type=float, default=0.10, help="scan point spacing, m")
+    parser.add_argument("--walls", default="all", help='"all" or comma-separated wall ids')
+    parser.add_argument("--rtf", type=float, default=4.0, help="sim real-time factor")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="results/log directory (default: a temp dir)"
+    )
+    args = parser.parse_args(list(argv) if argv is not None else None)
+
+    from amber import demo
+    from amber.services.scan_mission.service import STORE_NAME
+    from amber.services.scan_mission.store import ResultsStore
+
+    with contextlib.ExitStack() as stack:
+        base = args.out or Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        results_dir, log_dir = base / "results", base / "logs"
+        world = args.world if args.world.exists() else ROOT / args.world
+        started = time.monotonic()
+        # The demo prints its report to stdout; keep stdout for the one JSON object.
+        with contextlib.redirect_stdout(sys.stderr):
+            code = demo.main(
+                [
+                    "--world",
+                    str(world),
+                    "--walls",
+                    args.walls,
+                    "--spacing",
+                    str(args.spacing),
+                    "--rtf",
+                    str(args.rtf),
+                    "--out",
+                    str(results_dir),
+                    "--log-dir",
+                    str(log_dir),
+                ]
+            )
+        bench_wall = time.monotonic() - started
+        store_path = results_dir / STORE_NAME
+        if not store_path.is_file():
+            print(f"amber bench mission: no results store (demo exit {code})", file=sys.stderr)
+            return 1
+        with ResultsStore(store_path) as store:
+            mission_id = store.latest_mission()
+        if mission_id is None:
+            print("amber bench mission: no mission stored", file=sys.stderr)
+            return 1
+        result = {
+            "world": world.stem,
+            "spacing": args.spacing,
+            "rtf": args.rtf,
+            **figures(results_dir, mission_id),
+            "bench_wall_s": bench_wall,
+            "demo_exit_code": code,
+            "machine_note": "2 shared cores, noisy",
+        }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for key, value in result.items():
+            print(f"{key:32s} {value}")
+    return 0 if code == 0 else 1
