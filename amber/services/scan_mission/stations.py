@@ -229,13 +229,17 @@ class ReachModel:
     Attributes:
         max_reach, min_reach: Shell radii around the shoulder, m.
         tool_offset: Flange to detector along the tool axis, m.
-        chassis_margin: Clearance of the flange from the chassis box, m (wrist size).
+        chassis_margin: Clearance of the flange from the chassis box, m. The UR5's
+            wrist_2 housing reaches 0.139 m behind the flange along the tool axis (from
+            the collision hulls: ``CollisionModel.wrist_depth_behind_flange()``), so a
+            horizontal detector below the chassis top needs the flange ≥ 0.144 m
+            (with the self-collision padding) in front of the chassis.
     """
 
     max_reach: float = 0.75
     min_reach: float = 0.25
     tool_offset: float = MOUNTS.detector_offset
-    chassis_margin: float = 0.10
+    chassis_margin: float = 0.15
 
     @staticmethod
     def shoulder_in_base() -> FloatArray:
