@@ -233,13 +233,16 @@ class ReachModel:
             wrist_2 housing reaches 0.139 m behind the flange along the tool axis (from
             the collision hulls: ``CollisionModel.wrist_depth_behind_flange()``), so a
             horizontal detector below the chassis top needs the flange ≥ 0.144 m
-            (with the self-collision padding) in front of the chassis.
+            (with the self-collision padding) in front of the chassis. 0.10 is what the
+            whole-room runs were measured with (low-row points in front of the chassis
+            then end unreachable); 0.15 fixes those offline but is not yet proven in a
+            whole-room run.
     """
 
     max_reach: float = 0.75
     min_reach: float = 0.25
     tool_offset: float = MOUNTS.detector_offset
-    chassis_margin: float = 0.15
+    chassis_margin: float = 0.10
 
     @staticmethod
     def shoulder_in_base() -> FloatArray:
