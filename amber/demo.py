@@ -174,10 +174,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     setup_logging("demo")
 
     def on_terminate(signum: int, _frame: Any) -> None:
-        # Unwind through the finally below so every service is stopped, not orphaned.
+        # Unwind through the finally below so every service is stopped, not orphaned;
+        # a second signal (e.g. from a wrapper forwarding it) must not cut that short.
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         raise SystemExit(128 + signum)
 
     signal.signal(signal.SIGTERM, on_terminate)
+    signal.signal(signal.SIGINT, on_terminate)
     world_path = (
         args.world if args.world.exists() else Path(__file__).resolve().parents[1] / args.world
     )
