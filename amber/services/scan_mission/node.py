@@ -103,6 +103,9 @@ class PoseHistory:
             i = bisect.bisect_left(stamps, stamp)
             if i == 0:
                 return self._poses[0]
+            if i >= len(stamps):
+                # ``stamp`` within the 1e-9 s tolerance past the newest pose.
+                return self._poses[-1]
             a, b = self._poses[i - 1], self._poses[i]
             t0, t1 = stamps[i - 1], stamps[i]
             w = 0.0 if t1 <= t0 else (stamp - t0) / (t1 - t0)

@@ -354,8 +354,8 @@ def wall_correction(
     fitted: Sequence[Wall],
     robot_xy: FloatArray,
     *,
-    max_rotation: float = math.radians(15.0),
-    max_shift: float = 0.30,
+    max_rotation: float = math.radians(5.0),
+    max_shift: float = 0.15,
 ) -> tuple[float, FloatArray, int] | None:
     """Rigid correction that moves the lidar lines (placed in ``map`` by the localised
     pose) onto the map's walls: rotation ``dθ`` about ``robot_xy`` then translation ``t``.
@@ -363,7 +363,10 @@ def wall_correction(
     One matched wall fixes the rotation and the offset along its normal; two non-parallel
     walls (a corner) fix the translation fully; the along-wall component stays as
     localised otherwise (least-norm solution). Returns ``(dθ, t, matched)`` or ``None``
-    if nothing matches or the correction is implausibly large.
+    if nothing matches or the correction is implausibly large: the localisation holds
+    a few mm and ~0.1° at stations, so a correction beyond 5° or 0.15 m can only come
+    from a scan paired with a pose of another instant (the base still turning) and
+    would corrupt every measurement of the station.
     """
     pairs = match_lines(walls, fitted)
     if not pairs:

@@ -101,3 +101,12 @@ def test_arm_adapter_keeps_ik_failed_honest_and_unavailable_a_pause() -> None:
     with pytest.raises(MoveFailed) as failure:
         arm.stow()
     assert failure.value.code in ARM_DEPENDENCY_CODES
+
+
+def test_pose_history_at_a_stamp_just_past_the_newest_pose() -> None:
+    # Seen on the stack: a dwell's mid-stamp within the tolerance after the newest pose.
+    history = PoseHistory()
+    history.add(1.0, SE2(0.0, 0.0, 0.0))
+    history.add(2.0, SE2(1.0, 0.0, 0.0))
+    pose = history.at(2.0 + 5e-10, wall_timeout=0.0)
+    assert math.isclose(pose.x, 1.0)
