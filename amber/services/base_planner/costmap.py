@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from amber.common.errors import ConfigError
-from amber.services.base_planner.grid import GridMap
+from amber.services.base_planner.grid import CellFrame, GridMap
 
 FREE = 0
 INSCRIBED = 253
@@ -86,7 +86,7 @@ def obstacle_distance(obstacles: NDArray[np.bool_], resolution: float) -> NDArra
 
 
 @dataclass
-class Costmap:
+class Costmap(CellFrame):
     """A costmap_2d-style cost grid on the layout of a :class:`GridMap`.
 
     Attributes:
@@ -103,33 +103,8 @@ class Costmap:
     _labels: NDArray[np.int32] | None = field(default=None, repr=False)
     _padded: NDArray[np.float32] | None = field(default=None, repr=False)
 
-    @property
-    def height(self) -> int:
-        """Rows (y)."""
-        return int(self.cost.shape[0])
-
-    @property
-    def width(self) -> int:
-        """Columns (x)."""
-        return int(self.cost.shape[1])
-
-    def world_to_cell(self, x: float, y: float) -> tuple[int, int]:
-        """(col, row) of the cell containing ``map`` point (x, y); may lie off the grid."""
-        return (
-            math.floor((x - self.origin_x) / self.resolution),
-            math.floor((y - self.origin_y) / self.resolution),
-        )
-
-    def cell_to_world(self, col: float, row: float) -> tuple[float, float]:
-        """``map`` position (m) of the centre of cell (col, row)."""
-        return (
-            self.origin_x + (col + 0.5) * self.resolution,
-            self.origin_y + (row + 0.5) * self.resolution,
-        )
-
-    def contains(self, col: int, row: int) -> bool:
-        """True if (col, row) is on the grid."""
-        return 0 <= col < self.width and 0 <= row < self.height
+    def _shape(self) -> tuple[int, ...]:
+        return self.cost.shape
 
     def traversable(self) -> NDArray[np.bool_]:
         """Cells the robot's centre may occupy: known and below ``INSCRIBED``."""

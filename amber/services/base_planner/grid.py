@@ -28,30 +28,26 @@ FREE = 0
 UNKNOWN = -1
 
 
-@dataclass
-class GridMap:
-    """An occupancy grid in ``map``.
+class CellFrame:
+    """Cell ↔ ``map`` conversions of a row-major grid whose cell (0, 0) has its corner at
+    (``origin_x``, ``origin_y``) m, cells ``resolution`` m wide; shared by every grid here."""
 
-    Attributes:
-        data: (height, width) int8, 0–100 occupancy percent, −1 unknown; row 0 at ``origin_y``.
-        resolution: Cell size, m.
-        origin_x, origin_y: ``map`` position of the outer corner of cell (0, 0), m.
-    """
-
-    data: NDArray[np.int8]
     resolution: float
-    origin_x: float = 0.0
-    origin_y: float = 0.0
+    origin_x: float
+    origin_y: float
+
+    def _shape(self) -> tuple[int, ...]:
+        raise NotImplementedError
 
     @property
     def height(self) -> int:
         """Rows (y)."""
-        return int(self.data.shape[0])
+        return int(self._shape()[0])
 
     @property
     def width(self) -> int:
         """Columns (x)."""
-        return int(self.data.shape[1])
+        return int(self._shape()[1])
 
     def world_to_cell(self, x: float, y: float) -> tuple[int, int]:
         """(col, row) of the cell containing ``map`` point (x, y); may lie off the grid."""
@@ -70,6 +66,25 @@ class GridMap:
     def contains(self, col: int, row: int) -> bool:
         """True if (col, row) is on the grid."""
         return 0 <= col < self.width and 0 <= row < self.height
+
+
+@dataclass
+class GridMap(CellFrame):
+    """An occupancy grid in ``map``.
+
+    Attributes:
+        data: (height, width) int8, 0–100 occupancy percent, −1 unknown; row 0 at ``origin_y``.
+        resolution: Cell size, m.
+        origin_x, origin_y: ``map`` position of the outer corner of cell (0, 0), m.
+    """
+
+    data: NDArray[np.int8]
+    resolution: float
+    origin_x: float = 0.0
+    origin_y: float = 0.0
+
+    def _shape(self) -> tuple[int, ...]:
+        return self.data.shape
 
     @classmethod
     def from_message(cls, grid: OccupancyGrid) -> GridMap:
