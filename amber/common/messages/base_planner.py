@@ -46,8 +46,10 @@ class NavigateGoal(Message, kw_only=True):
     timeout: NonNegative = 0.0
 
 
+#: ``dock``: retracing the arcs from a staging pose into a goal the footprint cannot turn
+#: at (a corner); the other states as in the navigator's docstring.
 NavigateState = Literal[
-    "idle", "follow", "approach", "recovery", "waiting_for_pose", "succeeded", "aborted"
+    "idle", "follow", "approach", "dock", "recovery", "waiting_for_pose", "succeeded", "aborted"
 ]
 
 

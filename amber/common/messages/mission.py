@@ -53,10 +53,11 @@ class MissionSpec(Message, kw_only=True):
             the wall, and continues wall after wall around the room.
         spacing: Along-wall distance between scan columns, m (the actual spacing is ≤ it).
         heights: Detector heights above the floor, m, strictly increasing.
-        standoff: Detector centre to wall distance, m. 0.12 by default: at 0.08 the arm
-            planner found no collision-free IK for the lowest row (0.5 m) on the real stack
-            (the detector then sits within the depth octree's resolution + padding of the
-            wall); 0.12 reaches it.
+        standoff: Detector centre to wall distance, m. 0.12 by default, the value the
+            whole-room runs are measured with. At 0.08 the lowest row (0.5 m) failed on the
+            real stack; that was later traced to the UR5 wrist meeting the chassis (see
+            ``ReachModel.chassis_margin`` in the mission's station planner), not to the
+            standoff, so smaller standoffs may work but are not measured.
         overlap: Along-wall overlap between consecutive station sections, m.
         dwell: Detector integration time per point, s.
         name: Free label stored with the mission.

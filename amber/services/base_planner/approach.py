@@ -94,6 +94,8 @@ class FinalApproach:
     _aligning: bool = False
     _near_turning: bool = False
     _line_exhausted: bool = False
+    _seeking: bool = False
+    _near: bool = False
     _turn_sign: float = 0.0
     _last_w_sign: float = 0.0
     _yaw_rate_scale: float = 1.0
@@ -149,7 +151,9 @@ class FinalApproach:
                 return -c.retry_speed, 0.0
         # on or behind the goal's heading line, within a 45° cone: track the line
         in_cone = s > -c.near_distance and abs(lateral) <= max(c.near_distance, s)
-        if abs(heading) < c.line_heading_limit and in_cone:
+        # once seeking the point, keep at it: on the cone's edge the two modes ask for
+        # headings up to 90° apart and alternating between them never converges
+        if not self._seeking and abs(heading) < c.line_heading_limit and in_cone:
             desired = -math.atan(c.line_lateral_gain * lateral)
             align_err = wrap_angle(desired - heading)
             # far off the line's heading: turn in place onto it first (with hysteresis)
@@ -162,6 +166,7 @@ class FinalApproach:
                 v, w = self._track_line(s, lateral, heading)
                 if not self._line_exhausted:
                     return v, w
+        self._seeking = True
         return self._seek_point(pose, dist)
 
     def _track_line(self, s: float, lateral: float, heading: float) -> tuple[float, float]:
@@ -199,7 +204,9 @@ class FinalApproach:
         along = cos_y * dx + sin_y * dy
         lateral = -sin_y * dx + cos_y * dy
         speed = min(c.max_speed, c.linear_gain * dist, math.sqrt(2.0 * c.linear_decel * dist))
-        if dist > c.near_distance:
+        # near/far with hysteresis, for the same reason as the seeking latch
+        self._near = dist <= c.near_distance or (self._near and dist <= 1.5 * c.near_distance)
+        if not self._near:
             bearing = math.atan2(lateral, along)
             backward = abs(bearing) > math.pi / 2 and dist < 2 * c.near_distance
             if backward:  # overshoot: back up rather than turn around

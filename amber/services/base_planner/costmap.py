@@ -211,6 +211,12 @@ class LocalCostmap:
         self.marked = np.zeros((self.cells, self.cells), dtype=bool)
         self.origin_col = 0  # window cell (0, 0) in the global index frame of `resolution`
         self.origin_row = 0
+        # Cells line up with the static map's (same grid, shifted by whole cells): with a
+        # half-cell shift the copied walls would sit up to a cell off their true place
+        # and footprint checks here and on the global costmap would disagree.
+        res = config.resolution
+        self.anchor_x = static_map.origin_x % res if static_map is not None else 0.0
+        self.anchor_y = static_map.origin_y % res if static_map is not None else 0.0
         self._initialised = False
 
     @property
@@ -220,7 +226,7 @@ class LocalCostmap:
 
     def _index(self, x: float, y: float) -> tuple[int, int]:
         res = self.config.resolution
-        return math.floor(x / res), math.floor(y / res)
+        return math.floor((x - self.anchor_x) / res), math.floor((y - self.anchor_y) / res)
 
     def move_to(self, x: float, y: float) -> None:
         """Roll the window so it is centred on ``map`` point (x, y)."""
@@ -284,8 +290,8 @@ class LocalCostmap:
 
     def _set(self, x: NDArray[np.float64], y: NDArray[np.float64], value: bool) -> None:
         res = self.config.resolution
-        cols = np.floor(x / res).astype(np.int64) - self.origin_col
-        rows = np.floor(y / res).astype(np.int64) - self.origin_row
+        cols = np.floor((x - self.anchor_x) / res).astype(np.int64) - self.origin_col
+        rows = np.floor((y - self.anchor_y) / res).astype(np.int64) - self.origin_row
         inside = (cols >= 0) & (cols < self.cells) & (rows >= 0) & (rows < self.cells)
         self.marked[rows[inside], cols[inside]] = value
 
@@ -301,8 +307,8 @@ class LocalCostmap:
         assert static is not None
         res = self.config.resolution
         centres = (np.arange(self.cells) + 0.5) * res
-        xs = self.origin_col * res + centres
-        ys = self.origin_row * res + centres
+        xs = self.anchor_x + self.origin_col * res + centres
+        ys = self.anchor_y + self.origin_row * res + centres
         cols = np.floor((xs - static.origin_x) / static.resolution).astype(np.int64)
         rows = np.floor((ys - static.origin_y) / static.resolution).astype(np.int64)
         col_ok = (cols >= 0) & (cols < static.width)
@@ -321,6 +327,6 @@ class LocalCostmap:
             cost=inflation_cost(distance, config),
             distance=distance,
             resolution=res,
-            origin_x=self.origin_col * res,
-            origin_y=self.origin_row * res,
+            origin_x=self.anchor_x + self.origin_col * res,
+            origin_y=self.anchor_y + self.origin_row * res,
         )

@@ -8,7 +8,10 @@ State machine (one :meth:`Navigator.step` per control period, in sim time):
 latched :class:`FinalApproach`) → ``succeeded``. While following, a progress checker
 requires the remaining path length to shrink by ``progress_distance`` every
 ``progress_window`` sim s and DWA to find an admissible command; otherwise recoveries run
-in turn — clear the local costmap and replan, rotate in place, back up — and after
+in turn — clear the local costmap and replan, rotate in place, escape (a short
+sequence of arcs to a pose where the footprint can turn in place, see
+:mod:`~amber.services.base_planner.escape`: in a corner a diff-drive base with a
+rectangular footprint can neither turn nor back out straight) — and after
 ``max_recoveries`` without progress the goal aborts with ``stuck``. A pose older than
 ``pose_timeout`` sim s stops the base at once; after ``pose_abort`` s the goal aborts.
 """
@@ -44,11 +47,19 @@ from amber.services.base_planner.errors import (
     OffMap,
     Stuck,
 )
+from amber.services.base_planner.escape import (
+    ArcTracker,
+    EscapeConfig,
+    Primitive,
+    plan_escape,
+    reversed_sequence,
+    sequence_end,
+)
 from amber.services.base_planner.footprint import Footprint
 from amber.services.base_planner.grid import GridMap
 
 State = Literal[
-    "idle", "follow", "approach", "recovery", "waiting_for_pose", "succeeded", "aborted"
+    "idle", "follow", "approach", "dock", "recovery", "waiting_for_pose", "succeeded", "aborted"
 ]
 Pose2 = tuple[float, float, float]
 
@@ -88,7 +99,7 @@ class NavigatorConfig:
     blocked_time: float = 1.5
     max_recoveries: int = 5
     recovery_rotate: float = math.pi / 2
-    recovery_backup: float = 0.25
+    escape: EscapeConfig = field(default_factory=EscapeConfig)
     shim_angle: float = 1.0
     shim_release: float = 0.35
     shim_lookahead: float = 0.4
@@ -124,17 +135,16 @@ class StepOutput:
 
 @dataclass
 class _Recovery:
-    kind: Literal["clear_replan", "rotate", "back_up"]
+    kind: RecoveryKind
     start_pose: Pose2
     start_time: float
     target_yaw: float = 0.0
+    sequence: list[Primitive] | None = None
+    segment_start: float = 0.0
 
 
-RECOVERY_ORDER: tuple[Literal["clear_replan", "rotate", "back_up"], ...] = (
-    "clear_replan",
-    "rotate",
-    "back_up",
-)
+RecoveryKind = Literal["clear_replan", "rotate", "escape"]
+RECOVERY_ORDER: tuple[RecoveryKind, ...] = ("clear_replan", "rotate", "escape")
 
 
 class Navigator:
@@ -164,6 +174,10 @@ class Navigator:
         self.state: State = "idle"
         self.path: PlannedPath | None = None
         self.goal: Pose2 = (0.0, 0.0, 0.0)
+        self.target: Pose2 = self.goal
+        self._dock: list[Primitive] = []
+        self._dock_start = 0.0
+        self._dock_tracker: ArcTracker | None = None
         self.approach: FinalApproach | None = None
         self.recoveries = 0
         self._local_costmap: Costmap | None = None
@@ -189,6 +203,15 @@ class Navigator:
             planner.check_endpoints(cm, start_cell, goal_cell)
         target_cell, tail = goal_cell, None
         pre = self._pregoal(goal)
+        if (
+            pre is not None
+            and self._can_turn_at(goal)
+            and math.hypot(goal[0] - start[0], goal[1] - start[1])
+            < 2 * self.config.pregoal_distance
+        ):
+            # a short hop to a goal the base can turn at: a lead-in would only add a
+            # U-turn behind the goal
+            pre = None
         leadin = 0.0
         if pre is not None:
             pre_cell = cm.world_to_cell(pre[0], pre[1])
@@ -234,6 +257,11 @@ class Navigator:
             if turn_ok[i]:
                 return (float(poses[i, 0]), float(poses[i, 1]), goal[2])
         return None
+
+    def _can_turn_at(self, pose: Pose2) -> bool:
+        """True if the footprint can turn in place through a full circle at ``pose``."""
+        need = self.footprint.circumscribed_radius + self.footprint.threshold + 0.03
+        return bool(self.costmap.distance_at(np.array([pose[:2]]))[0] > need)
 
     def check_goal(self, goal: Pose2) -> None:
         """Raise if the footprint at ``goal`` (map) touches a static obstacle.
@@ -303,16 +331,59 @@ class Navigator:
         Raises:
             The planning errors of :meth:`plan` (the goal is then not started).
         """
-        path = self.plan(pose, goal)
-        self.path = path
         self.goal = goal
+        self.target, self._dock = self._staging(goal, pose)
+        self._dock_tracker = None
+        path = self.plan(pose, self.target)
+        self.path = path
         self.xy_tolerance = xy_tolerance
         self.yaw_tolerance = yaw_tolerance
         self.timeout = timeout
-        self.approach = FinalApproach(goal, xy_tolerance, yaw_tolerance, self.config.approach)
+        self.approach = self._target_approach()
         self._reset_goal_state(now)
         self.state = "follow"
         return path
+
+    def _staging(self, goal: Pose2, start: Pose2) -> tuple[Pose2, list[Primitive]]:
+        """Where to park first and the arcs from there to ``goal``.
+
+        A goal the footprint cannot turn at (a corner) can only be entered along a
+        curve: search the escape arcs *from* the goal to a pose where the base can turn,
+        park there, then retrace them backwards (exact for constant arcs). Any other
+        goal: itself, no arcs.
+        """
+        self.check_goal(goal)
+        if self._can_turn_at(goal):
+            return goal, []
+        # the widest clearance some arcs keep: the tracker holds them to ~1 cm
+        for extra in (0.03, 0.015, 0.0):
+            arcs, reached = plan_escape(
+                self.footprint,
+                self.costmap,
+                goal,
+                (start[0], start[1]),
+                self.config.escape,
+                min_clearance=self.footprint.margin + extra,
+            )
+            if reached:
+                break
+        if not reached:
+            return goal, []
+        return sequence_end(goal, arcs), reversed_sequence(arcs)
+
+    def _target_approach(self) -> FinalApproach:
+        """Final approach to the current target (the staging pose: tight tolerances, as
+        the arcs after it run open loop)."""
+        if self.target == self.goal:
+            return FinalApproach(
+                self.goal, self.xy_tolerance, self.yaw_tolerance, self.config.approach
+            )
+        return FinalApproach(
+            self.target,
+            min(self.xy_tolerance, 0.03),
+            min(self.yaw_tolerance, math.radians(2.0)),
+            self.config.approach,
+        )
 
     def cancel(self) -> StepOutput:
         """Stop: the caller must send the returned zero command."""
@@ -348,6 +419,8 @@ class Navigator:
         dist_goal, _ = self.approach.errors(pose)
         if self.state == "recovery":
             return self._recover(now, pose)
+        if self.state == "dock":
+            return self._run_dock(now, pose, dist_goal)
         if self.state == "follow" and (
             self._remaining(pose) < c.approach_radius or dist_goal < c.approach_close
         ):
@@ -365,7 +438,9 @@ class Navigator:
         pts = self.path.poses[self._path_index :, :2]
         if len(pts) < 2:
             return (
-                0.0 if pose is None else math.hypot(self.goal[0] - pose[0], self.goal[1] - pose[1])
+                0.0
+                if pose is None
+                else math.hypot(self.target[0] - pose[0], self.target[1] - pose[1])
             )
         rest = float(np.sum(np.hypot(*np.diff(pts, axis=0).T)))
         if pose is not None:
@@ -382,7 +457,7 @@ class Navigator:
         deviation = math.hypot(*(pts[self._path_index] - pose[:2]))
         if deviation > c.replan_deviation:
             try:
-                self.path = self.plan(pose, self.goal)
+                self.path = self.plan(pose, self.target)
                 self._path_index = 0
             except BasePlannerError:
                 pass  # keep the old path; the progress checker decides
@@ -394,7 +469,7 @@ class Navigator:
         if now - self._progress_time > c.progress_window:
             return self._begin_recovery(now, pose, remaining)
         n_local = max(2, int(c.local_path_length / c.path_spacing))
-        local_path = self.path.poses[self._path_index : self._path_index + n_local, :2]
+        local_path = _until_cusp(self.path.poses[self._path_index : self._path_index + n_local, :2])
         shim = self._rotate_to_path(now, pose, local_path)
         if shim is not None:
             return StepOutput(shim[0], shim[1], "follow", distance_remaining=remaining)
@@ -426,7 +501,12 @@ class Navigator:
         c = self.config
         if len(local_path) < 2:
             return None
-        ahead = local_path[min(len(local_path) - 1, int(c.shim_lookahead / c.path_spacing))]
+        # the first path point ``shim_lookahead`` away in a straight line, not along the
+        # path: where the path doubles back (a U-turn onto a lead-in) a point a fixed
+        # arc length ahead can sit right beside the robot and give no direction at all
+        gaps = np.hypot(local_path[:, 0] - pose[0], local_path[:, 1] - pose[1])
+        far = np.nonzero(gaps >= c.shim_lookahead)[0]
+        ahead = local_path[int(far[0])] if len(far) else local_path[-1]
         if math.hypot(ahead[0] - pose[0], ahead[1] - pose[1]) < 0.1:
             return None
         err = wrap_angle(math.atan2(ahead[1] - pose[1], ahead[0] - pose[0]) - pose[2])
@@ -442,8 +522,9 @@ class Navigator:
         v0 = self._command[0]
         v = max(0.0, abs(v0) - c.dwa.max_accel * c.dwa.control_period) * (1.0 if v0 >= 0 else -1.0)
         w = math.copysign(min(c.dwa.max_yaw_rate * 0.6, 2.0 * abs(err)), err)
+        # no progress credit for turning: a half turn takes 4.4 s of the 8 s window, and a
+        # shim that alternates with DWA at a tight spot must not hold off the recoveries
         self._command = (v, w)
-        self._progress_time = max(self._progress_time, now - c.progress_window / 2)
         return v, w
 
     def _final_approach(self, now: float, pose: Pose2, dist_goal: float) -> StepOutput:
@@ -466,10 +547,8 @@ class Navigator:
             if self._blocked_since is None:
                 self._blocked_since = now
             elif now - self._blocked_since > self.config.blocked_time:
-                self.approach = FinalApproach(
-                    self.goal, self.xy_tolerance, self.yaw_tolerance, self.config.approach
-                )
-                return self._begin_recovery(now, pose, dist_goal, first="back_up")
+                self.approach = self._target_approach()
+                return self._begin_recovery(now, pose, dist_goal, first="escape")
         else:
             self._blocked_since = None
         self._command = (v, w)
@@ -481,13 +560,35 @@ class Navigator:
             ):
                 # latched outside the tolerance (e.g. the pose estimate moved): approach again
                 self._approach_attempts += 1
-                self.approach = FinalApproach(
-                    self.goal, self.xy_tolerance, self.yaw_tolerance, self.config.approach
-                )
+                self.approach = self._target_approach()
                 return StepOutput(0.0, 0.0, "approach", distance_remaining=dist_goal)
+            if self._dock:
+                self.state = "dock"
+                self._dock_start = now
+                return StepOutput(0.0, 0.0, "dock", distance_remaining=dist_goal)
             self.state = "succeeded"
             return StepOutput(0.0, 0.0, "succeeded", distance_remaining=dist_goal)
         return StepOutput(v, w, "approach", distance_remaining=dist_goal)
+
+    def _run_dock(self, now: float, pose: Pose2, dist_goal: float) -> StepOutput:
+        """Track the staging arcs back into the goal, then approach it precisely."""
+        if self._dock_tracker is None:
+            self._dock_tracker = ArcTracker(self.target, self._dock)
+        tracker = self._dock_tracker
+        t = now - self._dock_start
+        if t < tracker.duration + 1.0:
+            v, w = tracker.command(t, pose)
+            if not self._touches(self.local_costmap(pose), pose, 0.1 * v, 0.1 * w):
+                self._command = (v, w)
+                return StepOutput(v, w, "dock", distance_remaining=dist_goal)
+        # done (or blocked by something new): the final approach corrects what is left
+        self._dock = []
+        self._dock_tracker = None
+        self.target = self.goal
+        self.approach = self._target_approach()
+        self.state = "approach"
+        self._command = (0.0, 0.0)
+        return StepOutput(0.0, 0.0, "approach", distance_remaining=dist_goal)
 
     # --------------------------------------------------------------- recoveries
     def _begin_recovery(
@@ -495,7 +596,7 @@ class Navigator:
         now: float,
         pose: Pose2,
         remaining: float,
-        first: Literal["clear_replan", "rotate", "back_up"] | None = None,
+        first: RecoveryKind | None = None,
     ) -> StepOutput:
         if self.recoveries >= self.config.max_recoveries:
             return self._abort(
@@ -529,7 +630,7 @@ class Navigator:
             self.local.clear()
             self._local_costmap = None
             try:
-                self.path = self.plan(pose, self.goal)
+                self.path = self.plan(pose, self.target)
                 self._path_index = 0
             except BasePlannerError as exc:
                 return self._abort(exc)
@@ -556,16 +657,26 @@ class Navigator:
             w = math.copysign(min(0.6, 1.5 * abs(err)), err)
             self._command = (0.0, w)
             return StepOutput(0.0, w, "recovery")
-        moved = math.hypot(pose[0] - rec.start_pose[0], pose[1] - rec.start_pose[1])
-        if (
-            moved >= c.recovery_backup
-            or now - rec.start_time > 5.0
-            or self._touches(costmap, pose, -0.1, 0.0)
-        ):
+        if rec.sequence is None:
+            rec.sequence, _ = plan_escape(
+                self.footprint, costmap, pose, (self.target[0], self.target[1]), c.escape
+            )
+            rec.segment_start = now
+        elapsed = now - rec.segment_start
+        while rec.sequence and elapsed >= rec.sequence[0][2]:
+            elapsed -= rec.sequence[0][2]
+            rec.segment_start += rec.sequence[0][2]
+            rec.sequence.pop(0)
+        if not rec.sequence:
             self._end_recovery(now)
             return StepOutput(0.0, 0.0, "recovery")
-        self._command = (-0.1, 0.0)
-        return StepOutput(-0.1, 0.0, "recovery")
+        v, w, _ = rec.sequence[0]
+        # the plan was checked on the costmap of its start; stop on any new contact
+        if self._touches(costmap, pose, 0.1 * v, 0.1 * w):
+            self._end_recovery(now)
+            return StepOutput(0.0, 0.0, "recovery")
+        self._command = (v, w)
+        return StepOutput(v, w, "recovery")
 
     def _touches(self, costmap: Costmap, pose: Pose2, forward: float, turn: float) -> bool:
         """True if the footprint moved by ``forward`` m and turned by ``turn`` rad touches an
@@ -578,6 +689,19 @@ class Navigator:
         self.state = "aborted"
         self._command = (0.0, 0.0)
         return StepOutput(0.0, 0.0, "aborted", error=error)
+
+
+def _until_cusp(path: NDArray[np.float64], max_turn: float = 0.5 * math.pi) -> NDArray[np.float64]:
+    """``path`` (N, 2) up to where it turns back by more than ``max_turn`` rad from its
+    first direction (a U-turn onto a lead-in): DWA scores progress toward the local path's
+    end, and past a hairpin that end lies behind the robot, so it would not move."""
+    if len(path) < 3:
+        return path
+    d = np.diff(path, axis=0)
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    turned = np.abs((heading - heading[0] + math.pi) % (2 * math.pi) - math.pi)
+    back = np.nonzero(turned > max_turn)[0]
+    return path if len(back) == 0 else path[: max(2, int(back[0]) + 1)]
 
 
 def _resample(xy: NDArray[np.float64], spacing: float, final_yaw: float) -> NDArray[np.float64]:

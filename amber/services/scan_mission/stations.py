@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import contourpy
 import numpy as np
@@ -94,6 +95,22 @@ class GridMap:
         cols = np.floor(local[:, 0] / self.resolution).astype(np.int64)
         rows = np.floor(local[:, 1] / self.resolution).astype(np.int64)
         return cols, rows
+
+    @cached_property
+    def _clearance(self) -> NDArray[np.float64]:
+        # distance between cell centres, less half a cell: a lower bound on the distance
+        # from a cell centre to the nearest blocked cell's edge
+        dist = ndimage.distance_transform_edt(self.free) * self.resolution
+        return np.asarray(np.maximum(dist - self.resolution / 2, 0.0), dtype=np.float64)
+
+    def clearance_at(self, points: FloatArray) -> FloatArray:
+        """Per point (N, 2) in ``map``: distance to the nearest blocked cell, m (0 outside)."""
+        cols, rows = self.to_cells(points)
+        h, w = self.cells.shape
+        inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+        out = np.zeros(len(cols), dtype=np.float64)
+        out[inside] = self._clearance[rows[inside], cols[inside]]
+        return out
 
     def blocked_at(self, points: FloatArray) -> NDArray[np.bool_]:
         """Per point: blocked or outside the map."""
@@ -233,16 +250,14 @@ class ReachModel:
             wrist_2 housing reaches 0.139 m behind the flange along the tool axis (from
             the collision hulls: ``CollisionModel.wrist_depth_behind_flange()``), so a
             horizontal detector below the chassis top needs the flange ≥ 0.144 m
-            (with the self-collision padding) in front of the chassis. 0.10 is what the
-            whole-room runs were measured with (low-row points in front of the chassis
-            then end unreachable); 0.15 fixes those offline but is not yet proven in a
-            whole-room run.
+            (with the self-collision padding) in front of the chassis; with 0.10 the low
+            row in front of the chassis ended unreachable in whole-room runs.
     """
 
     max_reach: float = 0.75
     min_reach: float = 0.25
     tool_offset: float = MOUNTS.detector_offset
-    chassis_margin: float = 0.10
+    chassis_margin: float = 0.15
 
     @staticmethod
     def shoulder_in_base() -> FloatArray:
@@ -289,6 +304,12 @@ class StationConfig:
             least that lets the flange of a low point straight ahead clear the chassis
             front by the reach model's margin (standoff + tool offset + margin + 2 cm).
         footprint_clearance: Margin around the footprint that must be free in the map, m.
+        turn_clearance: Free distance beyond the base's circumscribed radius that lets it
+            turn in place at a station, m. Poses with it are preferred: a diff-drive base
+            with a rectangular footprint parked in a corner without it can neither turn
+            to leave nor reach the pose except straight along its heading (the base
+            planner's escape recovery covers the rest; 0.10 covers its footprint
+            threshold 0.045 and escape margin 0.05).
         shifts: Along-wall shifts of alternative poses, m.
         setbacks: Extra distances from the wall of alternative poses (negative: closer, for
             when an obstacle behind the base leaves no room; the reach model then rules out
@@ -299,6 +320,7 @@ class StationConfig:
 
     front_clearance: float | None = None
     footprint_clearance: float = 0.05
+    turn_clearance: float = 0.10
     shifts: tuple[float, ...] = (0.0, -0.1, 0.1, -0.2, 0.2, -0.35, 0.35, -0.5, -0.65)
     setbacks: tuple[float, ...] = (0.0, 0.1, -0.08, 0.2, -0.16)
     yaw_offsets: tuple[float, ...] = (0.0, -0.35, 0.35)
@@ -516,6 +538,7 @@ def plan_room(
     walls_by_id = {w.wall_id: w for w in all_walls}
     half = section_half_width(spec.heights, spec.standoff, cfg)
     base_distance = BASE.length / 2 + front_gap(spec.standoff, cfg)
+    turn_radius = BASE.circumscribed_radius + cfg.turn_clearance
     # No station reaches farther along than two reach radii: bound the columns checked.
     window = math.ceil(2 * (cfg.reach.max_reach + 0.5) / spec.spacing) + len(all_walls) + 2
     grouped = _Columns(columns, window)
@@ -536,7 +559,7 @@ def plan_room(
         back_xy = wall.point(back_u) + spec.standoff * wall.normal
         back = np.array([[back_xy[0], back_xy[1], h] for h in spec.heights])
         back_into = np.tile(-wall.normal, (len(spec.heights), 1))
-        candidates: list[tuple[bool, int, float, SE2]] = []
+        candidates: list[tuple[bool, bool, int, float, SE2]] = []
         for shift in cfg.shifts:
             for setback in cfg.setbacks:
                 for yaw_offset in cfg.yaw_offsets:
@@ -552,7 +575,10 @@ def plan_room(
                         )
                     )
                     deviation = abs(shift) + abs(setback) + abs(yaw_offset) * 0.5
-                    candidates.append((margin, covered, deviation, pose))
+                    turnable = bool(
+                        grid.clearance_at(np.array([[pose.x, pose.y]]))[0] >= turn_radius
+                    )
+                    candidates.append((turnable, margin, covered, deviation, pose))
         if not candidates:
             for p in col:
                 blocked[p.point_id] = (
@@ -560,25 +586,32 @@ def plan_room(
                 )
             k += 1
             continue
-        # Keep the overlap margin whenever some pose can; then cover nearly the most
+        # Prefer poses the base can turn in (leaving a corner otherwise costs recoveries
+        # or the rest of the mission), then the overlap margin; then cover nearly the most
         # columns with the least deviation from the ideal pose.
-        pool = [c for c in candidates if c[0]] or candidates
-        best_cover = max(c[1] for c in pool)
-        chosen = min((c for c in pool if c[1] >= best_cover - 1), key=lambda c: (c[2], -c[1]))
-        others = sorted(
-            (c for c in candidates if c[3] is not chosen[3]), key=lambda c: (-c[1], c[2])
+        pool = (
+            [c for c in candidates if c[0] and c[1]]
+            or [c for c in candidates if c[0]]
+            or [c for c in candidates if c[1]]
+            or candidates
         )
-        ids = [p.point_id for column in columns[k : k + chosen[1]] for p in column]
+        best_cover = max(c[2] for c in pool)
+        chosen = min((c for c in pool if c[2] >= best_cover - 1), key=lambda c: (c[3], -c[2]))
+        others = sorted(
+            (c for c in candidates if c[4] is not chosen[4]),
+            key=lambda c: (not c[0], -c[2], c[3]),
+        )
+        ids = [p.point_id for column in columns[k : k + chosen[2]] for p in column]
         stations.append(
             Station(
                 index=len(stations),
                 wall_id=wall.wall_id,
-                pose=chosen[3],
-                alternatives=[c[3] for c in others[: cfg.max_alternatives]],
+                pose=chosen[4],
+                alternatives=[c[4] for c in others[: cfg.max_alternatives]],
                 point_ids=ids,
             )
         )
-        k += chosen[1]
+        k += chosen[2]
     return RoomPlan(
         walls=list(all_walls),
         points=points,

@@ -88,3 +88,61 @@ def test_stale_pose_stops_then_aborts(navigator: Navigator) -> None:
     assert out.state == "aborted" and out.error is not None
     assert out.error.code == "localization_stale"
     assert (out.linear, out.angular) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("start", "goal"),
+    [
+        # from a corner station where the base cannot turn in place, to the far wall
+        ((0.548, 0.842, -1.56), (0.84, 4.34, -math.pi)),
+        # into a corner station: entered along arcs from a staging pose
+        ((3.0, 2.5, 0.0), (5.54, 4.16, math.pi / 2)),
+        # a 14 cm hop along a wall (the final approach once dithered here forever)
+        ((2.46, 4.16, math.pi / 2), (2.32, 4.16, math.pi / 2)),
+        # a 0.7 m hop along a wall (a lead-in behind the goal once made a hairpin)
+        ((4.75, 4.16, math.pi / 2), (4.05, 4.16, math.pi / 2)),
+    ],
+)
+def test_tight_station_moves_succeed(
+    navigator: Navigator, start: tuple[float, float, float], goal: tuple[float, float, float]
+) -> None:
+    navigator.start(goal, 0.03, math.radians(1.0), start, 0.0)
+    state, pose = drive(navigator, list(start), limit_s=120.0)
+    assert state == "succeeded"
+    assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < 0.03
+    assert abs(wrap_angle(pose[2] - goal[2])) < math.radians(1.0)
+
+
+def test_tours_every_station_of_a_whole_room_mission(navigator: Navigator) -> None:
+    """The stations the scan mission plans for default_room (corners included), in order,
+    each reached at its pose or one of its alternatives, as the mission would."""
+    from amber.common.geometry import SE2
+    from amber.common.messages.mission import MissionSpec
+    from amber.common.world import load_world
+    from amber.services.scan_mission.stations import GridMap as MissionGrid
+    from amber.services.scan_mission.stations import plan_room
+
+    world = load_world(ROOT / "worlds" / "default_room.toml")
+    grid = navigator.grid
+    plan = plan_room(
+        MissionGrid(
+            np.asarray(grid.data, dtype=np.int8),
+            grid.resolution,
+            SE2(grid.origin_x, grid.origin_y, 0.0),
+        ),
+        MissionSpec(walls="all"),
+        SE2(*world.start),
+    )
+    pose = list(world.start)
+    failed = []
+    for station in plan.stations:
+        for candidate in [station.pose, *station.alternatives]:
+            goal = (candidate.x, candidate.y, candidate.yaw)
+            navigator.start(goal, 0.03, math.radians(1.0), (pose[0], pose[1], pose[2]), 0.0)
+            state, pose = drive(navigator, pose, limit_s=120.0)
+            if state == "succeeded":
+                break
+        else:
+            failed.append(station.index)
+    assert len(plan.stations) > 40
+    assert failed == []
