@@ -167,7 +167,7 @@ def run_demo_mission(session: Any, args: argparse.Namespace, world_path: Path) -
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; returns 0 on a completed mission (or a healthy observation)."""
     from amber.common.world import load_world
-    from amber.processes import LaunchContext, available_processes
+    from amber.processes import LaunchContext, available_processes, launch_pose_file
     from amber.supervisor import Supervisor, SupervisorOptions
 
     args = build_parser().parse_args(list(argv) if argv is not None else None)
@@ -195,7 +195,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         map_path=map_path,
         real_time_factor=args.rtf,
         seed=args.seed,
-        extra={"results_dir": str(args.out)},
+        extra={"results_dir": str(args.out), "pose_file": launch_pose_file(args.log_dir)},
     )
     child = SessionOptions(robot=args.robot, connect=[endpoint])
     with open_session(

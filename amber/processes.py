@@ -25,6 +25,8 @@ class LaunchContext:
     real_time_factor: float
     seed: int
     extra: dict[str, str] = field(default_factory=dict)
+    """Per-launch settings: ``results_dir`` (the mission's store and reports) and
+    ``pose_file`` (localisation's last pose, unique to this launch)."""
 
 
 @dataclass(frozen=True)
@@ -67,12 +69,23 @@ def _sim_args(ctx: LaunchContext) -> list[str]:
 
 def _localization_args(ctx: LaunchContext) -> list[str]:
     x, y, yaw = ctx.world.start
-    # The operator's known start pose, as a user would give it to AMCL.
-    return ["--map", str(ctx.map_path), "--initial-pose", f"{x:g}", f"{y:g}", f"{yaw:g}"]
+    # The operator's known start pose, as a user would give it to AMCL; a restart within
+    # the same launch resumes from the last pose in the launch's own pose file.
+    args = ["--map", str(ctx.map_path), "--initial-pose", f"{x:g}", f"{y:g}", f"{yaw:g}"]
+    if "pose_file" in ctx.extra:
+        args += ["--pose-file", ctx.extra["pose_file"]]
+    return args
 
 
 def _map_args(ctx: LaunchContext) -> list[str]:
     return ["--map", str(ctx.map_path)]
+
+
+def launch_pose_file(log_dir: Path) -> str:
+    """A last-pose file unique to one launch of the stack, under ``log_dir``."""
+    import uuid
+
+    return str(log_dir / f"localization-pose-{uuid.uuid4().hex[:12]}.json")
 
 
 def _mission_args(ctx: LaunchContext) -> list[str]:

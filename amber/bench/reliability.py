@@ -31,17 +31,27 @@ Everything runs as real processes over Zenoh on loopback, started by the same
   process carrying this run's marker in its environment (so grandchildren count too):
   ``leftover_processes`` is the total found.
 
-``kills``, ``lost_measurements`` and ``duplicated_measurements`` need the mission service
-and are reported as ``null`` with a note until it exists.
+* **kills** — the whole stack at rtf 4 runs a short mission (:data:`KILL_SPEC`). At
+  four moments spread over it (after 1/5, 2/5, 3/5, 4/5 of the points, plus a seeded
+  random 0–4 s) localisation, the base planner, the arm planner and then the mission
+  service itself get ``kill -9`` (their process group). The supervisor restarts each;
+  after the mission service's restart the mission is resumed over Zenoh. Then the store
+  is compared with the plan: ``lost_measurements`` = planned points without a row,
+  ``duplicated_measurements`` = extra rows for a point (or rows for unplanned points);
+  ``kill_fault_rows`` counts rows whose reason blames a dependency (a fault must pause
+  the mission, never be stored as a result).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import math
+import os
 import random
+import signal
 import socket
 import sys
 import time
@@ -64,8 +74,6 @@ from amber.common.session import SessionOptions, open_session
 
 ROOT = Path(__file__).resolve().parents[2]
 SECURE_DIR = ROOT / "deploy" / "secure"
-
-NOT_MEASURED = "not measured: needs the mission service (amber/services/scan_mission)"
 
 
 # ------------------------------------------------------------------ payloads
@@ -240,6 +248,7 @@ def running_stack(
     robot: str,
     secure: bool = False,
     rtf: float = 1.0,
+    extra: dict[str, str] | None = None,
 ) -> Iterator[RunningStack]:
     """Start ``services`` under the supervisor against a router in this process."""
     from amber.cli import LivelinessView, map_path_for, open_router_session, read_credentials
@@ -260,6 +269,7 @@ def running_stack(
         map_path=map_path_for(world.name),
         real_time_factor=rtf,
         seed=1,
+        extra=dict(extra or {}),
     )
     endpoint = free_endpoint()
     marker = uuid.uuid4().hex
@@ -474,9 +484,13 @@ def security(log_dir: Path) -> dict[str, Any]:
 
     credentials = read_credentials(SECURE_DIR / "credentials.txt")
     out: dict[str, Any] = {}
-    with running_stack(["sim"], log_dir, robot="amber", secure=True, rtf=2.0) as stack:
+    services = ["sim", "scan_mission"]
+    extra = {"results_dir": str(log_dir / "results")}
+    with running_stack(
+        services, log_dir, robot="amber", secure=True, rtf=2.0, extra=extra
+    ) as stack:
         if not stack.wait_all_alive(90.0):
-            return {"error": "secured sim did not come alive"}
+            return {"error": "secured sim and mission service did not come alive"}
         keys = stack.keys
         truth: Latest[core.Odometry] = Latest()
         clock: Latest[core.Clock] = Latest()
@@ -572,9 +586,12 @@ def security(log_dir: Path) -> dict[str, Any]:
                 out["operator_allowed"] = paused and resumed
             except ServiceUnavailable:
                 out["operator_allowed"] = False
+        out.update(_mission_key_access(stack, client))
+        out["operator_allowed"] = bool(out["operator_allowed"]) and out["operator_mission_allowed"]
+        out["viewer_denied"] = bool(out["viewer_denied"]) and out["viewer_mission_denied"]
         out["operator_allowed_note"] = (
-            "proven on sim/srv/control (pause/resume seen on the sim clock); "
-            "scan_mission start/cancel/resume get covered once the mission service exists"
+            "sim/srv/control pause/resume seen on the sim clock; scan_mission start, cancel "
+            "and resume answered and the started mission listed by the mission service"
         )
 
         with open_session(client("base_planner")) as planner:
@@ -583,6 +600,65 @@ def security(log_dir: Path) -> dict[str, Any]:
         out["planner_allowed"] = planner_moved > 0.2
         out["planner_moved_m"] = round(planner_moved, 3)
     return out
+
+
+def _mission_key_access(
+    stack: RunningStack, client: Callable[[str | None], SessionOptions]
+) -> dict[str, Any]:
+    """Mission start/cancel/resume as ``viewer`` (denied) and ``operator`` (allowed).
+
+    Server-side evidence: the mission service's own listing (read by the operator) holds
+    the operator's mission and not the viewer's. A denied query gets no reply at all (it
+    never reaches the service); an allowed one gets the service's answer, which may be an
+    error (cancel of a mission that is not running, here: the stack has no localisation,
+    so the started mission ends ``failed`` while planning).
+    """
+    from amber.common.bus import call
+    from amber.common.errors import RemoteError, ServiceUnavailable
+
+    keys = stack.keys
+
+    def attempts(session: zenoh.Session, mission_id: str) -> dict[str, bool]:
+        """Per key: whether the mission service answered (a reply or an error reply)."""
+        requests: list[tuple[str, str, msgspec.Struct]] = [
+            (
+                "start",
+                keys.scan_mission_srv_start,
+                mission.StartRequest(spec=mission.MissionSpec(walls=[0]), mission_id=mission_id),
+            ),
+            ("cancel", keys.scan_mission_srv_cancel, mission.MissionRef(mission_id=mission_id)),
+            ("resume", keys.scan_mission_srv_resume, mission.MissionRef(mission_id=mission_id)),
+        ]
+        answered: dict[str, bool] = {}
+        for name, key, request in requests:
+            try:
+                call(session, key, request, mission.MissionProgress, timeout=5.0)
+                answered[name] = True
+            except RemoteError:
+                answered[name] = True
+            except ServiceUnavailable:
+                answered[name] = False
+        return answered
+
+    with open_session(client("viewer")) as viewer:
+        viewer_answers = attempts(viewer, "viewer-attempt")
+    with open_session(client("operator")) as operator:
+        operator_answers = attempts(operator, "operator-attempt")
+        listing = call(
+            operator,
+            keys.scan_mission_srv_list,
+            mission.ListRequest(),
+            mission.MissionListing,
+            timeout=5.0,
+        )
+    listed = {m.mission_id for m in listing.missions}
+    return {
+        "viewer_mission_denied": not any(viewer_answers.values())
+        and "viewer-attempt" not in listed,
+        "operator_mission_allowed": all(operator_answers.values()) and "operator-attempt" in listed,
+        "viewer_mission_answers": viewer_answers,
+        "operator_mission_answers": operator_answers,
+    }
 
 
 # --------------------------------------------------------------------- cycles
@@ -620,6 +696,182 @@ def stack_cycles(services: Sequence[str], cycles: int, log_dir: Path) -> dict[st
     }
 
 
+# ----------------------------------------------------------------------- kills
+#: The short mission the kills happen in: one wall of default_room (wall 1, x = 6 m, the
+#: sources' wall), two heights, coarse spacing — several stations, a few minutes at rtf 4.
+KILL_SPEC = mission.MissionSpec(walls=[1], spacing=0.25, heights=[0.8, 1.2], name="kills")
+KILL_VICTIMS = ("localization", "base_planner", "arm_planner", "scan_mission")
+KILL_SERVICES = ("sim", "localization", "base_planner", "arm_planner", "scan_mission")
+#: Row reasons that would mean a fault was stored as a result instead of pausing.
+FAULT_WORDS = ("stale", "unavailable", "timed out", "timeout", "no reply", "dependency")
+
+
+def _supervise_until(stack: RunningStack, done: Callable[[], bool], timeout_s: float) -> bool:
+    """Run supervision passes (restarts) until ``done()`` (True) or ``timeout_s`` (False)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        stack.supervisor.poll()
+        if done():
+            return True
+        time.sleep(0.2)  # supervision period
+    return False
+
+
+def _mission_status(stack: RunningStack, mission_id: str) -> mission.MissionProgress | None:
+    """The mission's status, or None while the mission service does not answer."""
+    from amber.common.bus import call
+    from amber.common.errors import AmberError
+
+    try:
+        return call(
+            stack.session,
+            stack.keys.scan_mission_srv_status,
+            mission.MissionRef(mission_id=mission_id),
+            mission.MissionProgress,
+            timeout=5.0,
+        )
+    except AmberError:
+        return None
+
+
+def kills(log_dir: Path, seed: int, timeout_s: float = 1800.0) -> dict[str, Any]:
+    """kill -9 each of localisation, base planner, arm planner and the mission service at
+    seeded random moments of a short mission, resume the mission after its own kill,
+    and count against the plan what the store holds."""
+    from amber.common.bus import call
+    from amber.common.errors import AmberError
+    from amber.processes import launch_pose_file
+    from amber.services.scan_mission.service import STORE_NAME
+    from amber.services.scan_mission.store import ResultsStore
+
+    rng = random.Random(seed)
+    results_dir = log_dir / "results"
+    started = time.monotonic()
+    mission_id = f"kills-{uuid.uuid4().hex[:8]}"
+    events: list[dict[str, Any]] = []
+    states: list[str] = []
+    out: dict[str, Any] = {"kill_mission_id": mission_id}
+
+    def note(progress: mission.MissionProgress | None) -> mission.MissionProgress | None:
+        if progress is not None and (not states or states[-1] != progress.state):
+            states.append(progress.state)
+        return progress
+
+    extra = {"results_dir": str(results_dir), "pose_file": launch_pose_file(log_dir)}
+    with running_stack(KILL_SERVICES, log_dir, robot="relkill", rtf=4.0, extra=extra) as stack:
+        if not stack.wait_all_alive(180.0):
+            return {**out, "kill_error": "stack did not come alive"}
+        call(
+            stack.session,
+            stack.keys.scan_mission_srv_start,
+            mission.StartRequest(spec=KILL_SPEC, mission_id=mission_id),
+            mission.MissionProgress,
+            timeout=30.0,
+        )
+        latest: list[mission.MissionProgress | None] = [None]
+
+        def poll(predicate: Callable[[mission.MissionProgress], bool]) -> bool:
+            latest[0] = note(_mission_status(stack, mission_id)) or latest[0]
+            return latest[0] is not None and predicate(latest[0])
+
+        end_states = ("completed", "canceled", "failed")
+        if not _supervise_until(
+            stack, lambda: poll(lambda p: p.points.planned > 0 or p.state in end_states), 600.0
+        ):
+            return {**out, "kill_error": "the mission was not planned"}
+        assert latest[0] is not None
+        planned = latest[0].points.planned
+        for index, victim in enumerate(KILL_VICTIMS):
+            # spread over the mission: after a share of the points, plus a random delay
+            target = max(1, round(planned * (index + 1) / (len(KILL_VICTIMS) + 1)))
+
+            def reached(t: int = target) -> bool:
+                return poll(lambda p: p.points.done >= t or p.state in end_states)
+
+            if not _supervise_until(stack, reached, timeout_s):
+                return {
+                    **out,
+                    "kill_error": f"no progress before killing {victim}",
+                    "kill_events": events,
+                }
+            if latest[0] is not None and latest[0].state in end_states:
+                break
+            delay = rng.uniform(0.0, 4.0)
+            _supervise_until(stack, lambda: False, delay)
+            proc = stack.supervisor.processes[victim]
+            if proc.popen is None:
+                continue
+            done_before = latest[0].points.done if latest[0] is not None else -1
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.popen.pid, signal.SIGKILL)
+            killed_at = time.monotonic()
+            event: dict[str, Any] = {
+                "service": victim,
+                "points_done_before": done_before,
+                "delay_s": round(delay, 2),
+            }
+
+            # gone, then restarted by the supervisor and alive again
+            def gone(name: str = victim) -> bool:
+                return not stack.view.is_alive(name)
+
+            def alive(name: str = victim) -> bool:
+                return bool(stack.view.is_alive(name))
+
+            _supervise_until(stack, gone, 30.0)
+            back = _supervise_until(stack, alive, 180.0)
+            event["restarted_alive"] = back
+            event["back_after_s"] = round(time.monotonic() - killed_at, 1)
+            if victim == "scan_mission" and back:
+
+                def resumed() -> bool:
+                    try:
+                        call(
+                            stack.session,
+                            stack.keys.scan_mission_srv_resume,
+                            mission.MissionRef(mission_id=mission_id),
+                            mission.MissionProgress,
+                            timeout=10.0,
+                        )
+                    except AmberError:
+                        return False
+                    return True
+
+                event["resumed"] = _supervise_until(stack, resumed, 60.0)
+            events.append(event)
+        finished = _supervise_until(stack, lambda: poll(lambda p: p.state in end_states), timeout_s)
+        out["kill_mission_state"] = latest[0].state if latest[0] is not None else "unknown"
+        out["kill_mission_finished"] = finished
+        out["kill_restarts"] = {n: p.restarts for n, p in stack.supervisor.processes.items()}
+    with ResultsStore(results_dir / STORE_NAME) as store:
+        plan = store.plan(mission_id)
+        rows = store.rows(mission_id)
+    planned_ids = {p.point_id for p in plan.points}
+    ids = [int(r["point_id"]) for r in rows]
+    fault_rows = [
+        r
+        for r in rows
+        if r["status"] != "measured" and any(w in r["reason"].lower() for w in FAULT_WORDS)
+    ]
+    stamps = [float(r["stamp"]) for r in rows if r["status"] == "measured"]
+    out.update(
+        kills=len(events),
+        kill_events=events,
+        kill_states_seen=states,
+        kill_points_planned=len(planned_ids),
+        kill_points_measured=sum(r["status"] == "measured" for r in rows),
+        kill_points_unreachable=sum(r["status"] == "unreachable" for r in rows),
+        kill_points_skipped=sum(r["status"] == "skipped" for r in rows),
+        lost_measurements=len(planned_ids - set(ids)),
+        duplicated_measurements=len(ids) - len(set(ids)) + sum(i not in planned_ids for i in ids),
+        kill_fault_rows=len(fault_rows),
+        kill_fault_reasons=sorted({r["reason"][:120] for r in fault_rows}),
+        kill_stamps_increasing=all(b > a for a, b in itertools.pairwise(stamps)),
+        kill_wall_s=round(time.monotonic() - started, 1),
+    )
+    return out
+
+
 # ----------------------------------------------------------------------- main
 def main(argv: Sequence[str] | None = None) -> int:
     """``amber bench reliability``."""
@@ -640,7 +892,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--cycle-services", help="services of the stack cycles (default: every available)"
     )
     parser.add_argument("--log-dir", type=Path, default=Path("logs/bench_reliability"))
-    parser.add_argument("--skip", default="", help="comma list of fuzz,security,cycles to skip")
+    parser.add_argument(
+        "--skip", default="", help="comma list of kills,fuzz,security,cycles to skip"
+    )
     args = parser.parse_args(list(argv) if argv is not None else None)
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     available = [spec.name for spec in available_processes()]
@@ -651,12 +905,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         else available
     )
     started = time.monotonic()
-    report: dict[str, Any] = {
-        "kills": None,
-        "lost_measurements": None,
-        "duplicated_measurements": None,
-        "mission_fault_note": NOT_MEASURED,
-    }
+    report: dict[str, Any] = {}
+    if "kills" not in skip:
+        report.update(kills(args.log_dir / "kills", args.seed))
     if "fuzz" not in skip:
         with running_stack(services, args.log_dir / "fuzz", robot="relfuzz") as stack:
             if not stack.wait_all_alive(120.0):

@@ -23,7 +23,7 @@ import numpy as np
 
 from amber.common.bus import QueryServer, TypedPublisher, subscribe
 from amber.common.errors import ConfigError
-from amber.common.geometry import SE2
+from amber.common.geometry import SE2, quaternion_to_yaw
 from amber.common.messages.core import (
     LaserScan,
     OccupancyGrid,
@@ -34,11 +34,13 @@ from amber.common.messages.core import (
 from amber.common.messages.localization import SetPoseReply, SetPoseRequest
 from amber.common.node import NodeContext, run_node
 from amber.services.localization.errors import LocalizationError
+from amber.services.localization.last_pose import StoredPose, load_pose, save_pose
 from amber.services.localization.occupancy import load_map
 from amber.services.localization.service import DEFAULT_INITIAL_STD, LocalizationCore
 
 SERVICE = "localization"
 PARTICLES_PERIOD_S = 1.0
+POSE_SAVE_PERIOD_S = 0.25
 """Sim seconds between particle cloud messages."""
 ODOM_WAIT_S = 0.25
 """Wall seconds a scan waits for the odometry at its stamp before it is dropped."""
@@ -92,6 +94,12 @@ def _add_args(parser: argparse.ArgumentParser) -> None:
         help="start with global localisation",
     )
     parser.add_argument("--seed", type=int, default=0, help="filter RNG seed")
+    parser.add_argument(
+        "--pose-file",
+        type=Path,
+        help="keep the last pose here and start from it if it exists (overrides "
+        "--initial-pose: a restart resumes where the robot is)",
+    )
 
 
 def _body(ctx: NodeContext) -> None:
@@ -100,13 +108,31 @@ def _body(ctx: NodeContext) -> None:
         raise ConfigError(f"map file not found: {args.map}")
     grid = load_map(args.map)
     core = LocalizationCore(grid, seed=args.seed)
-    if args.initial_pose is not None:
-        x, y, yaw = args.initial_pose
-        if not all(math.isfinite(v) for v in (x, y, yaw)):
-            raise ConfigError("--initial-pose must be finite")
-        core.filter.set_pose(SE2(x, y, yaw), np.diag(np.square(DEFAULT_INITIAL_STD)))
-    elif args.global_localization:
-        core.filter.set_global()
+    if args.initial_pose is not None and not all(math.isfinite(v) for v in args.initial_pose):
+        raise ConfigError("--initial-pose must be finite")
+
+    def start_from_arguments() -> None:
+        if args.initial_pose is not None:
+            x, y, yaw = args.initial_pose
+            core.filter.set_pose(SE2(x, y, yaw), np.diag(np.square(DEFAULT_INITIAL_STD)))
+        elif args.global_localization:
+            core.filter.set_global()
+
+    checked_stored = [False]
+    stored = load_pose(args.pose_file) if args.pose_file is not None else None
+    if stored is not None:
+        ctx.log.info(
+            "starting from the stored pose (%.3f, %.3f, %.3f) of sim t=%.1f s",
+            stored.x,
+            stored.y,
+            stored.yaw,
+            stored.stamp,
+        )
+        core.filter.set_pose(
+            SE2(stored.x, stored.y, stored.yaw), np.diag(np.square(DEFAULT_INITIAL_STD))
+        )
+    else:
+        start_from_arguments()
     ctx.log.info(
         "map %s: %dx%d cells at %.3f m", args.map, grid.width, grid.height, grid.resolution
     )
@@ -141,11 +167,23 @@ def _body(ctx: NodeContext) -> None:
 
     def worker() -> None:
         next_particles = -math.inf
+        next_save = -math.inf
         while not ctx.stop.is_set():
             scan = slot.get(timeout=0.2)
             if scan is None:
                 continue
             stamp = scan.stamp
+            if stored is not None and not checked_stored[0]:
+                checked_stored[0] = True
+                if stamp < stored.stamp:
+                    # the sim restarted since the pose was stored: the robot is back
+                    # at its start, so the stored pose is wrong
+                    ctx.log.warning(
+                        "sim time %.1f s is before the stored pose's %.1f s: using the start pose",
+                        stamp,
+                        stored.stamp,
+                    )
+                    start_from_arguments()
 
             def odom_caught_up(stamp: float = stamp) -> bool:
                 return core.odom_ready(stamp) or ctx.stop.is_set()
@@ -167,6 +205,15 @@ def _body(ctx: NodeContext) -> None:
                 continue
             pose_pub.put(pose)
             pose_meter.tick()
+            if args.pose_file is not None and scan.stamp >= next_save:
+                p = pose.pose.pose
+                save_pose(
+                    args.pose_file,
+                    StoredPose(
+                        p.position.x, p.position.y, quaternion_to_yaw(p.orientation), scan.stamp
+                    ),
+                )
+                next_save = scan.stamp + POSE_SAVE_PERIOD_S
             ctx.health.state = "ok"
             if scan.stamp >= next_particles or scan.stamp < next_particles - 2 * PARTICLES_PERIOD_S:
                 particles_pub.put(core.particles_message(scan.stamp))

@@ -84,15 +84,23 @@ def _follow(session: Any, keys: Any, mission_id: str, timeout: float) -> Mission
 
     subscriber = subscribe(session, keys.scan_mission_state, MissionProgress, on_state)
     deadline = time.monotonic() + timeout
+    # On a terminal the bar redraws in place; in a log (CI, supervisord, a pipe) one line
+    # per station or state change instead, so the log stays readable.
+    tty = sys.stderr.isatty()
     last = ""
+    last_key: tuple[object, ...] = ()
     try:
         while not done.wait(1.0):
             progress = latest.get()
             if progress is not None:
                 line = progress_line(progress)
-                if line != last:
+                if tty and line != last:
                     print("\r" + line[:200].ljust(200), end="", file=sys.stderr, flush=True)
                     last = line
+                key = (progress.state, progress.station)
+                if not tty and key != last_key:
+                    print(line[:200], file=sys.stderr, flush=True)
+                    last_key = key
             if time.monotonic() > deadline:
                 break
         final = call(
@@ -101,7 +109,10 @@ def _follow(session: Any, keys: Any, mission_id: str, timeout: float) -> Mission
             MissionRef(mission_id=mission_id),
             MissionProgress,
         )
-        print("\r" + progress_line(final)[:200].ljust(200), file=sys.stderr)
+        if tty:
+            print("\r" + progress_line(final)[:200].ljust(200), file=sys.stderr)
+        else:
+            print(progress_line(final)[:200], file=sys.stderr)
         return final
     finally:
         del subscriber

@@ -215,6 +215,11 @@ class BusSensors:
         return SE2.from_pose(truth.pose.pose) if truth is not None else None
 
 
+#: The action server's code for a goal id it does not know: the server restarted (kill -9,
+#: crash) while the goal ran. A pause and a retry of the move, never a failed point.
+GOAL_LOST = "unknown_goal"
+
+
 class BusBase:
     """:class:`~amber.services.scan_mission.runner.BaseMover` over the navigate action."""
 
@@ -232,6 +237,10 @@ class BusBase:
         except ServiceUnavailable as exc:
             raise DependencyUnavailable(f"base planner: {exc.message}") from exc
         except RemoteError as exc:
+            if exc.code == GOAL_LOST:
+                raise DependencyUnavailable(
+                    f"base planner restarted and lost the goal: {exc.message}"
+                ) from exc
             raise MoveFailed(
                 f"navigate rejected: {exc.code}: {exc.message}", code=exc.code
             ) from exc
@@ -259,6 +268,10 @@ class BusArm:
         except ServiceUnavailable as exc:
             raise DependencyUnavailable(f"arm planner: {exc.message}") from exc
         except RemoteError as exc:
+            if exc.code == GOAL_LOST:
+                raise DependencyUnavailable(
+                    f"arm planner restarted and lost the goal: {exc.message}"
+                ) from exc
             raise MoveFailed(f"{exc.code}: {exc.message}", code=exc.code) from exc
         if status.state != "succeeded":
             raise MoveFailed(
