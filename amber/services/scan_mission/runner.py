@@ -29,9 +29,10 @@ unreachable with every attempt's reason — never with a copied value.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Protocol, TypeVar
@@ -64,6 +65,7 @@ from amber.services.scan_mission.store import ResultsStore
 
 FloatArray = NDArray[np.float64]
 T = TypeVar("T")
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -147,6 +149,11 @@ class RunnerConfig:
         lidar_radius: Scan points farther than this from the shoulder are ignored, m (wide
             enough to see a second wall near corners, which fixes the along-wall pose).
         use_lidar: Re-place points against the lidar lines at each station.
+        repark_threshold: If the lidar puts the base closer to (or farther from) the wall
+            it faces than planned by more than this, m, the base moves by the difference
+            once before scanning. The map's walls can sit up to half a cell (2.5 cm) off
+            the real ones, and the reach model keeps the wrist only ~1 cm clear of the
+            chassis for the low row: parking against the real wall keeps it clear.
         correct_pose: Correct the localised pose at each station by fitting the lidar
             lines onto the map's walls (rotation and the offsets the walls constrain);
             measurement positions use the corrected pose.
@@ -164,6 +171,7 @@ class RunnerConfig:
     )
     lidar_radius: float = 2.5
     use_lidar: bool = True
+    repark_threshold: float = 0.01
     correct_pose: bool = True
     pause_poll_s: float = 1.0
     pause_timeout_s: float = 300.0
@@ -296,6 +304,30 @@ class MissionRunner:
         arrived = self._call(self.clock.now)
         localised = self._call(partial(self.sensors.pose_at, arrived))
         fitted = self._fitted_walls(localised) if self.config.use_lidar else []
+        offset = wall_gap_error(self._walls[station.wall_id], reached, fitted, localised)
+        if abs(offset) > self.config.repark_threshold and not self.canceled:
+            # move along the heading so the gap to the real wall is the planned one
+            c, s = np.cos(localised.yaw), np.sin(localised.yaw)
+            goal = SE2(localised.x - offset * c, localised.y - offset * s, reached.yaw)
+            self._progress(
+                f"station {station.index + 1}/{len(self.plan.stations)}: "
+                f"re-parking {offset * 100:+.1f} cm from the wall"
+            )
+            try:
+                self._call(
+                    partial(self.base.navigate, goal, self.config.tolerances),
+                    transient=BASE_DEPENDENCY_CODES,
+                    ready=self._localisation_fresh,
+                )
+                arrived = self._call(self.clock.now)
+                localised = self._call(partial(self.sensors.pose_at, arrived))
+                fitted = self._fitted_walls(localised)
+            except MoveFailed as exc:
+                log.warning(
+                    "station %d: re-parking failed (%s); scanning from here",
+                    station.index,
+                    exc.message,
+                )
         self._correction = SE2(0.0, 0.0, 0.0)
         if fitted and self.config.correct_pose:
             found = wall_correction(self.plan.walls, fitted, np.array([localised.x, localised.y]))
@@ -591,6 +623,29 @@ class MissionRunner:
                 error_code=error_code,
             )
         )
+
+
+def wall_gap_error(wall: Wall, planned: SE2, fitted: Sequence[Wall], localised: SE2) -> float:
+    """Planned minus measured distance from the base centre to the wall it faces, m.
+
+    ``planned``: the station pose against the map's ``wall``; measured: the localised
+    pose against the nearest lidar line the base looks straight at (its room-side
+    normal within ~25° of the reverse heading). Positive: the base is too close. 0 if
+    the lidar shows no such line.
+    """
+    heading = np.array([np.cos(localised.yaw), np.sin(localised.yaw)])
+    robot = np.array([localised.x, localised.y])
+    measured: float | None = None
+    for line in fitted:
+        if float(np.dot(line.normal, heading)) > -0.9:
+            continue
+        gap = abs(float(np.dot(robot - np.asarray(line.start), line.normal)))
+        if measured is None or gap < measured:
+            measured = gap
+    if measured is None:
+        return 0.0
+    at = np.array([planned.x, planned.y])
+    return abs(float(np.dot(at - np.asarray(wall.start), wall.normal))) - measured
 
 
 def _moved(wall: Wall, transform: SE2) -> Wall:

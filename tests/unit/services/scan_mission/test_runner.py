@@ -327,3 +327,33 @@ def test_arm_planner_unavailable_pauses_but_ik_failure_is_an_honest_failure(
         if row["status"] != "measured":
             assert row["status"] == "unreachable" and "ik_failed" in row["reason"]
             assert row["dose_rate_usv_h"] is None
+
+
+def test_base_reparks_against_the_real_wall_when_the_map_is_off(tmp_path: Path) -> None:
+    # The map puts the east wall 3 cm beyond the real one (a wall face on a cell's
+    # midline rasterises either way): stations facing it would stand 3 cm too close,
+    # eating the wrist's clearance of the chassis. The lidar sees the real wall.
+    mapped = [(0.0, 0.0), (3.03, 0.0), (3.03, 2.4), (0.0, 2.4)]
+    store = ResultsStore(tmp_path / "results.sqlite")
+    plan = plan_room(rasterise(mapped), SPEC, SE2(1.5, 1.2, 0.0))
+    store.create_mission("m1", SPEC, plan)
+    robot = _robot()
+    assert MissionRunner(store, "m1", **fakes(robot)).run() == "completed"  # type: ignore[arg-type]
+    east = [s for s in plan.stations if abs(s.pose.yaw) < 0.4 and s.pose.x > 1.5]
+    assert east
+    for station in east:
+        wall = plan.walls[station.wall_id]
+        pose = station.pose
+        planned_gap = abs(float(np.dot(np.array([pose.x, pose.y]) - wall.start, wall.normal)))
+        expected = planned_gap - (3.0 - pose.x)  # how much too close to the real wall
+        assert expected > 0.02  # the map is off by more than the threshold here
+        reparked = [
+            n
+            for n in robot.navigations
+            if abs(n.yaw - pose.yaw) < 1e-9
+            and abs(n.y - pose.y) < 0.002
+            and abs((pose.x - n.x) - expected) < 0.005
+        ]
+        assert reparked, (pose, expected)
+    # stations facing the walls the map has right are not moved
+    assert len(robot.navigations) <= len(plan.stations) + len(east) + 1
