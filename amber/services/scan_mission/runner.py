@@ -30,6 +30,7 @@ unreachable with every attempt's reason — never with a copied value.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -307,8 +308,10 @@ class MissionRunner:
         offset = wall_gap_error(self._walls[station.wall_id], reached, fitted, localised)
         if abs(offset) > self.config.repark_threshold and not self.canceled:
             # move along the heading so the gap to the real wall is the planned one
-            c, s = np.cos(localised.yaw), np.sin(localised.yaw)
-            goal = SE2(localised.x - offset * c, localised.y - offset * s, reached.yaw)
+            c, s = math.cos(localised.yaw), math.sin(localised.yaw)
+            goal = SE2(
+                float(localised.x - offset * c), float(localised.y - offset * s), reached.yaw
+            )
             self._progress(
                 f"station {station.index + 1}/{len(self.plan.stations)}: "
                 f"re-parking {offset * 100:+.1f} cm from the wall"

@@ -13,7 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from amber.common.codec import encode
 from amber.common.geometry import SE2, se2_to_matrix3d
+from amber.common.messages.base_planner import NavigateGoal
 from amber.common.messages.core import JointState, LaserScan, RadiationReading
 from amber.common.radiation import PointSource, counts_to_dose_rate, dose_rate, sample_counts
 from amber.common.robot import ARM_JOINTS, MOUNTS
@@ -75,6 +77,8 @@ class FakeBase:
         self.robot = robot
 
     def navigate(self, pose: SE2, tolerances: Tolerances) -> None:
+        # what the bus adapter sends must encode (numpy scalars do not)
+        encode(NavigateGoal(goal=pose.to_pose(), xy_tolerance=tolerances.xy))
         self.robot.navigations.append(pose)
         if self.robot.base_failures:
             code = self.robot.base_failures.pop(0)
