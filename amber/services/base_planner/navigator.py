@@ -178,6 +178,7 @@ class Navigator:
         self._dock: list[Primitive] = []
         self._dock_start = 0.0
         self._dock_tracker: ArcTracker | None = None
+        self._undock: list[Primitive] = []
         self.approach: FinalApproach | None = None
         self.recoveries = 0
         self._local_costmap: Costmap | None = None
@@ -334,7 +335,10 @@ class Navigator:
         self.goal = goal
         self.target, self._dock = self._staging(goal, pose)
         self._dock_tracker = None
-        path = self.plan(pose, self.target)
+        self._undock = self._undocking(pose)
+        path = self.plan(sequence_end(pose, self._undock) if self._undock else pose, self.target)
+        if self._undock:
+            path.poses[0, :2] = pose[:2]  # progress is measured from where the base is
         self.path = path
         self.xy_tolerance = xy_tolerance
         self.yaw_tolerance = yaw_tolerance
@@ -342,7 +346,32 @@ class Navigator:
         self.approach = self._target_approach()
         self._reset_goal_state(now)
         self.state = "follow"
+        if self._undock:
+            self.state = "dock"
+            self._dock_start = now
+            self._dock_tracker = ArcTracker(pose, self._undock)
         return path
+
+    def _undocking(self, start: Pose2) -> list[Primitive]:
+        """Arcs out of a start pose the footprint cannot turn at (the mirror of
+        :meth:`_staging`): without them the follower's first turn toward the path is
+        blocked, and the recoveries' escape arcs are not aimed at the path."""
+        if self._can_turn_at(start):
+            return []
+        if math.hypot(self.target[0] - start[0], self.target[1] - start[1]) < 0.05:
+            return []
+        for extra in (0.03, 0.015, 0.0):
+            arcs, reached = plan_escape(
+                self.footprint,
+                self.costmap,
+                start,
+                (self.target[0], self.target[1]),
+                self.config.escape,
+                min_clearance=self.footprint.margin + extra,
+            )
+            if reached:
+                return arcs
+        return []
 
     def _staging(self, goal: Pose2, start: Pose2) -> tuple[Pose2, list[Primitive]]:
         """Where to park first and the arcs from there to ``goal``.
@@ -571,7 +600,10 @@ class Navigator:
         return StepOutput(v, w, "approach", distance_remaining=dist_goal)
 
     def _run_dock(self, now: float, pose: Pose2, dist_goal: float) -> StepOutput:
-        """Track the staging arcs back into the goal, then approach it precisely."""
+        """Track the undocking arcs out of the start, or the staging arcs back into the
+        goal (then approach it precisely)."""
+        if self._undock:
+            return self._run_undock(now, pose, dist_goal)
         if self._dock_tracker is None:
             self._dock_tracker = ArcTracker(self.target, self._dock)
         tracker = self._dock_tracker
@@ -589,6 +621,22 @@ class Navigator:
         self.state = "approach"
         self._command = (0.0, 0.0)
         return StepOutput(0.0, 0.0, "approach", distance_remaining=dist_goal)
+
+    def _run_undock(self, now: float, pose: Pose2, dist_goal: float) -> StepOutput:
+        tracker = self._dock_tracker
+        assert tracker is not None
+        t = now - self._dock_start
+        if t < tracker.duration + 0.5:
+            v, w = tracker.command(t, pose)
+            if not self._touches(self.local_costmap(pose), pose, 0.1 * v, 0.1 * w):
+                self._command = (v, w)
+                return StepOutput(v, w, "dock", distance_remaining=self._remaining(pose))
+        self._undock = []
+        self._dock_tracker = None
+        self.state = "follow"
+        self._progress_time = now
+        self._command = (0.0, 0.0)
+        return StepOutput(0.0, 0.0, "follow", distance_remaining=self._remaining(pose))
 
     # --------------------------------------------------------------- recoveries
     def _begin_recovery(

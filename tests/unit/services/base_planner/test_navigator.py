@@ -97,6 +97,9 @@ def test_stale_pose_stops_then_aborts(navigator: Navigator) -> None:
         ((0.548, 0.842, -1.56), (0.84, 4.34, -math.pi)),
         # into a corner station: entered along arcs from a staging pose
         ((3.0, 2.5, 0.0), (5.54, 4.16, math.pi / 2)),
+        # out of a corner station to the next station 0.4 m along the wall: the base
+        # leaves along arcs first (the first turn toward the path is blocked there)
+        ((5.54, 4.16, math.pi / 2), (5.14, 4.16, math.pi / 2)),
         # a 14 cm hop along a wall (the final approach once dithered here forever)
         ((2.46, 4.16, math.pi / 2), (2.32, 4.16, math.pi / 2)),
         # a 0.7 m hop along a wall (a lead-in behind the goal once made a hairpin)
