@@ -628,27 +628,36 @@ class MissionRunner:
         )
 
 
-def wall_gap_error(wall: Wall, planned: SE2, fitted: Sequence[Wall], localised: SE2) -> float:
+def wall_gap_error(
+    wall: Wall,
+    planned: SE2,
+    fitted: Sequence[Wall],
+    localised: SE2,
+    max_error: float = 0.06,
+    min_length: float = 0.5,
+) -> float:
     """Planned minus measured distance from the base centre to the wall it faces, m.
 
     ``planned``: the station pose against the map's ``wall``; measured: the localised
-    pose against the nearest lidar line the base looks straight at (its room-side
-    normal within ~25° of the reverse heading). Positive: the base is too close. 0 if
-    the lidar shows no such line.
+    pose against the lidar line the base looks straight at (its room-side normal within
+    ~25° of the reverse heading, at least ``min_length`` long) whose gap is closest to
+    the planned one. Positive: the base is too close. 0 if no such line lies within
+    ``max_error`` of the plan: the map is off by half a cell at most, so a bigger
+    difference means the line is something else (the stowed arm, an object by the
+    wall), not a reason to move.
     """
     heading = np.array([np.cos(localised.yaw), np.sin(localised.yaw)])
     robot = np.array([localised.x, localised.y])
-    measured: float | None = None
-    for line in fitted:
-        if float(np.dot(line.normal, heading)) > -0.9:
-            continue
-        gap = abs(float(np.dot(robot - np.asarray(line.start), line.normal)))
-        if measured is None or gap < measured:
-            measured = gap
-    if measured is None:
-        return 0.0
     at = np.array([planned.x, planned.y])
-    return abs(float(np.dot(at - np.asarray(wall.start), wall.normal))) - measured
+    planned_gap = abs(float(np.dot(at - np.asarray(wall.start), wall.normal)))
+    best: float | None = None
+    for line in fitted:
+        if float(np.dot(line.normal, heading)) > -0.9 or line.length < min_length:
+            continue
+        error = planned_gap - abs(float(np.dot(robot - np.asarray(line.start), line.normal)))
+        if abs(error) <= max_error and (best is None or abs(error) < abs(best)):
+            best = error
+    return 0.0 if best is None else best
 
 
 def _moved(wall: Wall, transform: SE2) -> Wall:

@@ -357,3 +357,20 @@ def test_base_reparks_against_the_real_wall_when_the_map_is_off(tmp_path: Path) 
         assert reparked, (pose, expected)
     # stations facing the walls the map has right are not moved
     assert len(robot.navigations) <= len(plan.stations) + len(east) + 1
+
+
+def test_repark_ignores_lines_that_cannot_be_the_wall() -> None:
+    """A short line close in front (the stowed arm, a box by the wall) is not the wall:
+    the base must not back off by its distance."""
+    from amber.services.scan_mission.runner import wall_gap_error
+    from amber.services.scan_mission.scan_points import Wall
+
+    wall = Wall(0, (0.0, 3.0), (4.0, 3.0))  # faces -y; normal into the room is -y
+    planned = SE2(2.0, 2.16, np.pi / 2)
+    here = SE2(2.0, 2.18, np.pi / 2)  # the base stopped 2 cm closer than planned
+    real = Wall(-1, (3.5, 3.0), (0.5, 3.0))
+    clutter = Wall(-1, (2.2, 2.4), (1.8, 2.4))  # 0.22 m ahead, 0.4 m long
+    close_box = Wall(-1, (3.0, 2.6), (1.0, 2.6))  # 0.42 m ahead, 2 m long
+    assert abs(wall_gap_error(wall, planned, [real], here) - 0.02) < 1e-9
+    assert abs(wall_gap_error(wall, planned, [clutter, close_box, real], here) - 0.02) < 1e-9
+    assert wall_gap_error(wall, planned, [clutter, close_box], here) == 0.0
