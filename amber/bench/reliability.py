@@ -717,18 +717,21 @@ def _supervise_until(stack: RunningStack, done: Callable[[], bool], timeout_s: f
     return False
 
 
-def _mission_status(stack: RunningStack, mission_id: str) -> mission.MissionProgress | None:
-    """The mission's status, or None while the mission service does not answer."""
+def _mission_call(
+    stack: RunningStack, key: str, mission_id: str, timeout: float = 5.0
+) -> mission.MissionProgress | None:
+    """``key`` (status, resume, ...) for ``mission_id``; None while the mission service
+    does not answer or refuses."""
     from amber.common.bus import call
     from amber.common.errors import AmberError
 
     try:
         return call(
             stack.session,
-            stack.keys.scan_mission_srv_status,
+            key,
             mission.MissionRef(mission_id=mission_id),
             mission.MissionProgress,
-            timeout=5.0,
+            timeout=timeout,
         )
     except AmberError:
         return None
@@ -739,7 +742,6 @@ def kills(log_dir: Path, seed: int, timeout_s: float = 1800.0) -> dict[str, Any]
     seeded random moments of a short mission, resume the mission after its own kill,
     and count against the plan what the store holds."""
     from amber.common.bus import call
-    from amber.common.errors import AmberError
     from amber.processes import launch_pose_file
     from amber.services.scan_mission.service import STORE_NAME
     from amber.services.scan_mission.store import ResultsStore
@@ -771,7 +773,8 @@ def kills(log_dir: Path, seed: int, timeout_s: float = 1800.0) -> dict[str, Any]
         latest: list[mission.MissionProgress | None] = [None]
 
         def poll(predicate: Callable[[mission.MissionProgress], bool]) -> bool:
-            latest[0] = note(_mission_status(stack, mission_id)) or latest[0]
+            status = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
+            latest[0] = note(status) or latest[0]
             return latest[0] is not None and predicate(latest[0])
 
         end_states = ("completed", "canceled", "failed")
@@ -825,17 +828,8 @@ def kills(log_dir: Path, seed: int, timeout_s: float = 1800.0) -> dict[str, Any]
             if victim == "scan_mission" and back:
 
                 def resumed() -> bool:
-                    try:
-                        call(
-                            stack.session,
-                            stack.keys.scan_mission_srv_resume,
-                            mission.MissionRef(mission_id=mission_id),
-                            mission.MissionProgress,
-                            timeout=10.0,
-                        )
-                    except AmberError:
-                        return False
-                    return True
+                    key = stack.keys.scan_mission_srv_resume
+                    return _mission_call(stack, key, mission_id, timeout=10.0) is not None
 
                 event["resumed"] = _supervise_until(stack, resumed, 60.0)
             events.append(event)

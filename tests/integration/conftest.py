@@ -14,14 +14,17 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
 import zenoh
 
+from amber.common.bus import call
+from amber.common.errors import AmberError
 from amber.common.keys import Keys
+from amber.common.messages.mission import MissionProgress, MissionRef
 from amber.common.session import SessionOptions, open_session
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -148,3 +151,35 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) ->
     report = outcome.get_result()  # type: ignore[attr-defined]
     if report.when == "call":
         item.rep_call = report  # type: ignore[attr-defined]
+
+
+def mission_status(stack: Stack, mission_id: str) -> MissionProgress | None:
+    """The mission's status, or None while the mission service does not answer."""
+    try:
+        return call(
+            stack.session,
+            stack.keys.scan_mission_srv_status,
+            MissionRef(mission_id=mission_id),
+            MissionProgress,
+            timeout=10.0,
+        )
+    except AmberError:
+        return None
+
+
+def wait_for_mission(
+    stack: Stack, mission_id: str, done: Callable[[MissionProgress], bool], timeout: float
+) -> MissionProgress:
+    """Poll the mission's status (wall clock) until ``done(progress)`` holds."""
+    deadline = time.monotonic() + timeout
+    seen: list[str] = []
+    progress: MissionProgress | None = None
+    while True:
+        progress = mission_status(stack, mission_id) or progress
+        if progress is not None:
+            if not seen or seen[-1] != progress.state:
+                seen.append(progress.state)
+            if done(progress):
+                return progress
+        assert time.monotonic() < deadline, f"timed out; states {seen}, last {progress}"
+        time.sleep(0.5)  # status poll interval, not a fixed wait for an outcome

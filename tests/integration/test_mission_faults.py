@@ -10,13 +10,11 @@ from __future__ import annotations
 
 import os
 import signal
-import time
 from pathlib import Path
 
-from conftest import Stack
+from conftest import Stack, wait_for_mission
 
 from amber.common.bus import call
-from amber.common.errors import AmberError
 from amber.common.messages.mission import MissionProgress, MissionRef, MissionSpec, StartRequest
 from amber.services.scan_mission.service import STORE_NAME
 from amber.services.scan_mission.store import ResultsStore
@@ -25,33 +23,6 @@ SERVICES = ("sim", "localization", "base_planner", "arm_planner", "scan_mission"
 SPEC = MissionSpec(walls=[1], spacing=0.3, heights=[0.9, 1.3])
 END_STATES = ("completed", "canceled", "failed")
 TIMEOUT_S = 600.0
-
-
-def _status(stack: Stack, mission_id: str) -> MissionProgress | None:
-    try:
-        return call(
-            stack.session,
-            stack.keys.scan_mission_srv_status,
-            MissionRef(mission_id=mission_id),
-            MissionProgress,
-            timeout=10.0,
-        )
-    except AmberError:
-        return None
-
-
-def _wait_for(stack: Stack, mission_id: str, done: object, timeout: float) -> MissionProgress:
-    deadline = time.monotonic() + timeout
-    seen: list[str] = []
-    while True:
-        progress = _status(stack, mission_id)
-        if progress is not None:
-            if not seen or seen[-1] != progress.state:
-                seen.append(progress.state)
-            if done(progress):  # type: ignore[operator]
-                return progress
-        assert time.monotonic() < deadline, f"timed out; states {seen}, last {progress}"
-        time.sleep(0.5)  # status poll interval
 
 
 def test_frozen_arm_planner_pauses_the_mission_and_it_recovers(
@@ -75,21 +46,21 @@ def test_frozen_arm_planner_pauses_the_mission_and_it_recovers(
         MissionProgress,
         timeout=30.0,
     )
-    scanning = _wait_for(
+    scanning = wait_for_mission(
         stack, mid, lambda p: p.state in END_STATES or p.points.measured >= 2, TIMEOUT_S
     )
     assert scanning.state == "running", scanning
 
     os.kill(arm.popen.pid, signal.SIGSTOP)
     try:
-        paused = _wait_for(stack, mid, lambda p: p.state != "running", 120.0)
+        paused = wait_for_mission(stack, mid, lambda p: p.state != "running", 120.0)
         assert paused.state == "paused", paused
         assert "arm planner" in paused.detail, paused.detail
         frozen = paused.points
     finally:
         os.kill(arm.popen.pid, signal.SIGCONT)
 
-    recovered = _wait_for(
+    recovered = wait_for_mission(
         stack,
         mid,
         lambda p: (
@@ -105,7 +76,7 @@ def test_frozen_arm_planner_pauses_the_mission_and_it_recovers(
         MissionProgress,
         timeout=30.0,
     )
-    _wait_for(stack, mid, lambda p: p.state in END_STATES, 300.0)
+    wait_for_mission(stack, mid, lambda p: p.state in END_STATES, 300.0)
     with ResultsStore(results / STORE_NAME) as store:
         rows = store.rows(mid)
     # the freeze cost no point: nothing stored as unreachable on account of the planner

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from conftest import Stack
+from conftest import Stack, wait_for_mission
 
 from amber.common.bus import call
 from amber.common.messages.mission import MissionProgress, MissionRef, MissionSpec, StartRequest
@@ -30,30 +30,6 @@ MISSION_TIMEOUT_S = 900.0
 #: A measured detector position may differ from its planned point by this much, m
 #: (localisation error + lidar re-placement of the point against the fitted wall line).
 POSITION_TOLERANCE_M = 0.12
-
-
-def _status(stack: Stack, mission_id: str) -> MissionProgress:
-    return call(
-        stack.session,
-        stack.keys.scan_mission_srv_status,
-        MissionRef(mission_id=mission_id),
-        MissionProgress,
-        timeout=30.0,
-    )
-
-
-def _wait_for(stack: Stack, mission_id: str, done: object, timeout: float) -> MissionProgress:
-    """Poll the status (wall clock) until ``done(progress)`` holds."""
-    deadline = time.monotonic() + timeout
-    seen: list[str] = []
-    while True:
-        progress = _status(stack, mission_id)
-        if not seen or seen[-1] != progress.state:
-            seen.append(progress.state)
-        if done(progress):  # type: ignore[operator]
-            return progress
-        assert time.monotonic() < deadline, f"timed out; states {seen}, last {progress}"
-        time.sleep(0.5)  # status poll interval, not a fixed wait for an outcome
 
 
 def _completed_summary(path: Path, timeout: float) -> dict[str, object]:
@@ -92,7 +68,7 @@ def test_mission_on_the_stack_cancel_resume_complete(stack: Stack, tmp_path: Pat
     mid = started.mission_id
 
     # Cancel over the bus after a few readings; the mission stays resumable.
-    running = _wait_for(
+    running = wait_for_mission(
         stack,
         mid,
         lambda p: p.state in END_STATES or p.points.measured >= 3,
@@ -106,7 +82,7 @@ def test_mission_on_the_stack_cancel_resume_complete(stack: Stack, tmp_path: Pat
         MissionProgress,
         timeout=30.0,
     )
-    canceled = _wait_for(stack, mid, lambda p: p.state in END_STATES, 300.0)
+    canceled = wait_for_mission(stack, mid, lambda p: p.state in END_STATES, 300.0)
     assert canceled.state == "canceled", canceled
     with ResultsStore(results / STORE_NAME) as store:
         before = {r["point_id"]: r for r in store.rows(mid)}
@@ -119,7 +95,7 @@ def test_mission_on_the_stack_cancel_resume_complete(stack: Stack, tmp_path: Pat
         MissionProgress,
         timeout=30.0,
     )
-    final = _wait_for(stack, mid, lambda p: p.state in END_STATES, MISSION_TIMEOUT_S)
+    final = wait_for_mission(stack, mid, lambda p: p.state in END_STATES, MISSION_TIMEOUT_S)
     assert final.state == "completed", final
 
     with ResultsStore(results / STORE_NAME) as store:

@@ -360,12 +360,18 @@ class Navigator:
             return []
         if math.hypot(self.target[0] - start[0], self.target[1] - start[1]) < 0.05:
             return []
+        return self._arcs_to_turnable(start, self.target)
+
+    def _arcs_to_turnable(self, pose: Pose2, toward: Pose2) -> list[Primitive]:
+        """Arcs from ``pose`` to where the base can turn, ending near ``toward``, with the
+        widest footprint clearance some arcs keep (the tracker holds them to ~1 cm);
+        [] if none reach such a pose."""
         for extra in (0.03, 0.015, 0.0):
             arcs, reached = plan_escape(
                 self.footprint,
                 self.costmap,
-                start,
-                (self.target[0], self.target[1]),
+                pose,
+                (toward[0], toward[1]),
                 self.config.escape,
                 min_clearance=self.footprint.margin + extra,
             )
@@ -384,19 +390,8 @@ class Navigator:
         self.check_goal(goal)
         if self._can_turn_at(goal):
             return goal, []
-        # the widest clearance some arcs keep: the tracker holds them to ~1 cm
-        for extra in (0.03, 0.015, 0.0):
-            arcs, reached = plan_escape(
-                self.footprint,
-                self.costmap,
-                goal,
-                (start[0], start[1]),
-                self.config.escape,
-                min_clearance=self.footprint.margin + extra,
-            )
-            if reached:
-                break
-        if not reached:
+        arcs = self._arcs_to_turnable(goal, start)
+        if not arcs:
             return goal, []
         return sequence_end(goal, arcs), reversed_sequence(arcs)
 

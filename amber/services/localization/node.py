@@ -118,7 +118,6 @@ def _body(ctx: NodeContext) -> None:
         elif args.global_localization:
             core.filter.set_global()
 
-    checked_stored = [False]
     stored = load_pose(args.pose_file) if args.pose_file is not None else None
     if stored is not None:
         ctx.log.info(
@@ -166,6 +165,7 @@ def _body(ctx: NodeContext) -> None:
         return map_message
 
     def worker() -> None:
+        nonlocal stored
         next_particles = -math.inf
         next_save = -math.inf
         while not ctx.stop.is_set():
@@ -173,8 +173,8 @@ def _body(ctx: NodeContext) -> None:
             if scan is None:
                 continue
             stamp = scan.stamp
-            if stored is not None and not checked_stored[0]:
-                checked_stored[0] = True
+            if stored is not None:
+                # checked once, on the first scan
                 if stamp < stored.stamp:
                     # the sim restarted since the pose was stored: the robot is back
                     # at its start, so the stored pose is wrong
@@ -184,6 +184,7 @@ def _body(ctx: NodeContext) -> None:
                         stored.stamp,
                     )
                     start_from_arguments()
+                stored = None
 
             def odom_caught_up(stamp: float = stamp) -> bool:
                 return core.odom_ready(stamp) or ctx.stop.is_set()
