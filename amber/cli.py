@@ -1,4 +1,4 @@
-"""The ``amber`` command line (DESIGN §9).
+"""The ``amber`` command line.
 
 Sub-commands: ``demo``, ``up``, ``service NAME``, ``mission ...``, ``map build``,
 ``status``, ``bench NAME``, ``router``, ``record``. Heavy imports happen inside each command so
@@ -46,7 +46,7 @@ def ensure_map(world_path: Path, world_name: str) -> Path:
     if map_path.exists():
         return map_path
     try:
-        map_cli = importlib.import_module("amber.services.localization.map_cli")
+        map_cli = importlib.import_module("amber.mapbuild.cli")
     except ModuleNotFoundError:
         return map_path
     print(f"no map for {world_name} yet: building {map_path} from simulated lidar", file=sys.stderr)
@@ -61,21 +61,9 @@ def ensure_map(world_path: Path, world_name: str) -> Path:
 
 def cmd_service(argv: list[str]) -> int:
     """``amber service NAME [args]``: run one service in the foreground."""
-    if not argv or argv[0] in ("-h", "--help"):
-        from amber.processes import PROCESSES
+    from amber.common.launcher import run_service
 
-        names = ", ".join(spec.name for spec in PROCESSES if spec.available())
-        print(f"usage: amber service NAME [options]\navailable services: {names}")
-        return 0 if argv else 2
-    name, rest = argv[0], argv[1:]
-    try:
-        module = importlib.import_module(f"amber.services.{name}.node")
-    except ModuleNotFoundError as exc:
-        if exc.name and exc.name.startswith(f"amber.services.{name}"):
-            print(f"amber: unknown service {name!r}", file=sys.stderr)
-            return 2
-        raise
-    return int(module.main(rest))
+    return run_service(argv)
 
 
 def cmd_bench(argv: list[str]) -> int:
@@ -98,7 +86,7 @@ def cmd_bench(argv: list[str]) -> int:
 
 def cmd_map(argv: list[str]) -> int:
     """``amber map build --world W --out maps/NAME.yaml``."""
-    module = importlib.import_module("amber.services.localization.map_cli")
+    module = importlib.import_module("amber.mapbuild.cli")
     return int(module.main(argv))
 
 

@@ -101,7 +101,7 @@ def observe(session: Any, robot: str, sim_seconds: float) -> dict[str, int]:
 
 
 def mission_spec(args: argparse.Namespace, world_name: str) -> Any:
-    """The demo's mission spec from its flags (DESIGN §8 defaults otherwise)."""
+    """The demo's mission spec from its flags (documented defaults otherwise)."""
     from amber.services.scan_mission.spec import spec_from_mapping
 
     data: dict[str, Any] = {"world": world_name, "name": "demo"}

@@ -30,7 +30,7 @@ sim's wheel odometry, ``map→odom`` from the localised pose (``map→base_link 
 ``arm_base``.
 
 Zenoh callbacks only enqueue; the main thread converts and writes (no blocking work on
-Zenoh threads, DESIGN §10). ``--duration`` is in sim seconds on ``sim/clock``.
+Zenoh threads, docs/ARCHITECTURE.md, Library facts). ``--duration`` is in sim seconds on ``sim/clock``.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Process supervisor behind ``amber up`` and ``amber demo``.
 
 Starts each service of the process list as its own OS process (never forked from a
-process that holds a Zenoh session — DESIGN §10 — but spawned with ``subprocess``),
+process that holds a Zenoh session (docs/ARCHITECTURE.md, Library facts), but spawned with ``subprocess``),
 once the services it needs are alive; restarts a crashed service with exponential
 backoff; kills and restarts a service that runs but has lost its liveliness for too
 long (hung); reports a crash loop; stops everything on request: SIGTERM to each process

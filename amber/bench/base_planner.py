@@ -5,7 +5,7 @@ navigation with the sim and localisation cores in-process (no Zenoh).
 
 * A* on ``maps/default_room.yaml`` (random reachable start/goal pairs, seeded), on a
   synthetic 40 × 40 m warehouse at 5 cm (:func:`warehouse_40m`) and on
-  ``../shared/maps/warehouse.yaml`` (a real Nav2 map, 3 cm): median wall ms per query
+  ``tests/fixtures/ros_maps/warehouse.yaml`` (a real Nav2 map, 3 cm): median wall ms per query
   after the per-map preparation (reported separately).
 * ``astar_cost_ratio``: worst A* path cost over the exact optimum of the same graph
   (same cells, 8-connectivity, trapezoid cost model) from
@@ -183,9 +183,9 @@ def median_ms(fn: Callable[[], object], repeats: int) -> float:
 def closed_loop(room: str, goals: int, seed: int, max_goal_time: float = 120.0) -> dict[str, Any]:
     """Drive ``goals`` random goals in ``room`` with the sim and localisation cores."""
     from amber.common.messages.localization import SetPoseRequest
+    from amber.common.occupancy import load_map
     from amber.common.world import load_world
     from amber.services.base_planner.navigator import Navigator
-    from amber.services.localization.occupancy import load_map
     from amber.services.localization.service import LocalizationCore
     from amber.services.sim.core import SimConfig, Simulation
 
@@ -321,9 +321,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     results["astar_cost_ratio"] = max(
         default["astar_default_cost_ratio"], big["astar_40m_cost_ratio"]
     )
-    shared = ROOT.parent / "shared" / "maps" / "warehouse.yaml"
-    if shared.is_file():
-        results.update(astar_stats("warehouse", load_map_yaml(shared), 5, args.seed, exact=1))
+    warehouse = ROOT / "tests" / "fixtures" / "ros_maps" / "warehouse.yaml"
+    if warehouse.is_file():
+        results.update(astar_stats("warehouse", load_map_yaml(warehouse), 5, args.seed, exact=1))
     else:
         results["astar_warehouse_ms"] = None
     results["dwa_step_ms"] = dwa_step_ms(load_map_yaml(ROOT / "maps" / "default_room.yaml"))

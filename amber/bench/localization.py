@@ -41,9 +41,9 @@ from pathlib import Path
 from typing import Any
 
 from amber.common.geometry import SE2, quaternion_to_yaw, wrap_angle
+from amber.common.occupancy import OccupancyMap, load_map
 from amber.common.world import World, load_world
 from amber.services.localization.amcl import AmclConfig
-from amber.services.localization.occupancy import OccupancyMap, load_map
 from amber.services.localization.service import LocalizationCore
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -24,7 +24,7 @@ from amber.common.messages.core import (
     Twist,
 )
 from amber.common.messages.localization import SetPoseReply, SetPoseRequest
-from amber.services.localization.occupancy import load_map
+from amber.common.occupancy import load_map
 
 ROOT = Path(__file__).resolve().parents[2]
 

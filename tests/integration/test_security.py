@@ -1,6 +1,6 @@
 """The secure deployment: authentication and the default-deny ACL of deploy/secure/.
 
-A denied message looks like "nobody there" to the sender (DESIGN §10), so every denial is
+A denied message looks like "nobody there" to the sender (docs/ARCHITECTURE.md, Library facts), so every denial is
 checked on the server side: the sim's ground truth (robot did not move) and its clock
 (pause request not applied), observed from the router's own session, which the ACL does
 not police.

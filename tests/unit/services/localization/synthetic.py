@@ -9,8 +9,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from amber.common.geometry import SE2
+from amber.common.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 from amber.common.world import point_in_polygon
-from amber.services.localization.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 
 FloatArray = NDArray[np.float64]
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from amber.common.geometry import SE2
+from amber.common.occupancy import FREE, OCCUPIED, OccupancyMap
 from amber.services.localization.likelihood import DistanceField, LikelihoodField, LikelihoodParams
-from amber.services.localization.occupancy import FREE, OCCUPIED, OccupancyMap
 
 
 @pytest.mark.parametrize("yaw", [0.0, 0.7, -2.0])

@@ -1,0 +1,72 @@
+"""The ``amber`` console script, as installed with ``amber-common``.
+
+``amber service NAME [flags]`` runs one installed service in the foreground; it needs only
+``amber-common`` and that service's distribution, so a host can install just what it runs
+(``pip install ./common ./services/localization``). Every other sub-command (``demo``,
+``up``, ``mission``, ``bench``, ...) belongs to the tools layer (``amber-wall-scan``,
+the repository root) and is handed to :func:`amber.cli.main` when it is installed.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import pkgutil
+import sys
+from collections.abc import Sequence
+
+
+def installed_services() -> list[str]:
+    """Names of the services whose ``node`` module is importable here, sorted."""
+    try:
+        # Looked up by name: common sits below the services and never imports one.
+        services_namespace = importlib.import_module("amber.services")
+    except ModuleNotFoundError:
+        return []
+    names = []
+    for info in pkgutil.iter_modules(services_namespace.__path__):
+        if info.ispkg and importlib.util.find_spec(f"amber.services.{info.name}.node"):
+            names.append(info.name)
+    return sorted(names)
+
+
+def run_service(argv: Sequence[str]) -> int:
+    """``amber service NAME [flags]``: run one service's node in the foreground."""
+    if not argv or argv[0] in ("-h", "--help"):
+        names = ", ".join(installed_services()) or "(none installed)"
+        print(f"usage: amber service NAME [options]\ninstalled services: {names}")
+        return 0 if argv else 2
+    name, rest = argv[0], list(argv[1:])
+    try:
+        module = importlib.import_module(f"amber.services.{name}.node")
+    except ModuleNotFoundError as exc:
+        if exc.name and f"amber.services.{name}".startswith(exc.name):
+            installed = ", ".join(installed_services()) or "none"
+            print(
+                f"amber: service {name!r} is not installed here (installed: {installed})",
+                file=sys.stderr,
+            )
+            return 2
+        raise
+    return int(module.main(rest))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``amber`` console script."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] == "service":
+        return run_service(args[1:])
+    if importlib.util.find_spec("amber.cli") is None:
+        print(
+            "usage: amber service NAME [options]\n"
+            "Only `amber service` is available: this host has amber-common and services, but not "
+            "the tools (amber-wall-scan: demo, up, mission, bench, ...).",
+            file=sys.stderr,
+        )
+        return 0 if args and args[0] in ("-h", "--help") else 2
+    cli = importlib.import_module("amber.cli")
+    return int(cli.main(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,208 @@
+"""Likelihood-field sensor model from a distance transform of the map.
+
+The likelihood-field ("end point") model of Probabilistic Robotics (Thrun, Burgard, Fox
+2005, §6.4, table 6.3): a beam's end point ``z`` is scored by its distance ``d`` to the
+mapped surface, ``p(z) = z_hit · N(d; 0, σ_hit²) + z_rand / z_max``. Beams at or beyond
+the range limit carry no end point and are skipped (as in ROS AMCL). End points off the
+map get the distance ``max_distance``, i.e. only the random term. ``d`` is precomputed
+for every cell with ``scipy.ndimage.distance_transform_edt`` (distances between cell
+centres, m; inside walls and behind them, the depth from the face: see
+:class:`DistanceField`), so scoring a beam is one table lookup.
+
+The same distance field, bilinearly interpolated with its gradient, is the cost that the
+scan-to-map refinement (:mod:`.refine`) minimises.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from amber.common.occupancy import OccupancyMap
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class LikelihoodParams:
+    """Mixture parameters of the likelihood field.
+
+    Attributes:
+        sigma_hit: Std dev of the end-point distance, m.
+        z_hit: Weight of the Gaussian term.
+        z_rand: Weight of the uniform term (spread over ``range_max``).
+        max_distance: Distances are clipped here (and unknown/off-map points get it), m.
+    """
+
+    sigma_hit: float = 0.08
+    z_hit: float = 0.9
+    z_rand: float = 0.1
+    max_distance: float = 1.0
+
+
+class DistanceField:
+    """Distance (m) from every cell centre to the mapped surface.
+
+    The surface is the layer of occupied cells that faces free space (the cells a beam
+    from free space ends in). Walls in a lidar map are usually two or more cells thick —
+    returns with positive range noise land in the cell behind the face, and nothing ever
+    clears it — so a plain distance to the nearest occupied cell would be zero throughout
+    the wall's thickness: points *behind* the face would cost nothing while points in
+    front of it would, and alignment would pull every pose towards the wall by about the
+    range noise (measured: 5–10 mm forward at every station). Hence:
+
+    * free cells: distance to the nearest occupied cell centre;
+    * occupied cells: distance to the nearest free cell centre minus one cell, i.e. zero
+      on the face layer and growing with depth into the wall;
+    * unknown cells: the larger of the two (behind a wall: depth; an unobserved hole in
+      free space: the plain distance, so it does not act as a wall).
+
+    ``distance[row, col]``, clipped at ``max_distance``; off-map queries return
+    ``max_distance``.
+    """
+
+    def __init__(self, grid: OccupancyMap, max_distance: float = 1.0) -> None:
+        self.grid = grid
+        self.max_distance = float(max_distance)
+        res = grid.resolution
+        occupied = grid.occupied()
+        free = grid.free()
+        unknown = ~(occupied | free)
+        if occupied.any():
+            to_occupied = ndimage.distance_transform_edt(~occupied) * res
+        else:
+            to_occupied = np.full(occupied.shape, self.max_distance)
+        if free.any():
+            depth = np.maximum(ndimage.distance_transform_edt(~free) * res - res, 0.0)
+        else:
+            depth = np.zeros(occupied.shape)
+        distance = np.where(occupied, depth, to_occupied)
+        distance = np.where(unknown, np.maximum(to_occupied, depth), distance)
+        distance = np.minimum(distance, self.max_distance)
+        self.distance: FloatArray = np.ascontiguousarray(distance, dtype=np.float64)
+        self._flat = self.distance.ravel()
+        c, s = math.cos(grid.origin.yaw), math.sin(grid.origin.yaw)
+        self._rot = np.array([[c, -s], [s, c]])
+
+    def nearest(self, cols: NDArray[np.int64], rows: NDArray[np.int64]) -> FloatArray:
+        """Distances at integer cells; off-map cells give ``max_distance``."""
+        h, w = self.distance.shape
+        valid = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+        out = np.full(cols.shape, self.max_distance)
+        out[valid] = self.distance[rows[valid], cols[valid]]
+        return out
+
+    def interpolate(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Bilinear distance (N,) and its gradient in ``map`` (N, 2) at ``map`` points (N, 2).
+
+        Points whose interpolation square leaves the map get ``max_distance`` and a zero
+        gradient.
+        """
+        o = self.grid.origin
+        res = self.grid.resolution
+        r = self._rot
+        lx, ly = points[:, 0] - o.x, points[:, 1] - o.y
+        # Grid coordinates with cell centres at integers.
+        gx = (r[0, 0] * lx + r[1, 0] * ly) / res - 0.5
+        gy = (r[0, 1] * lx + r[1, 1] * ly) / res - 0.5
+        h, w = self.distance.shape
+        c0 = np.floor(gx).astype(np.int64)
+        r0 = np.floor(gy).astype(np.int64)
+        inside = (c0 >= 0) & (c0 < w - 1) & (r0 >= 0) & (r0 < h - 1)
+        a = gx - c0
+        b = gy - r0
+        flat = np.where(inside, r0 * w + c0, 0)
+        table = self._flat
+        d00 = table[flat]
+        d10 = table[flat + 1]
+        d01 = table[flat + w]
+        d11 = table[flat + w + 1]
+        top = d00 + a * (d10 - d00)
+        bottom = d01 + a * (d11 - d01)
+        dist = np.where(inside, top + b * (bottom - top), self.max_distance)
+        # Analytic derivative of the bilinear interpolant (exact for the piecewise-linear
+        # field, so Gauss-Newton sees the true local slope), rotated into ``map``.
+        dx = np.where(inside, ((d10 - d00) * (1 - b) + (d11 - d01) * b) / res, 0.0)
+        dy = np.where(inside, (bottom - top) / res, 0.0)
+        grad = np.empty((len(points), 2))
+        grad[:, 0] = r[0, 0] * dx + r[0, 1] * dy
+        grad[:, 1] = r[1, 0] * dx + r[1, 1] * dy
+        return np.asarray(dist, dtype=np.float64), grad
+
+
+class LikelihoodField:
+    """Per-cell log-likelihood table of the end-point model for fast particle scoring."""
+
+    def __init__(self, grid: OccupancyMap, params: LikelihoodParams, range_max: float) -> None:
+        self.grid = grid
+        self.params = params
+        self.field = DistanceField(grid, params.max_distance)
+        self.range_max = float(range_max)
+        self._table = np.zeros(0)
+        self._off_map = 0.0
+        self.set_range_max(range_max)
+        c, s = math.cos(grid.origin.yaw), math.sin(grid.origin.yaw)
+        self._origin_rot_inv = np.array([[c, s], [-s, c]])
+
+    def set_range_max(self, range_max: float) -> None:
+        """Rebuild the table for a sensor range limit (m) (the uniform term depends on it)."""
+        self.range_max = float(range_max)
+        self._off_map = float(self._log_pz(np.array([self.params.max_distance]))[0])
+        padded = np.full((self.grid.height + 2, self.grid.width + 2), self._off_map)
+        padded[1:-1, 1:-1] = self._log_pz(self.field.distance)
+        self._table = padded.ravel()
+
+    def _log_pz(self, distance: FloatArray) -> FloatArray:
+        p = self.params
+        gauss = np.exp(-0.5 * (distance / p.sigma_hit) ** 2)
+        return np.asarray(np.log(p.z_hit * gauss + p.z_rand / self.range_max), dtype=np.float64)
+
+    def log_likelihood(
+        self,
+        poses: FloatArray,
+        sensor_pose: tuple[float, float, float],
+        ranges: FloatArray,
+        angles: FloatArray,
+    ) -> FloatArray:
+        """Sum over beams of log p(z_k | pose) for every pose.
+
+        Args:
+            poses: (N, 3) base poses (x, y, yaw) in ``map``.
+            sensor_pose: Lidar pose (x, y, yaw) in ``base_link``.
+            ranges, angles: (B,) valid beam ranges (m) and angles (rad, sensor frame).
+
+        Returns:
+            (N,) log-likelihoods.
+        """
+        sx, sy, syaw = sensor_pose
+        res = self.grid.resolution
+        h, w = self.grid.height, self.grid.width
+        # End points in base_link (B,), in cells.
+        bx = (sx + ranges * np.cos(angles + syaw)) / res
+        by = (sy + ranges * np.sin(angles + syaw)) / res
+        # Particle poses in the grid frame (cells, rad), then end points (N, B) in cells.
+        o = self.grid.origin
+        r = self._origin_rot_inv
+        lx, ly = poses[:, 0] - o.x, poses[:, 1] - o.y
+        px = ((r[0, 0] * lx + r[0, 1] * ly) / res)[:, None]
+        py = ((r[1, 0] * lx + r[1, 1] * ly) / res)[:, None]
+        yaw = poses[:, 2] - o.yaw
+        c = np.cos(yaw)[:, None]
+        s = np.sin(yaw)[:, None]
+        gx = px + c * bx[None, :] - s * by[None, :]
+        gy = py + s * bx[None, :] + c * by[None, :]
+        # The table has a one-cell border holding the off-map value: clipping to it and
+        # truncating replaces a validity mask (values in [-1, 0) land on the border).
+        np.clip(gx, -1.0, w, out=gx)
+        np.clip(gy, -1.0, h, out=gy)
+        gx += 1.0
+        gy += 1.0
+        flat = gy.astype(np.int64)
+        flat *= w + 2
+        flat += gx.astype(np.int64)
+        logp = self._table[flat]
+        return np.asarray(logp.sum(axis=1), dtype=np.float64)

@@ -1,0 +1,261 @@
+"""``amber mission start|status|cancel|resume|list|report``: remote control of the mission.
+
+``start`` takes a spec file (TOML/JSON) and/or flags (flags win), sends it to
+``scan_mission/srv/start`` and, with ``--wait``, follows ``scan_mission/state`` with a
+progress bar until the mission ends. ``report`` works offline on the results store
+(re-estimates sources and rewrites the report folder); with ``--world`` it adds an
+``evaluation`` block scored against the world's true sources (evaluation only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from amber.common.errors import AmberError
+from amber.common.messages.mission import (
+    ListRequest,
+    MissionListing,
+    MissionProgress,
+    MissionRef,
+    MissionSpec,
+    StartRequest,
+)
+from amber.common.session import SessionOptions, add_session_args
+from amber.services.scan_mission.spec import load_spec, spec_from_mapping
+
+END_STATES = ("completed", "canceled", "failed")
+
+
+def _spec_from_args(args: argparse.Namespace) -> MissionSpec:
+    data: dict[str, Any] = {}
+    if args.spec:
+        data = {k: v for k, v in _as_dict(load_spec(args.spec)).items() if k != "version"}
+    if args.walls is not None:
+        data["walls"] = "all" if args.walls == ["all"] else [int(w) for w in args.walls]
+    if args.goal is not None:
+        data["goal"] = list(args.goal)
+    for name in ("spacing", "heights", "standoff", "overlap", "dwell", "world", "name"):
+        value = getattr(args, name)
+        if value is not None:
+            data[name] = value
+    return spec_from_mapping(data, source="command line")
+
+
+def _as_dict(spec: MissionSpec) -> dict[str, Any]:
+    import msgspec
+
+    return dict(msgspec.to_builtins(spec))
+
+
+def progress_line(progress: MissionProgress, width: int = 30) -> str:
+    """One-line progress bar: ``[####----] 40% 120/300 measured 118 unreachable 2 — detail``."""
+    filled = round(progress.fraction * width)
+    counts = progress.points
+    bar = "#" * filled + "-" * (width - filled)
+    station = (
+        f" station {progress.station + 1}/{progress.stations}" if progress.station >= 0 else ""
+    )
+    return (
+        f"[{bar}] {progress.fraction * 100:5.1f}% {counts.done}/{counts.planned} "
+        f"measured {counts.measured} unreachable {counts.unreachable}{station} {progress.state}: {progress.detail}"
+    )
+
+
+def _follow(session: Any, keys: Any, mission_id: str, timeout: float) -> MissionProgress:
+    """Print a progress bar from ``scan_mission/state`` until the mission ends."""
+    from amber.common.bus import Latest, call, subscribe
+
+    latest: Latest[MissionProgress] = Latest()
+    done = threading.Event()
+
+    def on_state(progress: MissionProgress) -> None:
+        if progress.mission_id != mission_id:
+            return
+        latest(progress)
+        if progress.state in END_STATES:
+            done.set()
+
+    subscriber = subscribe(session, keys.scan_mission_state, MissionProgress, on_state)
+    deadline = time.monotonic() + timeout
+    # On a terminal the bar redraws in place; in a log (CI, supervisord, a pipe) one line
+    # per station or state change instead, so the log stays readable.
+    tty = sys.stderr.isatty()
+    last = ""
+    last_key: tuple[object, ...] = ()
+    try:
+        while not done.wait(1.0):
+            progress = latest.get()
+            if progress is not None:
+                line = progress_line(progress)
+                if tty and line != last:
+                    print("\r" + line[:200].ljust(200), end="", file=sys.stderr, flush=True)
+                    last = line
+                key = (progress.state, progress.station)
+                if not tty and key != last_key:
+                    print(line[:200], file=sys.stderr, flush=True)
+                    last_key = key
+            if time.monotonic() > deadline:
+                break
+        final = call(
+            session,
+            keys.scan_mission_srv_status,
+            MissionRef(mission_id=mission_id),
+            MissionProgress,
+        )
+        if tty:
+            print("\r" + progress_line(final)[:200].ljust(200), file=sys.stderr)
+        else:
+            print(progress_line(final)[:200], file=sys.stderr)
+        return final
+    finally:
+        del subscriber
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``amber mission``."""
+    parser = argparse.ArgumentParser(prog="amber mission", description="Control the scan mission.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    start = sub.add_parser("start", help="start a mission")
+    start.add_argument("--spec", help="mission spec file (.toml or .json)")
+    start.add_argument("--walls", nargs="+", help='"all" or wall ids')
+    start.add_argument(
+        "--goal", nargs=3, type=float, metavar=("X", "Y", "YAW"), help="start station (m, m, rad)"
+    )
+    start.add_argument("--spacing", type=float)
+    start.add_argument("--heights", type=float, nargs="+")
+    start.add_argument("--standoff", type=float)
+    start.add_argument("--overlap", type=float)
+    start.add_argument("--dwell", type=float)
+    start.add_argument("--world", help="label stored with the mission (not read)")
+    start.add_argument("--name")
+    start.add_argument("--id", default="", help="mission id (default: generated)")
+    for name in ("status", "cancel", "resume"):
+        p = sub.add_parser(name, help=f"{name} a mission")
+        p.add_argument("mission_id", nargs="?", default="")
+    sub.add_parser("list", help="list stored missions")
+    report = sub.add_parser("report", help="rewrite a mission's report from the store (offline)")
+    report.add_argument("mission_id", nargs="?", default="")
+    report.add_argument("--results-dir", default="results")
+    report.add_argument("--out", help="report folder (default: RESULTS_DIR/MISSION_ID)")
+    report.add_argument(
+        "--world", help="score the estimate against this world's sources (evaluation only)"
+    )
+    report.add_argument(
+        "--wall-attenuation", type=float, default=None, help="wall μ, 1/m, if known"
+    )
+    for p in (start, *[sub.choices[n] for n in ("resume",)]):
+        p.add_argument("--wait", action="store_true", help="follow progress until the mission ends")
+        p.add_argument("--timeout", type=float, default=24 * 3600.0, help="wall s to follow")
+    for p in sub.choices.values():
+        if p is not report:
+            add_session_args(p)
+            p.add_argument("--json", action="store_true", help="print the reply as JSON")
+    args = parser.parse_args(list(argv) if argv is not None else None)
+    try:
+        if args.command == "report":
+            return _report(args)
+        return _remote(args)
+    except AmberError as exc:
+        print(f"amber mission {args.command}: {exc.code}: {exc.message}", file=sys.stderr)
+        return 1
+
+
+def _wait_for_service(session: Any, keys: Any, timeout: float = 15.0) -> None:
+    """Wait until the mission service's liveliness token is visible.
+
+    A query sent right after the session opens can find no route to the queryable yet
+    and end at once with no reply; waiting for the token first avoids that race (seen as
+    a spurious "no reply" on the first command of a fresh client).
+    """
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for reply in session.liveliness().get(keys.alive("scan_mission"), timeout=1.0):
+            if reply.ok is not None:
+                return
+        time.sleep(0.2)  # poll interval of the liveliness query, not a fixed wait
+    raise AmberError("the scan_mission service is not alive", code="service_unavailable")
+
+
+def _remote(args: argparse.Namespace) -> int:
+    import msgspec
+
+    from amber.common.bus import call
+    from amber.common.keys import Keys
+    from amber.common.session import open_session
+
+    options = SessionOptions.from_args(args)
+    keys = Keys(options.robot)
+    with open_session(options) as session:
+        _wait_for_service(session, keys)
+        reply: MissionProgress | MissionListing
+        if args.command == "start":
+            reply = call(
+                session,
+                keys.scan_mission_srv_start,
+                StartRequest(spec=_spec_from_args(args), mission_id=args.id),
+                MissionProgress,
+                # Accepted at once (state "planning"); the service plans in its worker.
+                timeout=30.0,
+            )
+        elif args.command == "list":
+            reply = call(session, keys.scan_mission_srv_list, ListRequest(), MissionListing)
+        else:
+            key = {
+                "status": keys.scan_mission_srv_status,
+                "cancel": keys.scan_mission_srv_cancel,
+                "resume": keys.scan_mission_srv_resume,
+            }[args.command]
+            reply = call(
+                session, key, MissionRef(mission_id=args.mission_id), MissionProgress, timeout=30.0
+            )
+        if isinstance(reply, MissionProgress) and getattr(args, "wait", False):
+            reply = _follow(session, keys, reply.mission_id, args.timeout)
+        if args.json:
+            print(json.dumps(msgspec.to_builtins(reply)))
+        elif isinstance(reply, MissionListing):
+            for m in reply.missions:
+                print(
+                    f"{m.mission_id}  {m.state:9s}  {m.points.done}/{m.points.planned}  {m.detail}"
+                )
+        else:
+            print(progress_line(reply))
+        if isinstance(reply, MissionProgress) and getattr(args, "wait", False):
+            return 0 if reply.state == "completed" else 1
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from amber.services.scan_mission.report import evaluate_sources
+    from amber.services.scan_mission.service import STORE_NAME
+    from amber.services.scan_mission.store import ResultsStore
+
+    store_path = Path(args.results_dir) / STORE_NAME
+    if not store_path.is_file():
+        raise AmberError(f"no results store at {store_path}", code="unknown_mission")
+    from amber.services.scan_mission.estimate import (
+        EstimatorConfig,
+        PoissonMLEstimator,
+        readings_from_rows,
+    )
+    from amber.services.scan_mission.report import write_report
+
+    with ResultsStore(store_path) as store:
+        mission_id = args.mission_id or store.latest_mission()
+        if not mission_id:
+            raise AmberError("no mission stored", code="unknown_mission")
+        plan = store.plan(mission_id)
+        readings = readings_from_rows(store.rows(mission_id))
+        estimator = PoissonMLEstimator(EstimatorConfig(attenuation_per_m=args.wall_attenuation))
+        estimate = estimator.estimate(readings, plan.walls) if len(readings.counts) else None
+        evaluation = evaluate_sources(estimate, args.world) if args.world else None
+        folder = Path(args.out) if args.out else Path(args.results_dir) / mission_id
+        files = write_report(store, mission_id, folder, estimate=estimate, evaluation=evaluation)
+    print(files.summary.parent)
+    return 0

@@ -1,0 +1,243 @@
+"""``amber service sim``: the MuJoCo simulation on the bus.
+
+Publishes (rates in sim time, from :class:`~amber.services.sim.core.SimConfig`):
+``sim/clock`` (100 Hz), ``sim/scan`` (``--lidar-hz``, default 20), ``sim/odom`` (50),
+``sim/joint_states`` (50), ``sim/ground_truth`` (50), ``sim/radiation`` (10, dwell 0.1 s:
+sum consecutive readings' counts for longer dwells), ``sim/points`` (2).
+
+Subscribes ``sim/cmd/base_velocity`` (``Twist``; the base brakes to rest if none arrives
+for 0.5 sim s) and ``sim/cmd/arm_trajectory`` (``JointTrajectory``, published: rejected
+ones are logged). ``sim/cmd/arm_trajectory`` is also a queryable that replies ``Ack`` or an
+error reply with the rejection code. ``sim/srv/control`` takes a ``ControlRequest``
+(pause, resume, reset, set_rtf, status) and replies ``ControlReply``.
+
+The sim thread is the node's main thread; Zenoh callbacks only store the latest command
+(:class:`~amber.services.sim.runner.CommandInbox`), query workers wait for the sim thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from amber.common.bus import QueryServer, TypedPublisher, subscribe
+from amber.common.errors import ConfigError
+from amber.common.messages.core import (
+    Ack,
+    Clock,
+    ControlReply,
+    ControlRequest,
+    JointState,
+    JointTrajectory,
+    LaserScan,
+    Odometry,
+    PointCloud,
+    RadiationReading,
+    Twist,
+)
+from amber.common.node import NodeContext, run_node
+from amber.common.world import load_world
+from amber.services.sim.core import MAX_LIDAR_HZ, SimConfig, Simulation
+from amber.services.sim.errors import SimError
+from amber.services.sim.runner import CommandInbox, Pacer, SimRunner
+
+log = logging.getLogger("amber.sim")
+
+REPO_ROOT = Path(__file__).resolve().parents[5]
+"""The checkout this service runs from, when it is installed editable from one."""
+
+PAUSED_CLOCK_PERIOD_S = 0.1
+"""While paused, the clock (with ``paused`` set) is republished every this many wall s."""
+
+
+def resolve_world(path: Path) -> Path:
+    """``path`` as given, else relative to the repository (``worlds/x.toml`` from anywhere)."""
+    if path.exists() or path.is_absolute():
+        return path
+    candidate = REPO_ROOT / path
+    return candidate if candidate.exists() else path
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    """The sim's own flags."""
+    parser.add_argument(
+        "--world", type=Path, default=Path("worlds/default_room.toml"), help="world file"
+    )
+    parser.add_argument(
+        "--rtf",
+        type=float,
+        default=1.0,
+        help="real-time factor: 1, N, or 0 for as fast as possible",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of every noise draw")
+    parser.add_argument(
+        "--lidar-hz", type=float, default=20.0, help=f"scan rate, Hz (≤ {MAX_LIDAR_HZ:g})"
+    )
+    parser.add_argument(
+        "--timestep", type=float, default=SimConfig.timestep, help="physics step, s"
+    )
+    parser.add_argument(
+        "--noiseless", action="store_true", help="turn off lidar, odometry and depth noise (tests)"
+    )
+
+
+def config_from_args(args: argparse.Namespace) -> SimConfig:
+    """The :class:`SimConfig` for the parsed flags."""
+    if not (math.isfinite(args.rtf) and args.rtf >= 0.0):
+        raise ConfigError(f"--rtf must be >= 0, got {args.rtf}")
+    config = SimConfig(
+        timestep=args.timestep, lidar_hz=args.lidar_hz, real_time_factor=args.rtf, seed=args.seed
+    )
+    if args.noiseless:
+        config = config.noiseless()
+    return config.validate()
+
+
+class SimNode:
+    """The sim thread's loop plus the handlers the bus calls."""
+
+    def __init__(self, ctx: NodeContext, sim: Simulation) -> None:
+        self.ctx = ctx
+        self.sim = sim
+        keys = ctx.keys
+        session = ctx.session
+        types: dict[str, tuple[str, type[msgspec.Struct]]] = {
+            "clock": (keys.sim_clock, Clock),
+            "scan": (keys.sim_scan, LaserScan),
+            "odom": (keys.sim_odom, Odometry),
+            "joint_states": (keys.sim_joint_states, JointState),
+            "ground_truth": (keys.sim_ground_truth, Odometry),
+            "radiation": (keys.sim_radiation, RadiationReading),
+            "points": (keys.sim_points, PointCloud),
+        }
+        self.publishers: dict[str, TypedPublisher[Any]] = {
+            name: TypedPublisher(session, key, message_type)
+            for name, (key, message_type) in types.items()
+        }
+        self.meters = {name: ctx.health.meter(name) for name in types}
+        self.runner = SimRunner(sim, self.emit)
+        self.pacer = Pacer(sim.config.real_time_factor)
+        self.inbox = CommandInbox()
+        self.trajectories_rejected = 0
+        self._subscribers = [
+            subscribe(session, keys.sim_cmd_base_velocity, Twist, self.inbox.post_twist),
+            subscribe(
+                session, keys.sim_cmd_arm_trajectory, JointTrajectory, self.inbox.post_trajectory
+            ),
+        ]
+        self._servers = [
+            QueryServer(
+                session, keys.sim_cmd_arm_trajectory, JointTrajectory, self.on_trajectory_query
+            ),
+            QueryServer(session, keys.sim_srv_control, ControlRequest, self.on_control),
+        ]
+
+    # ------------------------------------------------------------ publishing
+    def emit(self, name: str, message: msgspec.Struct) -> None:
+        """Publish one produced message and count it."""
+        self.publishers[name].put(message)
+        self.meters[name].tick()
+        if name == "clock":
+            self.ctx.health.sim_time = self.sim.time
+
+    # -------------------------------------------------------------- handlers
+    def on_trajectory_query(self, trajectory: JointTrajectory) -> Ack:
+        """Query worker: execute on the sim thread, reply Ack or raise the rejection."""
+        end_time = self.inbox.call(lambda: self.sim.execute_trajectory(trajectory))
+        return Ack(ok=True, detail=f"executing until t={end_time:.3f} s")
+
+    def on_control(self, request: ControlRequest) -> ControlReply:
+        """Query worker: apply a control request on the sim thread."""
+        return self.inbox.call(lambda: self._control(request))
+
+    def _control(self, request: ControlRequest) -> ControlReply:
+        runner = self.runner
+        if request.command == "pause":
+            runner.paused = True
+        elif request.command == "resume":
+            runner.paused = False
+            self.pacer.reanchor(self.sim.time)
+        elif request.command == "reset":
+            runner.reset()
+            self.pacer.reanchor(self.sim.time)
+            log.info("reset to t=0")
+        elif request.command == "set_rtf":
+            if request.real_time_factor is None:
+                raise SimError("set_rtf needs real_time_factor", code="invalid_request")
+            runner.real_time_factor = request.real_time_factor
+            self.pacer.set_rate(request.real_time_factor, self.sim.time)
+            log.info("real-time factor set to %g", request.real_time_factor)
+        return ControlReply(
+            stamp=self.sim.time, paused=runner.paused, real_time_factor=runner.real_time_factor
+        )
+
+    def _drain(self) -> None:
+        twist, trajectory, calls = self.inbox.take()
+        if twist is not None:
+            self.sim.set_base_velocity(twist.linear_x, twist.angular_z)
+        if trajectory is not None:
+            try:
+                self.sim.execute_trajectory(trajectory)
+            except SimError as exc:
+                self.trajectories_rejected += 1
+                log.warning("rejected arm trajectory (%s): %s", exc.code, exc.message)
+                self.ctx.health.error(f"arm trajectory rejected: {exc.code}: {exc.message}")
+        for function, future in calls:
+            if not future.set_running_or_notify_cancel():
+                continue
+            try:
+                future.set_result(function())
+            except Exception as exc:  # the waiting query worker re-raises it
+                future.set_exception(exc)
+
+    # ------------------------------------------------------------------ loop
+    def run(self) -> None:
+        """The sim loop until ``ctx.stop``."""
+        stop = self.ctx.stop
+        runner = self.runner
+        inbox = self.inbox
+        self.ctx.health.state = "ok"
+        log.info(
+            "sim running: world %s, rtf %g, lidar %g Hz, timestep %g s",
+            self.sim.world.name,
+            runner.real_time_factor,
+            self.sim.config.lidar_hz,
+            self.sim.config.timestep,
+        )
+        self.pacer.reanchor(self.sim.time)
+        last_paused_clock = 0.0
+        while not stop.is_set():
+            if inbox.pending:
+                self._drain()
+            if runner.paused:
+                now = time.monotonic()
+                if now - last_paused_clock >= PAUSED_CLOCK_PERIOD_S:
+                    self.emit("clock", runner.clock_message())
+                    last_paused_clock = now
+                stop.wait(0.005)
+                continue
+            runner.step()
+            self.pacer.wait(self.sim.time, stop)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``amber service sim``."""
+
+    def body(ctx: NodeContext) -> None:
+        config = config_from_args(ctx.args)
+        world = load_world(resolve_world(ctx.args.world))
+        sim = Simulation(world, config)
+        node = SimNode(ctx, sim)
+        node.run()
+
+    return run_node("sim", argv, body, add_args=add_args, description=__doc__ or "")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
