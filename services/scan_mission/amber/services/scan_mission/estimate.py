@@ -14,6 +14,13 @@ the finite-detector average (:func:`amber.common.radiation.mean_inverse_square`)
 depth; otherwise ``τ`` is a free parameter per source (the map says nothing about the
 material).
 
+Moving readings (a sweep's windows): a reading may carry the straight path its detector
+centre followed during the window (``path_start`` → ``path_end``, see :class:`Readings`);
+its expected counts are the model averaged over sub-samples of that path at most
+:data:`PATH_SAMPLE_STEP` apart (the midpoint rule of the time integral at constant
+speed). A reading with no path, or start == end, is a point. With a live time, the
+exposure is the live time (the detector's own dead-time correction); else the dwell.
+
 Fit: maximum likelihood by least squares (``scipy.optimize.least_squares``, trust-region
 reflective with bounds). With exact positions the counts are Poisson and the residuals
 are deviance residuals ``sign(n − λ) · sqrt(2 (n ln(n/λ) − (n − λ)))`` (their squared sum
@@ -52,20 +59,130 @@ from amber.services.scan_mission.scan_points import Wall
 
 FloatArray = NDArray[np.float64]
 
+#: Longest step between the sub-samples a moving reading is integrated over, m.
+PATH_SAMPLE_STEP = 0.01
+
 
 @dataclass(frozen=True)
 class Readings:
-    """Measured points: detector centres (N, 3) in ``map`` (m), counts, dwell (s), wall ids."""
+    """Measured readings, one row each, in ``map`` (m).
+
+    A reading integrates the detector over its window. A static reading (a dwell at a
+    point) has its detector centre in ``positions``; a moving one (a sweep) went in a
+    straight line from ``path_start`` to ``path_end`` at constant speed during the window,
+    and its expected counts are the model averaged along that path
+    (:meth:`sample_points`). ``positions`` is then the path midpoint.
+
+    Attributes:
+        positions: (N, 3) detector centre (static) or path midpoint (moving), m.
+        counts: (N,) recorded counts.
+        dwell_s: (N,) real integration time, s.
+        wall_ids: (N,) id of the wall each reading faces.
+        path_start, path_end: (N, 3) detector centre at the window's start and end, m;
+            ``None`` = static at ``positions`` (rows where start == end are static too).
+        live_time_s: (N,) detector live time (the window less the dead time), s; ``None``
+            = the detector reports no live time (dead time is then modelled from the
+            detector's datasheet value, see :class:`EstimatorConfig`).
+    """
 
     positions: FloatArray
     counts: FloatArray
     dwell_s: FloatArray
     wall_ids: NDArray[np.int64]
+    path_start: FloatArray | None = None
+    path_end: FloatArray | None = None
+    live_time_s: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.positions)
         if not (len(self.counts) == len(self.dwell_s) == len(self.wall_ids) == n):
             raise ValueError("readings arrays differ in length")
+        if (self.path_start is None) != (self.path_end is None):
+            raise ValueError("path_start and path_end come together")
+        for name in ("path_start", "path_end"):
+            value = getattr(self, name)
+            if value is not None and np.shape(value) != (n, 3):
+                raise ValueError(f"{name} must be (N, 3)")
+        if self.live_time_s is not None and len(self.live_time_s) != n:
+            raise ValueError("live_time_s differs in length")
+
+    @classmethod
+    def from_paths(
+        cls,
+        path_start: FloatArray,
+        path_end: FloatArray,
+        counts: FloatArray,
+        dwell_s: FloatArray,
+        wall_ids: NDArray[np.int64],
+        live_time_s: FloatArray | None = None,
+    ) -> Readings:
+        """Readings integrated along straight paths (``positions`` = the midpoints)."""
+        start = np.asarray(path_start, dtype=np.float64).reshape(-1, 3)
+        end = np.asarray(path_end, dtype=np.float64).reshape(-1, 3)
+        return cls(
+            positions=(start + end) / 2.0,
+            counts=np.asarray(counts, dtype=np.float64),
+            dwell_s=np.asarray(dwell_s, dtype=np.float64),
+            wall_ids=np.asarray(wall_ids, dtype=np.int64),
+            path_start=start,
+            path_end=end,
+            live_time_s=None if live_time_s is None else np.asarray(live_time_s, np.float64),
+        )
+
+    def __len__(self) -> int:
+        return len(self.counts)
+
+    def concat(self, other: Readings) -> Readings:
+        """These readings followed by ``other``'s (paths and live times kept if both
+        have them; a static side gets start = end = its position)."""
+        paths = self.path_start is not None or other.path_start is not None
+        live = self.live_time_s is not None and other.live_time_s is not None
+
+        def ends(r: Readings) -> tuple[FloatArray, FloatArray]:
+            if r.path_start is None or r.path_end is None:
+                return r.positions, r.positions
+            return r.path_start, r.path_end
+
+        (s0, e0), (s1, e1) = ends(self), ends(other)
+        return Readings(
+            positions=np.concatenate([self.positions, other.positions]),
+            counts=np.concatenate([self.counts, other.counts]),
+            dwell_s=np.concatenate([self.dwell_s, other.dwell_s]),
+            wall_ids=np.concatenate([self.wall_ids, other.wall_ids]),
+            path_start=np.concatenate([s0, s1]) if paths else None,
+            path_end=np.concatenate([e0, e1]) if paths else None,
+            live_time_s=(
+                np.concatenate([self.live_time_s, other.live_time_s])  # type: ignore[list-item]
+                if live
+                else None
+            ),
+        )
+
+    def sample_points(
+        self, step: float = PATH_SAMPLE_STEP
+    ) -> tuple[FloatArray, NDArray[np.int64], FloatArray]:
+        """Points the model is evaluated at: (M, 3) positions, (M,) owning reading, (M,)
+        weights summing to 1 per reading.
+
+        A moving reading of path length ``L`` gets ``ceil(L / step)`` sub-samples at the
+        midpoints of equal pieces (the midpoint rule: at constant speed the window's mean
+        of the model is its mean over the path); a static one its own position.
+        """
+        n = len(self.counts)
+        if self.path_start is None or self.path_end is None:
+            return self.positions, np.arange(n, dtype=np.int64), np.ones(n)
+        length = np.linalg.norm(self.path_end - self.path_start, axis=1)
+        pieces = np.maximum(1, np.ceil(length / step - 1e-9)).astype(np.int64)
+        owner = np.repeat(np.arange(n, dtype=np.int64), pieces)
+        first = np.concatenate([[0], np.cumsum(pieces)[:-1]]).astype(np.int64)
+        index = np.arange(len(owner)) - np.repeat(first, pieces)
+        fraction = (index + 0.5) / np.repeat(pieces, pieces)
+        start = self.path_start[owner]
+        points = start + fraction[:, None] * (self.path_end[owner] - start)
+        static = np.repeat(length < 1e-9, pieces)
+        points[static] = self.positions[owner[static]]
+        weight = 1.0 / np.repeat(pieces, pieces).astype(np.float64)
+        return np.asarray(points, dtype=np.float64), owner, weight
 
 
 @dataclass(frozen=True)
@@ -176,7 +293,19 @@ class _Model:
         self.cfg = config
         self.free_tau = config.attenuation_per_m is None
         self.per = 5 if self.free_tau else 4
-        self.exposure = readings.dwell_s * config.sensitivity  # counts per µSv/h
+        self.exposure = model_exposure(readings, config)  # counts per µSv/h
+        # A moving reading is the mean of the model over sub-samples of its path.
+        self.points, self.owner, self.weight = readings.sample_points()
+        self.moving = len(self.points) != len(readings.counts)
+
+    def reduce(self, per_sample: FloatArray) -> FloatArray:
+        """Weighted mean of a per-sample quantity over each reading's sub-samples."""
+        if not self.moving:
+            return per_sample
+        return np.asarray(
+            np.bincount(self.owner, weights=per_sample * self.weight, minlength=len(self.r)),
+            dtype=np.float64,
+        )
 
     @property
     def size(self) -> int:
@@ -193,9 +322,15 @@ class _Model:
         return np.array([xy[0], xy[1], z])
 
     def kernel(self, wall: Wall, u: float, z: float, depth: float, tau: float) -> FloatArray:
-        """Dose rate per µSv/h-at-1m of a source at every reading, µSv/h."""
+        """Dose rate per µSv/h-at-1m of a source at every reading, µSv/h (the mean over a
+        moving reading's path)."""
+        return self.reduce(self._sample_kernel(wall, u, z, depth, tau))
+
+    def _sample_kernel(
+        self, wall: Wall, u: float, z: float, depth: float, tau: float
+    ) -> FloatArray:
         src = self.source_xyz(wall, u, z, depth)
-        delta = self.r.positions - src
+        delta = self.points - src
         dist = np.linalg.norm(delta, axis=1)
         cos = np.abs(delta[:, :2] @ wall.normal) / np.maximum(dist, 1e-9)
         shield = np.exp(-tau / np.maximum(cos, 0.02))
@@ -212,16 +347,18 @@ class _Model:
 
     def position_gradient(self, theta: FloatArray) -> FloatArray:
         """|∂λ/∂p| per reading, counts per m (inverse-square part; shielding varies slowly)."""
-        total = np.zeros_like(self.r.positions)
+        total = np.zeros_like(self.points)
         for k, wall_id in enumerate(self.source_walls):
             wall = self.walls[wall_id]
             u, z, depth, d1m, tau = self.unpack(theta, k)
-            delta = self.r.positions - self.source_xyz(wall, u, z, depth)
+            delta = self.points - self.source_xyz(wall, u, z, depth)
             dist2 = np.maximum(np.sum(delta * delta, axis=1), 1e-6)
-            contribution = d1m * self.kernel(wall, u, z, depth, tau)
+            contribution = d1m * self._sample_kernel(wall, u, z, depth, tau)
             # ∇(c/d²) = −2 c (p − x)/d²  for c ∝ 1/d².
             total -= (2.0 * contribution / dist2)[:, None] * delta
-        return np.asarray(np.linalg.norm(total, axis=1) * self.exposure, dtype=np.float64)
+        # A moving reading moves rigidly with its path: its gradient is the path's mean.
+        mean = np.stack([self.reduce(total[:, axis]) for axis in range(3)], axis=1)
+        return np.asarray(np.linalg.norm(mean, axis=1) * self.exposure, dtype=np.float64)
 
     def rates_and_jacobian(self, theta: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Expected counts and their derivatives (N, size) w.r.t. ``theta``.
@@ -277,6 +414,12 @@ class _Model:
         return np.array(lo), np.array(hi)
 
 
+def model_exposure(readings: Readings, config: EstimatorConfig) -> FloatArray:
+    """Counts per µSv/h of each reading: its live time (or its dwell) × the sensitivity."""
+    time = readings.live_time_s if readings.live_time_s is not None else readings.dwell_s
+    return np.asarray(time * config.sensitivity, dtype=np.float64)
+
+
 def _deviance_residuals(counts: FloatArray, mean: FloatArray) -> FloatArray:
     lam = np.maximum(mean, 1e-12)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -319,7 +462,7 @@ class PoissonMLEstimator:
         if n == 0:
             return Estimate([], 0.0, math.inf, 0.0, 0.0)
         log_n = math.log(n)
-        exposure = np.maximum(readings.dwell_s * self.config.sensitivity, 1e-12)
+        exposure = np.maximum(model_exposure(readings, self.config), 1e-12)
         background0 = max(float(np.percentile(counts / exposure, 10)), 1e-4)
         model = _Model(readings, walls_by_id, [], self.config)
         theta = self._refit(model, np.array([math.log(background0)]), counts)
@@ -593,14 +736,42 @@ class PoissonMLEstimator:
             return np.asarray(np.linalg.pinv(fisher), dtype=np.float64)
 
 
+#: Optional path keys of a measured row (a sweep's window); see :func:`readings_from_rows`.
+PATH_KEYS = ("start_x", "start_y", "start_z", "end_x", "end_y", "end_z")
+
+
 def readings_from_rows(rows: Sequence[Mapping[str, Any]]) -> Readings:
-    """:class:`Readings` from measured store rows (keys x, y, z, counts, dwell_s, wall_id)."""
+    """:class:`Readings` from measured store rows.
+
+    Keys: ``x, y, z, counts, dwell_s, wall_id`` (a point reading); optionally the
+    detector path of the window, ``start_x, start_y, start_z, end_x, end_y, end_z`` (m,
+    ``map``; a row without them, or with any of them ``None``, is a point at x, y, z),
+    and ``live_time_s`` (s; missing or ``None`` in any measured row: the dwell is the
+    exposure of every row).
+    """
     measured = [r for r in rows if r.get("status") == "measured"]
+    positions = np.array([[r["x"], r["y"], r["z"]] for r in measured], dtype=np.float64).reshape(
+        -1, 3
+    )
+    has_path = [all(r.get(k) is not None for k in PATH_KEYS) for r in measured]
+    start = end = None
+    if any(has_path):
+        start = positions.copy()
+        end = positions.copy()
+        for i, (row, moving) in enumerate(zip(measured, has_path, strict=True)):
+            if moving:
+                start[i] = [row["start_x"], row["start_y"], row["start_z"]]
+                end[i] = [row["end_x"], row["end_y"], row["end_z"]]
+    live = [r.get("live_time_s") for r in measured]
+    live_time = (
+        np.array(live, dtype=np.float64) if measured and all(v is not None for v in live) else None
+    )
     return Readings(
-        positions=np.array([[r["x"], r["y"], r["z"]] for r in measured], dtype=np.float64).reshape(
-            -1, 3
-        ),
+        positions=positions,
         counts=np.array([r["counts"] for r in measured], dtype=np.float64),
         dwell_s=np.array([r["dwell_s"] for r in measured], dtype=np.float64),
         wall_ids=np.array([r["wall_id"] for r in measured], dtype=np.int64),
+        path_start=start,
+        path_end=end,
+        live_time_s=live_time,
     )
