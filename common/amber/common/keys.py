@@ -75,6 +75,8 @@ class Keys:
         # localization
         self.localization_pose = f"{r}/localization/pose"
         self.localization_particles = f"{r}/localization/particles"
+        # map→odom (REP-105), the correction localisation applies to the sim's odometry
+        self.localization_map_to_odom = f"{r}/localization/map_to_odom"
         self.localization_srv_set_pose = f"{r}/localization/srv/set_pose"
         self.localization_srv_map = f"{r}/localization/srv/map"
         # base planner

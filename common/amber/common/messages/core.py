@@ -300,6 +300,24 @@ class PoseStamped(Stamped, kw_only=True):
     pose: Pose = msgspec.field(default_factory=Pose)
 
 
+class Transform(msgspec.Struct, forbid_unknown_fields=True):
+    """``geometry_msgs/Transform``: translation (m) and rotation of a child frame in its parent."""
+
+    translation: Vector3 = msgspec.field(default_factory=Vector3)
+    rotation: Quaternion = msgspec.field(default_factory=Quaternion)
+
+
+class TransformStamped(Stamped, kw_only=True):
+    """``geometry_msgs/TransformStamped``: the pose of ``child_frame_id`` in ``frame_id``.
+
+    E.g. localisation's ``map`` → ``odom`` (REP-105): a point ``p`` in ``odom`` is
+    ``translation + rotation · p`` in ``map``.
+    """
+
+    child_frame_id: FrameId = ""
+    transform: Transform = msgspec.field(default_factory=Transform)
+
+
 class Path(Stamped, kw_only=True):
     """``nav_msgs/Path``: poses in ``frame_id``."""
 
