@@ -438,6 +438,11 @@ def cmd_status(argv: list[str]) -> int:
                             {
                                 "state": statuses[n].state,
                                 "rates": statuses[n].rates,
+                                "nominal_rates": {
+                                    meter: nominal
+                                    for meter in statuses[n].rates
+                                    if (nominal := nominal_rate(n, meter)) is not None
+                                },
                                 "last_error": statuses[n].last_error,
                             }
                             if n in statuses
@@ -455,12 +460,41 @@ def cmd_status(argv: list[str]) -> int:
     for name in names:
         status = statuses.get(name)
         rates = (
-            ", ".join(f"{k} {v:.1f} Hz" for k, v in sorted(status.rates.items())) if status else ""
+            ", ".join(_rate_text(name, k, v) for k, v in sorted(status.rates.items()))
+            if status
+            else ""
         )
         state = status.state if status else "no status"
         error = f"  last error: {status.last_error}" if status and status.last_error else ""
         print(f"{name:14s} {'alive' if name in alive else 'DOWN ':5s} {state:9s} {rates}{error}")
     return 0
+
+
+SLOW_RATE_SHARE = 0.8
+"""A measured rate below this share of its topic's nominal rate is flagged ``slow``."""
+
+
+def nominal_rate(service: str, meter: str) -> float | None:
+    """The topic table's nominal rate (Hz) for a service's rate meter, if it is a topic.
+
+    A meter is named after the topic's last part (``scan``), or with ``_out`` for what the
+    service publishes (``pose_out``).
+    """
+    from amber.common.topics import TOPICS
+
+    names = {f"{service}/{meter}", f"{service}/{meter.removesuffix('_out')}"}
+    for entry in TOPICS:
+        if entry.name in names and service in entry.publishers:
+            return entry.rate_hz
+    return None
+
+
+def _rate_text(service: str, meter: str, rate: float) -> str:
+    nominal = nominal_rate(service, meter)
+    if nominal is None:
+        return f"{meter} {rate:.1f} Hz"
+    slow = " slow" if rate < SLOW_RATE_SHARE * nominal else ""
+    return f"{meter} {rate:.1f}/{nominal:g} Hz{slow}"
 
 
 COMMANDS: dict[str, Any] = {

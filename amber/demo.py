@@ -54,24 +54,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 def observe(session: Any, robot: str, sim_seconds: float) -> dict[str, int]:
     """Count what the sim publishes for ``sim_seconds`` of sim time and print a summary."""
-    from amber.common.bus import Latest, subscribe
+    from amber.common.bus import Latest, subscribe_topic
     from amber.common.clock import SimClock
     from amber.common.keys import Keys
     from amber.common.messages import JointState, LaserScan, Odometry, PointCloud, RadiationReading
+    from amber.common.topics import published_by
 
     keys = Keys(robot)
     clock, _clock_sub = SimClock.attach(session, keys)
-    streams: dict[str, tuple[str, type[Any]]] = {
-        "scan": (keys.sim_scan, LaserScan),
-        "odom": (keys.sim_odom, Odometry),
-        "joint_states": (keys.sim_joint_states, JointState),
-        "radiation": (keys.sim_radiation, RadiationReading),
-        "points": (keys.sim_points, PointCloud),
-        "ground_truth": (keys.sim_ground_truth, Odometry),
-    }
+    streams = {t.short: t for t in published_by("sim") if t.short != "clock"}
     latest: dict[str, Latest[Any]] = {name: Latest() for name in streams}
     subscribers = [
-        subscribe(session, key, kind, latest[name]) for name, (key, kind) in streams.items()
+        subscribe_topic(session, robot, topic, latest[name]) for name, topic in streams.items()
     ]
     clock.wait_for(lambda: True, sim_timeout=0.0, wall_timeout=60.0)
     start_sim = clock.now()

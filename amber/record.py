@@ -49,13 +49,15 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from amber.common.bus import call, subscribe
+from amber.common.bus import call, subscribe, subscribe_topic
 from amber.common.errors import AmberError, ServiceUnavailable
 from amber.common.geometry import matrix_to_quat, pose_to_matrix
 from amber.common.keys import Keys
 from amber.common.messages import core
 from amber.common.robot import arm_base_transform, depth_sensor_transform, lidar_transform
 from amber.common.session import SessionOptions, add_session_args, open_session
+from amber.common.topics import Topic, shown
+from amber.common.topics import topic as topic_named
 
 log = logging.getLogger("amber.record")
 
@@ -196,6 +198,24 @@ def joint_states(state: core.JointState) -> Any:
     return m.JointStates(timestamp=fg_timestamp(state.stamp), joints=joints)
 
 
+def point_cloud(cloud: core.PointCloud) -> Any:
+    """``foxglove.PointCloud`` of packed little-endian float32 x, y, z points."""
+    fg = _fg()
+    fields = [
+        fg.PackedElementField(
+            name=axis, offset=4 * i, type=fg.PackedElementFieldNumericType.Float32
+        )
+        for i, axis in enumerate("xyz")
+    ]
+    return fg.PointCloud(
+        timestamp=fg_timestamp(cloud.stamp),
+        frame_id=cloud.frame_id,
+        point_stride=12,
+        fields=fields,
+        data=bytes(cloud.data),
+    )
+
+
 def dose_color(dose_rate_usv_h: float) -> tuple[float, float, float]:
     """Blue (≤ 0.1 µSv/h) → red (≥ 100 µSv/h) on a log scale, for measurement markers."""
     level = (math.log10(max(dose_rate_usv_h, 1e-3)) + 1.0) / 3.0
@@ -270,32 +290,20 @@ class Recorder:
         self.context = foxglove.Context()
         self.writer = foxglove.open_mcap(out, allow_overwrite=True, context=self.context)
         ctx = self.context
+        # One channel per shown topic of the topic table, named by its key's last part,
+        # plus what record derives: the map (queried), transforms and measurement markers.
+        self.topics = {t.short: t for t in shown()}
         self.channels: dict[str, Any] = {
-            "scan": ch.LaserScanChannel(f"/{keys.sim_scan}", context=ctx),
-            "map": ch.GridChannel(f"/{keys.localization_srv_map.replace('/srv', '')}", context=ctx),
-            "pose": ch.PoseInFrameChannel(f"/{keys.localization_pose}", context=ctx),
-            "particles": ch.PosesInFrameChannel(f"/{keys.localization_particles}", context=ctx),
-            "path": ch.PosesInFrameChannel(f"/{keys.base_planner_path}", context=ctx),
-            "ground_truth": ch.PoseInFrameChannel(f"/{keys.sim_ground_truth}", context=ctx),
-            "joint_states": ch.JointStatesChannel(f"/{keys.sim_joint_states}", context=ctx),
-            "tf": ch.FrameTransformsChannel("/tf", context=ctx),
-            "markers": ch.SceneUpdateChannel(f"/{keys.robot}/scan_mission/markers", context=ctx),
-            "radiation": foxglove.Channel(
-                f"/{keys.sim_radiation}",
-                schema=json_schema_of(core.RadiationReading, "amber.RadiationReading"),
-                context=ctx,
-            ),
-            "state": foxglove.Channel(
-                f"/{keys.scan_mission_state}",
-                schema=self._mission_schema("MissionProgress"),
-                context=ctx,
-            ),
-            "measurements": foxglove.Channel(
-                f"/{keys.scan_mission_measurements}",
-                schema=self._mission_schema("MeasurementRecord"),
-                context=ctx,
-            ),
+            name: self._channel_for(topic) for name, topic in self.topics.items()
         }
+        self.channels.pop("odom", None)  # odometry is written as the odom → base_link transform
+        self.channels["map"] = ch.GridChannel(
+            f"/{keys.localization_srv_map.replace('/srv', '')}", context=ctx
+        )
+        self.channels["tf"] = ch.FrameTransformsChannel("/tf", context=ctx)
+        self.channels["markers"] = ch.SceneUpdateChannel(
+            f"/{keys.robot}/scan_mission/markers", context=ctx
+        )
         self._status_schema = json_schema_of(core.Status, "amber.Status")
         self._status_channels: dict[str, Any] = {}
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
@@ -309,15 +317,25 @@ class Recorder:
         self._subscribers: list[Any] = []
         self._subscribe_all()
 
-    @staticmethod
-    def _mission_schema(name: str) -> dict[str, Any]:
-        """JSON schema of a mission message if the mission messages define it, else open."""
-        from amber.common.messages import mission
+    def _channel_for(self, topic: Topic) -> Any:
+        """The Foxglove channel that shows ``topic`` (by its ``show`` kind)."""
+        import foxglove
+        import foxglove.channels as ch
 
-        message_type = getattr(mission, name, None)
-        if isinstance(message_type, type) and issubclass(message_type, msgspec.Struct):
-            return json_schema_of(message_type, f"amber.{name}")
-        return {"type": "object", "title": f"amber.{name}"}
+        name, ctx = f"/{topic.key(self.keys.robot)}", self.context
+        if topic.show == "json":
+            schema = json_schema_of(topic.type, f"amber.{topic.type.__name__}")
+            return foxglove.Channel(name, schema=schema, context=ctx)
+        factories: dict[str, Any] = {
+            "laser_scan": ch.LaserScanChannel,
+            "pose": ch.PoseInFrameChannel,
+            "poses": ch.PosesInFrameChannel,
+            "joint_states": ch.JointStatesChannel,
+            "frame_transform": ch.FrameTransformsChannel,
+            "point_cloud": ch.PointCloudChannel,
+            "grid": ch.GridChannel,
+        }
+        return factories[str(topic.show)](name, context=ctx)
 
     # ---------------------------------------------------------------- inputs
     def _subscribe_all(self) -> None:
@@ -326,31 +344,23 @@ class Recorder:
         def enqueue(name: str) -> Any:
             return lambda message: self.inbox.put((name, message))
 
-        typed: list[tuple[str, str, type[msgspec.Struct]]] = [
-            ("clock", keys.sim_clock, core.Clock),
-            ("scan", keys.sim_scan, core.LaserScan),
-            ("odom", keys.sim_odom, core.Odometry),
-            ("pose", keys.localization_pose, core.PoseWithCovariance),
-            ("particles", keys.localization_particles, core.PoseArray),
-            ("path", keys.base_planner_path, core.Path),
-            ("ground_truth", keys.sim_ground_truth, core.Odometry),
-            ("joint_states", keys.sim_joint_states, core.JointState),
-            ("radiation", keys.sim_radiation, core.RadiationReading),
-            ("status", keys.all_status, core.Status),
-        ]
-        for name, key, message_type in typed:
-            self._subscribers.append(subscribe(session, key, message_type, enqueue(name)))
-        # Mission messages are recorded as they come (plain maps), so a recording works
-        # whatever version of the mission service publishes them.
-        for name, key in (
-            ("state", keys.scan_mission_state),
-            ("measurements", keys.scan_mission_measurements),
-        ):
+        self._subscribers.append(
+            subscribe_topic(session, keys.robot, topic_named("sim/clock"), enqueue("clock"))
+        )
+        self._subscribers.append(
+            subscribe(session, keys.all_status, core.Status, enqueue("status"))
+        )
+        for name, topic in self.topics.items():
+            if topic.service == "scan_mission":
+                # Mission messages are recorded as they come (plain maps), so a recording
+                # works whatever version of the mission service publishes them.
 
-            def on_raw(sample: Any, name: str = name) -> None:
-                self.inbox.put((name, bytes(sample.payload.to_bytes())))
+                def on_raw(sample: Any, name: str = name) -> None:
+                    self.inbox.put((name, bytes(sample.payload.to_bytes())))
 
-            self._subscribers.append(session.declare_subscriber(key, on_raw))
+                self._subscribers.append(session.declare_subscriber(topic.key(keys.robot), on_raw))
+            else:
+                self._subscribers.append(subscribe_topic(session, keys.robot, topic, enqueue(name)))
 
     # ---------------------------------------------------------------- output
     def _log(self, name: str, message: Any, stamp: float) -> None:
@@ -400,12 +410,14 @@ class Recorder:
             )
         elif name == "joint_states":
             self._log("joint_states", joint_states(message), message.stamp)
-        elif name == "radiation":
-            self._log("radiation", msgspec.json.encode(message), message.stamp)
+        elif name == "points":
+            self._log("points", point_cloud(message), message.stamp)
         elif name == "status":
             self._log_status(message)
         elif name in ("state", "measurements"):
             self._log_mission(name, message)
+        elif self.topics.get(name) is not None and self.topics[name].show == "json":
+            self._log(name, msgspec.json.encode(message), message.stamp)
 
     def _log_status(self, status: core.Status) -> None:
         import foxglove

@@ -87,24 +87,19 @@ def run(world_path: Path, duration_s: float, use_zenoh: bool) -> dict[str, Any]:
         if use_zenoh:
             import zenoh
 
-            from amber.common.keys import Keys
+            from amber.common.topics import encoding_name, published_by
 
             config = zenoh.Config()
             config.insert_json5("mode", '"peer"')
             config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
             config.insert_json5("scouting/multicast/enabled", "false")
             session = stack.enter_context(zenoh.open(config))
-            keys = Keys("bench")
-            key_of = {
-                "clock": keys.sim_clock,
-                "scan": keys.sim_scan,
-                "odom": keys.sim_odom,
-                "joint_states": keys.sim_joint_states,
-                "ground_truth": keys.sim_ground_truth,
-                "radiation": keys.sim_radiation,
-                "points": keys.sim_points,
+            publishers = {
+                topic.short: session.declare_publisher(
+                    topic.key("bench"), encoding=zenoh.Encoding(encoding_name(topic.type))
+                )
+                for topic in published_by("sim")
             }
-            publishers = {name: session.declare_publisher(key) for name, key in key_of.items()}
 
             def put(name: str, payload: bytes) -> None:
                 publishers[name].put(payload)

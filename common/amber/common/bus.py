@@ -2,7 +2,9 @@
 
 This is the one place that turns messages into Zenoh traffic:
 
-* :class:`TypedPublisher` encodes and puts.
+* :class:`TypedPublisher` encodes and puts, with the payload's Zenoh ``Encoding``
+  (``application/msgpack;amber.<TypeName>``); :func:`publisher_for` and
+  :func:`subscribe_topic` take an entry of the topic table (:mod:`amber.common.topics`).
 * :func:`subscribe` decodes in the Zenoh callback and hands the message on; a
   malformed payload is logged and dropped, the subscriber keeps running.
 * :class:`QueryServer` serves a queryable from its own worker thread (Zenoh
@@ -29,7 +31,13 @@ import msgspec
 import zenoh
 
 from amber.common.codec import decode, encode
-from amber.common.errors import AmberError, CodecError, RemoteError, ServiceUnavailable
+from amber.common.errors import (
+    AmberError,
+    CodecError,
+    ConfigError,
+    RemoteError,
+    ServiceUnavailable,
+)
 from amber.common.keys import ActionKeys
 from amber.common.messages.actions import (
     ActionStatus,
@@ -38,6 +46,7 @@ from amber.common.messages.actions import (
     ResultRequest,
 )
 from amber.common.messages.core import ErrorReply
+from amber.common.topics import Topic, encoding_name, topic_at
 
 log = logging.getLogger(__name__)
 
@@ -57,13 +66,20 @@ def _payload_bytes(payload: Any) -> bytes:
     return b"" if payload is None else bytes(payload.to_bytes())
 
 
+def encoding_of(message_type: type[msgspec.Struct]) -> zenoh.Encoding:
+    """The Zenoh encoding of ``message_type`` payloads: MessagePack plus the type name."""
+    return zenoh.Encoding(encoding_name(message_type))
+
+
 class TypedPublisher(Generic[M]):
     """A Zenoh publisher of one message type on one key."""
 
     def __init__(self, session: zenoh.Session, key: str, message_type: type[M]) -> None:
+        check_topic_type(key, message_type)
         self.key = key
         self.message_type = message_type
-        self._publisher = session.declare_publisher(key)
+        self.encoding = encoding_of(message_type)
+        self._publisher = session.declare_publisher(key, encoding=self.encoding)
         self.count = 0
 
     def put(self, message: M) -> None:
@@ -74,6 +90,24 @@ class TypedPublisher(Generic[M]):
             )
         self._publisher.put(encode(message))
         self.count += 1
+
+
+def check_topic_type(key: str, message_type: type[msgspec.Struct]) -> None:
+    """Raise :class:`ConfigError` if ``key`` is a table topic of another message type.
+
+    Every publisher and subscriber passes through here, so a node cannot drift from the
+    topic table (:data:`amber.common.topics.TOPICS`).
+    """
+    table_topic = topic_at(key)
+    if table_topic is not None and table_topic.type is not message_type:
+        raise ConfigError(
+            f"{key} carries {table_topic.type.__name__} (topic table), not {message_type.__name__}"
+        )
+
+
+def publisher_for(session: zenoh.Session, robot: str, topic: Topic) -> TypedPublisher[Any]:
+    """A publisher of ``topic`` (an entry of :data:`amber.common.topics.TOPICS`)."""
+    return TypedPublisher(session, topic.key(robot), topic.type)
 
 
 class DecodeErrorCounter:
@@ -107,6 +141,7 @@ def subscribe(
     The handler runs on a Zenoh thread: it must be quick and must not call Zenoh.
     Malformed payloads are logged, counted in :data:`decode_errors` and dropped.
     """
+    check_topic_type(key, message_type)
 
     def on_sample(sample: zenoh.Sample) -> None:
         try:
@@ -120,6 +155,13 @@ def subscribe(
             log.exception("handler for %s failed", key)
 
     return session.declare_subscriber(key, on_sample)
+
+
+def subscribe_topic(
+    session: zenoh.Session, robot: str, topic: Topic, handler: Callable[[Any], None]
+) -> Any:
+    """:func:`subscribe` to ``topic`` of robot ``robot``, decoding its table type."""
+    return subscribe(session, topic.key(robot), topic.type, handler)
 
 
 class Latest(Generic[M]):
@@ -205,19 +247,23 @@ class QueryServer:
             else:
                 request = decode(_payload_bytes(query.payload), self.request_type)
             reply = self.handler(request)
-            query.reply(self.key, encode(reply))
+            query.reply(self.key, encode(reply), encoding=encoding_of(type(reply)))
         except AmberError as exc:
             self.errors += 1
             if isinstance(exc, CodecError):
                 decode_errors.record(self.key, exc)
             else:
                 log.info("query on %s failed: %s: %s", self.key, exc.code, exc.message)
-            query.reply_err(encode(ErrorReply(code=exc.code, message=exc.message)))
+            query.reply_err(
+                encode(ErrorReply(code=exc.code, message=exc.message)),
+                encoding=encoding_of(ErrorReply),
+            )
         except Exception as exc:
             self.errors += 1
             log.exception("handler for %s raised", self.key)
             query.reply_err(
-                encode(ErrorReply(code="internal_error", message=f"{type(exc).__name__}: {exc}"))
+                encode(ErrorReply(code="internal_error", message=f"{type(exc).__name__}: {exc}")),
+                encoding=encoding_of(ErrorReply),
             )
 
 
@@ -241,6 +287,7 @@ def call(
     replies = session.get(
         key,
         payload=payload,
+        encoding=encoding_of(type(request)) if request is not None else None,
         consolidation=zenoh.ConsolidationMode.NONE,
         timeout=timeout,
     )

@@ -22,7 +22,7 @@ from amber.common.bus import (
     GoalHandle,
     Latest,
     QueryServer,
-    TypedPublisher,
+    publisher_for,
     subscribe,
 )
 from amber.common.clock import Rate, SimClock
@@ -36,6 +36,7 @@ from amber.common.messages.base_planner import (
 )
 from amber.common.messages.core import LaserScan, Odometry, Path, Pose, PoseWithCovariance, Twist
 from amber.common.node import NodeContext, run_node
+from amber.common.topics import topic
 from amber.services.base_planner.errors import BasePlannerError, Canceled, NoPose
 from amber.services.base_planner.grid import load_map_yaml
 from amber.services.base_planner.navigator import Navigator, NavigatorConfig, PlannedPath
@@ -102,8 +103,8 @@ class BasePlannerNode:
         self._odom_sub = subscribe(ctx.session, keys.sim_odom, Odometry, self._on_odometry)
         self.scan: Latest[LaserScan] = Latest()
         self._scan_sub = subscribe(ctx.session, keys.sim_scan, LaserScan, self.scan)
-        self.cmd = TypedPublisher(ctx.session, keys.sim_cmd_base_velocity, Twist)
-        self.path_pub = TypedPublisher(ctx.session, keys.base_planner_path, Path)
+        self.cmd = publisher_for(ctx.session, keys.robot, topic("sim/cmd/base_velocity"))
+        self.path_pub = publisher_for(ctx.session, keys.robot, topic("base_planner/path"))
         self.rate_hz = float(args.rate)
         self.feedback_period = float(args.feedback_period)
         self.control_meter = ctx.health.meter("control")

@@ -21,19 +21,18 @@ from pathlib import Path
 
 import numpy as np
 
-from amber.common.bus import QueryServer, TypedPublisher, subscribe
+from amber.common.bus import QueryServer, publisher_for, subscribe
 from amber.common.errors import ConfigError
 from amber.common.geometry import SE2, quaternion_to_yaw
 from amber.common.messages.core import (
     LaserScan,
     OccupancyGrid,
     Odometry,
-    PoseArray,
-    PoseWithCovariance,
 )
 from amber.common.messages.localization import SetPoseReply, SetPoseRequest
 from amber.common.node import NodeContext, run_node
 from amber.common.occupancy import load_map
+from amber.common.topics import topic
 from amber.services.localization.errors import LocalizationError
 from amber.services.localization.last_pose import StoredPose, load_pose, save_pose
 from amber.services.localization.service import DEFAULT_INITIAL_STD, LocalizationCore
@@ -137,8 +136,8 @@ def _body(ctx: NodeContext) -> None:
     )
 
     keys = ctx.keys
-    pose_pub = TypedPublisher(ctx.session, keys.localization_pose, PoseWithCovariance)
-    particles_pub = TypedPublisher(ctx.session, keys.localization_particles, PoseArray)
+    pose_pub = publisher_for(ctx.session, keys.robot, topic("localization/pose"))
+    particles_pub = publisher_for(ctx.session, keys.robot, topic("localization/particles"))
     map_message = grid.to_message()
     slot = ScanSlot()
     odom_arrived = threading.Condition()

@@ -30,7 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-from amber.common.bus import ActionClient, Latest, QueryServer, TypedPublisher, call, subscribe
+from amber.common.bus import (
+    ActionClient,
+    Latest,
+    QueryServer,
+    call,
+    publisher_for,
+    subscribe,
+)
 from amber.common.clock import SimClock
 from amber.common.errors import RemoteError, ServiceUnavailable, TimeoutExpired
 from amber.common.geometry import SE2, matrix_to_pose
@@ -46,13 +53,13 @@ from amber.common.messages.core import (
 )
 from amber.common.messages.mission import (
     ListRequest,
-    MeasurementRecord,
     MissionProgress,
     MissionRef,
     StartRequest,
 )
 from amber.common.node import NodeContext, run_node
 from amber.common.robot import ARM_HOME, ARM_JOINTS
+from amber.common.topics import topic
 from amber.services.scan_mission.errors import DependencyUnavailable, MissionError, MoveFailed
 from amber.services.scan_mission.estimate import EstimatorConfig, PoissonMLEstimator
 from amber.services.scan_mission.kinematics import DetectorKinematics
@@ -348,10 +355,8 @@ def body(ctx: NodeContext) -> None:
     base = BusBase(ctx, args.move_timeout)
     arm = BusArm(ctx, args.move_timeout)
     kinematics = DetectorKinematics()
-    state_pub = TypedPublisher(ctx.session, ctx.keys.scan_mission_state, MissionProgress)
-    measurement_pub = TypedPublisher(
-        ctx.session, ctx.keys.scan_mission_measurements, MeasurementRecord
-    )
+    state_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/state"))
+    measurement_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/measurements"))
     runner_config = RunnerConfig(pause_timeout_s=args.pause_timeout)
 
     def get_map() -> GridMap:

@@ -26,22 +26,17 @@ from typing import Any
 
 import msgspec
 
-from amber.common.bus import QueryServer, TypedPublisher, subscribe
+from amber.common.bus import QueryServer, TypedPublisher, publisher_for, subscribe
 from amber.common.errors import ConfigError
 from amber.common.messages.core import (
     Ack,
-    Clock,
     ControlReply,
     ControlRequest,
-    JointState,
     JointTrajectory,
-    LaserScan,
-    Odometry,
-    PointCloud,
-    RadiationReading,
     Twist,
 )
 from amber.common.node import NodeContext, run_node
+from amber.common.topics import published_by
 from amber.common.world import load_world
 from amber.services.sim.core import MAX_LIDAR_HZ, SimConfig, Simulation
 from amber.services.sim.errors import SimError
@@ -107,20 +102,11 @@ class SimNode:
         self.sim = sim
         keys = ctx.keys
         session = ctx.session
-        types: dict[str, tuple[str, type[msgspec.Struct]]] = {
-            "clock": (keys.sim_clock, Clock),
-            "scan": (keys.sim_scan, LaserScan),
-            "odom": (keys.sim_odom, Odometry),
-            "joint_states": (keys.sim_joint_states, JointState),
-            "ground_truth": (keys.sim_ground_truth, Odometry),
-            "radiation": (keys.sim_radiation, RadiationReading),
-            "points": (keys.sim_points, PointCloud),
-        }
+        # The sim's streams, named as SimRunner emits them (the keys' last part).
         self.publishers: dict[str, TypedPublisher[Any]] = {
-            name: TypedPublisher(session, key, message_type)
-            for name, (key, message_type) in types.items()
+            topic.short: publisher_for(session, keys.robot, topic) for topic in published_by("sim")
         }
-        self.meters = {name: ctx.health.meter(name) for name in types}
+        self.meters = {name: ctx.health.meter(name) for name in self.publishers}
         self.runner = SimRunner(sim, self.emit)
         self.pacer = Pacer(sim.config.real_time_factor)
         self.inbox = CommandInbox()
