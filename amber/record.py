@@ -296,7 +296,10 @@ class Recorder:
         self.channels: dict[str, Any] = {
             name: self._channel_for(topic) for name, topic in self.topics.items()
         }
-        self.channels.pop("odom", None)  # odometry is written as the odom → base_link transform
+        # Transforms all go to one /tf channel: odometry as odom → base_link, map → odom.
+        self.channels.pop("odom", None)
+        self.channels.pop("map_to_odom", None)
+        self._map_to_odom_seen = False
         self.channels["map"] = ch.GridChannel(
             f"/{keys.localization_srv_map.replace('/srv', '')}", context=ctx
         )
@@ -393,11 +396,25 @@ class Recorder:
         elif name == "pose":
             pose = message.pose.pose
             self._log("pose", pose_in_frame(message.stamp, message.frame_id, pose), message.stamp)
-            if self._odom_base is not None:
-                # map→odom = map→base_link · (odom→base_link)⁻¹ (REP-105: one parent each).
+            if self._odom_base is not None and not self._map_to_odom_seen:
+                # Until localisation's own map→odom arrives (older services do not publish
+                # it): map→odom = map→base_link · (odom→base_link)⁻¹ (REP-105).
                 map_odom = pose_to_matrix(pose) @ np.linalg.inv(self._odom_base)
                 tf = fg_transform(message.frame_id or "map", "odom", map_odom, message.stamp)
                 self._log("tf", _fg().FrameTransforms(transforms=[tf]), message.stamp)
+        elif name == "map_to_odom":
+            self._map_to_odom_seen = True
+            t = message.transform
+            tf = _fg().FrameTransform(
+                timestamp=fg_timestamp(message.stamp),
+                parent_frame_id=message.frame_id,
+                child_frame_id=message.child_frame_id,
+                translation=_fg().Vector3(x=t.translation.x, y=t.translation.y, z=t.translation.z),
+                rotation=_fg().Quaternion(
+                    x=t.rotation.x, y=t.rotation.y, z=t.rotation.z, w=t.rotation.w
+                ),
+            )
+            self._log("tf", _fg().FrameTransforms(transforms=[tf]), message.stamp)
         elif name in ("particles", "path"):
             self._log(
                 name, poses_in_frame(message.stamp, message.frame_id, message.poses), message.stamp
