@@ -147,6 +147,14 @@ TOPICS: tuple[Topic, ...] = (
         ("localization",),
         doc="map pose of base_link with covariance",
     ),
+    Topic(
+        "localization/map_to_odom",
+        core.TransformStamped,
+        20.0,
+        "frame_transform",
+        ("localization",),
+        doc="map → odom correction (REP-105), with each pose",
+    ),
     Topic("localization/particles", core.PoseArray, 1.0, "poses", ("localization",), doc="AMCL"),
     # base planner
     Topic("base_planner/path", core.Path, None, "poses", ("base_planner",), doc="global plan"),
