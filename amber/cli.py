@@ -190,7 +190,7 @@ def open_router_session(options: SessionOptions) -> _RouterSession:
 
 def cmd_router(argv: list[str]) -> int:
     """``amber router``: a Zenoh router (Python session in ``mode: router``)."""
-    from amber.common.node import setup_logging
+    from amber.common.node import setup_logging, wait_for_stop
 
     parser = argparse.ArgumentParser(prog="amber router", description="Run a Zenoh router.")
     add_session_args(parser)
@@ -208,7 +208,7 @@ def cmd_router(argv: list[str]) -> int:
             ", ".join(options.listen) or "(config)",
             f" with config {options.config}" if options.config else "",
         )
-        stop.wait()
+        wait_for_stop(stop)
     return 0
 
 

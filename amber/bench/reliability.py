@@ -29,7 +29,8 @@ Everything runs as real processes over Zenoh on loopback, started by the same
   (SIGTERM, SIGKILL after the deadline; ``stack_stop_sigkilled`` counts, per service, the
   stops that needed the SIGKILL). After each stop, ``/proc`` is scanned for any
   process carrying this run's marker in its environment (so grandchildren count too):
-  ``leftover_processes`` is the total found.
+  ``leftover_processes`` is the total found. ``clean_stops`` counts the stops where every
+  service exited on SIGTERM and nothing was left.
 
 * **kills** — the whole stack at rtf 4 runs a short mission (:data:`KILL_SPEC`). At
   four moments spread over it (after 1/5, 2/5, 3/5, 4/5 of the points, plus a seeded
@@ -669,6 +670,7 @@ def stack_cycles(services: Sequence[str], cycles: int, log_dir: Path) -> dict[st
     leftovers = 0
     failed = 0
     sigkilled: Counter[str] = Counter()
+    clean = 0
     for _ in range(cycles):
         started = time.monotonic()
         with running_stack(services, log_dir, robot="relcycle") as stack:
@@ -681,12 +683,14 @@ def stack_cycles(services: Sequence[str], cycles: int, log_dir: Path) -> dict[st
         sigkilled.update(stack.supervisor.killed_at_stop)
         found = processes_with_marker(stack.marker)
         leftovers += len(found)
+        clean += not stack.supervisor.killed_at_stop and not found
     durations_up.sort()
     durations_down.sort()
     return {
         "stack_cycles": cycles - failed,
         "stack_cycles_attempted": cycles,
         "leftover_processes": leftovers,
+        "clean_stops": clean,
         "stack_stop_sigkilled": dict(sigkilled),
         "stack_services": list(services),
         "stack_up_median_s": round(durations_up[len(durations_up) // 2], 2)

@@ -41,6 +41,25 @@ class NodeContext:
     log: logging.Logger
 
 
+STOP_POLL_S = 0.5
+"""Wall seconds between checks of a stop event the main thread waits on (see
+:func:`wait_for_stop`)."""
+
+
+def wait_for_stop(stop: threading.Event, poll_s: float = STOP_POLL_S) -> None:
+    """Block the main thread until ``stop`` is set, in slices of ``poll_s`` wall seconds.
+
+    Why not ``stop.wait()``: a process-directed SIGTERM may be delivered to any thread,
+    and Zenoh's runtime threads are many. Python's C-level handler then only flags the
+    signal; the Python handler (which sets ``stop``) runs in the main thread the next
+    time it executes bytecode. A main thread blocked in an untimed ``Event.wait()`` never
+    does, so the process ignored SIGTERM until SIGKILL (seen once in 20 stack stops).
+    A timed wait returns to the interpreter every ``poll_s`` and runs the handler.
+    """
+    while not stop.wait(poll_s):
+        pass
+
+
 def setup_logging(service: str, level: str = "INFO") -> None:
     """Log to stderr with sim-independent wall timestamps and the service name."""
     logging.basicConfig(

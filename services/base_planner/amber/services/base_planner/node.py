@@ -35,7 +35,7 @@ from amber.common.messages.base_planner import (
     PlanRequest,
 )
 from amber.common.messages.core import LaserScan, Odometry, Path, Pose, PoseWithCovariance, Twist
-from amber.common.node import NodeContext, run_node
+from amber.common.node import NodeContext, run_node, wait_for_stop
 from amber.common.topics import topic
 from amber.services.base_planner.errors import BasePlannerError, Canceled, NoPose
 from amber.services.base_planner.grid import load_map_yaml
@@ -264,7 +264,7 @@ def body(ctx: NodeContext) -> None:
     node = BasePlannerNode(ctx)
     ctx.log.info("base planner ready: map %s, %.0f Hz", ctx.args.map, node.rate_hz)
     ctx.health.state = "ok"
-    ctx.stop.wait()
+    wait_for_stop(ctx.stop)
     ctx.health.state = "stopping"
     current = node.action.current
     if current is not None:
