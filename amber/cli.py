@@ -1,8 +1,8 @@
 """The ``amber`` command line.
 
 Sub-commands: ``demo``, ``up``, ``service NAME``, ``mission ...``, ``map build``,
-``status``, ``bench NAME``, ``router``, ``record``. Heavy imports happen inside each command so
-``amber --help`` is instant.
+``status``, ``bench NAME``, ``router``, ``record``, ``view``, ``console``. Heavy imports
+happen inside each command so ``amber --help`` is instant.
 """
 
 from __future__ import annotations
@@ -507,6 +507,8 @@ COMMANDS: dict[str, Any] = {
     "bench": cmd_bench,
     "router": cmd_router,
     "record": "amber.record",
+    "view": "amber.view.live",
+    "console": "amber.console.cli",
 }
 
 USAGE = """usage: amber COMMAND [options]
@@ -521,6 +523,8 @@ commands:
   bench     benchmarks (amber bench NAME [--json])
   router    a Zenoh router (Python session in router mode; --config deploy/secure/router.json5)
   record    record the bus to an MCAP file for Foxglove (amber record --out F.mcap)
+  view      live Foxglove view: WebSocket server with the robot in 3D (amber view --port 8765)
+  console   operator web console: missions, live progress, map, heatmaps (--port 8080)
 """
 
 

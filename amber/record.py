@@ -43,7 +43,7 @@ import signal
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import msgspec
 import numpy as np
@@ -274,21 +274,22 @@ def _json_bytes(raw: bytes) -> bytes | None:
         return None
 
 
-class Recorder:
-    """Subscribes to the robot's keys and writes an MCAP file with the foxglove-sdk.
+class Bridge:
+    """Subscribes to the robot's keys and logs them to Foxglove channels of ``context``.
 
-    Use as a context manager; :meth:`pump` converts and writes what arrived.
+    The one channel table of the system's Foxglove output: ``amber record`` attaches an
+    MCAP writer to the context (:class:`Recorder`), ``amber view`` a WebSocket server
+    (:class:`amber.view.live.LiveView`), so a recording and a live view always hold the
+    same channels. Use as a context manager; :meth:`pump` converts and logs what arrived.
     """
 
-    def __init__(self, session: Any, keys: Keys, out: Path) -> None:
+    def __init__(self, session: Any, keys: Keys, context: Any) -> None:
         import foxglove
         import foxglove.channels as ch
 
         self.session = session
         self.keys = keys
-        self.out = out
-        self.context = foxglove.Context()
-        self.writer = foxglove.open_mcap(out, allow_overwrite=True, context=self.context)
+        self.context = context
         ctx = self.context
         # One channel per shown topic of the topic table, named by its key's last part,
         # plus what record derives: the map (queried), transforms and measurement markers.
@@ -488,9 +489,14 @@ class Recorder:
         except (ServiceUnavailable, AmberError) as exc:
             log.info("map not available yet: %s", exc)
             return False
-        self._log("map", occupancy_grid(grid), grid.stamp or self.sim_time)
+        message, stamp = occupancy_grid(grid), grid.stamp or self.sim_time
+        self._log("map", message, stamp)
+        self._on_map(message, stamp)
         self.map_recorded = True
         return True
+
+    def _on_map(self, message: Any, stamp: float) -> None:
+        """Hook: the map was logged (a live view keeps it to re-send to new clients)."""
 
     def pump(self, wait_s: float = 0.05) -> None:
         """Write every message received so far (waits up to ``wait_s`` for the first)."""
@@ -509,18 +515,35 @@ class Recorder:
                 return
 
     def close(self) -> None:
-        """Undeclare subscribers, write what is queued and finish the MCAP file."""
+        """Undeclare subscribers and log what is queued."""
         for subscriber in self._subscribers:
             subscriber.undeclare()
         self._subscribers.clear()
         self.pump(0.0)
-        self.writer.close()
 
-    def __enter__(self) -> Recorder:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class Recorder(Bridge):
+    """The bridge's channels written to an MCAP file with the foxglove-sdk writer."""
+
+    def __init__(self, session: Any, keys: Keys, out: Path) -> None:
+        import foxglove
+
+        self.out = out
+        context = foxglove.Context()
+        # The writer first, so it sees every channel from its creation on.
+        self.writer = foxglove.open_mcap(out, allow_overwrite=True, context=context)
+        super().__init__(session, keys, context)
+
+    def close(self) -> None:
+        """Log what is queued and finish the MCAP file."""
+        super().close()
+        self.writer.close()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,6 +25,7 @@ from scipy.interpolate import RBFInterpolator
 from scipy.optimize import linear_sum_assignment
 
 from amber.services.scan_mission.estimate import Estimate
+from amber.services.scan_mission.report_html import write_report_html
 from amber.services.scan_mission.scan_points import Wall
 from amber.services.scan_mission.stations import GridMap, RoomPlan
 from amber.services.scan_mission.store import ResultsStore
@@ -55,6 +56,7 @@ class ReportFiles:
     measurements: Path
     heatmaps: list[Path]
     top_view: Path
+    html: Path | None = None
 
 
 def wall_coverage(
@@ -278,7 +280,10 @@ def write_report(
         or any(p.wall_id == w.wall_id for p in plan.points)
     ]
     top = _top_view(out / "top_view.png", plan, rows, store.base_poses(mission_id), grid, sources)
-    return ReportFiles(summary_path, csv_path, heatmaps, top)
+    page = write_report_html(
+        out / "report.html", summary_path, rows, top_view=top, heatmaps=heatmaps
+    )
+    return ReportFiles(summary_path, csv_path, heatmaps, top, page)
 
 
 def _finite(value: Any) -> Any:
