@@ -284,7 +284,6 @@ class Bridge:
     """
 
     def __init__(self, session: Any, keys: Keys, context: Any) -> None:
-        import foxglove
         import foxglove.channels as ch
 
         self.session = session
