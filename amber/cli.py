@@ -1,8 +1,8 @@
 """The ``amber`` command line.
 
 Sub-commands: ``demo``, ``up``, ``service NAME``, ``mission ...``, ``map build``,
-``status``, ``bench NAME``, ``router``, ``record``, ``view``, ``console``. Heavy imports
-happen inside each command so ``amber --help`` is instant.
+``status``, ``bench NAME``, ``router``, ``record``, ``view``, ``console``, ``params NAME``.
+Heavy imports happen inside each command so ``amber --help`` is instant.
 """
 
 from __future__ import annotations
@@ -509,6 +509,7 @@ COMMANDS: dict[str, Any] = {
     "record": "amber.record",
     "view": "amber.view.live",
     "console": "amber.console.cli",
+    "params": "amber.paramfiles",
 }
 
 USAGE = """usage: amber COMMAND [options]
@@ -525,6 +526,7 @@ commands:
   record    record the bus to an MCAP file for Foxglove (amber record --out F.mcap)
   view      live Foxglove view: WebSocket server with the robot in 3D (amber view --port 8765)
   console   operator web console: missions, live progress, map, heatmaps (--port 8080)
+  params    a service's params file with its defaults and docs (amber params NAME)
 """
 
 

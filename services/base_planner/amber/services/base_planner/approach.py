@@ -32,45 +32,105 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+import msgspec
+
 from amber.common.geometry import wrap_angle
+from amber.common.params import require
 
 Phase = Literal["translate", "rotate", "done"]
 
 
-@dataclass(frozen=True)
-class ApproachConfig:
-    """Final-approach parameters: speeds m/s and rad/s, gains 1/s (``line_lateral_gain``
-    1/m), decelerations m/s² and rad/s², distances m, angles rad, fractions of the goal
-    tolerances."""
+class ApproachConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Final approach: line tracking or point seeking, the xy latch, then the rotation in
+    place (module docstring)."""
 
     max_speed: float = 0.20
+    """Linear speed limit of the approach, m/s."""
     linear_gain: float = 1.2
+    """Speed per metre left (``k`` of ``min(v_max, k·s, √(2·a·s))``), 1/s."""
     linear_decel: float = 0.35
+    """Deceleration of the speed profile (``a``), m/s²."""
     min_speed: float = 0.01
+    """Lowest linear speed while still driving, m/s."""
     heading_gain: float = 2.0
+    """Yaw rate per rad of bearing to the goal point while seeking it, 1/s."""
     near_distance: float = 0.12
+    """Within this distance of the goal point it turns in place to face it, then drives
+    straight (steering is ill-conditioned that close), m; also the cone's apex offset."""
     near_yaw_rate: float = 0.15
+    """Yaw-rate limit while driving straight at the point when near, rad/s."""
     near_turn_angle: float = 0.25
+    """Bearing above which the near turn-in-place starts, rad."""
     near_turn_release: float = 0.05
+    """Bearing below which the near turn-in-place ends (hysteresis), rad."""
     max_yaw_rate: float = 0.6
+    """Yaw-rate limit of every phase, rad/s."""
     yaw_gain: float = 2.0
+    """Yaw rate per rad of heading error in turns in place (``k``), 1/s."""
     yaw_decel: float = 1.0
+    """Yaw deceleration of the rotation profile (``α``), rad/s²."""
     min_yaw_rate: float = 0.02
+    """Lowest yaw rate of a turn in place, rad/s."""
     xy_stop_fraction: float = 0.15
+    """The xy latch closes below this fraction of the goal's xy tolerance."""
     xy_unlatch_factor: float = 2.5
+    """The xy latch opens again beyond this multiple of the xy tolerance."""
     yaw_stop_fraction: float = 0.25
+    """The rotation ends below this fraction of the goal's yaw tolerance."""
     yaw_unlatch_factor: float = 3.0
+    """``done`` rotates again beyond this multiple of the yaw tolerance."""
     along_stop: float = 0.002
+    """Line tracking stops within this distance along the line from the goal, m."""
     line_heading_limit: float = 1.6
+    """Line tracking needs the heading within this of the goal yaw, rad."""
     retry_heading_limit: float = 0.5
+    """A back-up retry stops if the heading drifts beyond this from the goal yaw, rad."""
     align_angle: float = 0.6
+    """Heading error to the line's desired heading above which it turns in place onto it
+    first, rad."""
     align_release: float = 0.1
+    """... and below which that turn ends (hysteresis), rad."""
     line_heading_gain: float = 3.0
+    """Yaw rate per rad of heading error while tracking the line (``k_θ``), 1/s."""
     line_lateral_gain: float = 10.0
+    """Desired heading ``−atan(k_y·y)`` per metre off the line (``k_y``), 1/m."""
     retry_distance: float = 0.25
+    """A retry backs up this far along the line, m."""
     retry_speed: float = 0.1
+    """Speed of the back-up, m/s."""
     max_retries: int = 2
+    """Back-up retries before finishing on the point instead."""
     retry_fraction: float = 0.33
+    """Ending off the line by more than this fraction of the xy tolerance triggers a retry."""
+
+    def __post_init__(self) -> None:
+        require(self.max_speed > 0, "max_speed", "must be > 0")
+        require(self.max_yaw_rate > 0, "max_yaw_rate", "must be > 0")
+        require(0 <= self.min_speed <= self.max_speed, "min_speed", "must be in [0, max_speed]")
+        require(
+            0 <= self.min_yaw_rate <= self.max_yaw_rate,
+            "min_yaw_rate",
+            "must be in [0, max_yaw_rate]",
+        )
+        require(self.linear_decel > 0, "linear_decel", "must be > 0")
+        require(self.yaw_decel > 0, "yaw_decel", "must be > 0")
+        require(
+            self.xy_unlatch_factor > self.xy_stop_fraction,
+            "xy_unlatch_factor",
+            "must be > xy_stop_fraction",
+        )
+        require(
+            self.yaw_unlatch_factor > self.yaw_stop_fraction,
+            "yaw_unlatch_factor",
+            "must be > yaw_stop_fraction",
+        )
+        require(
+            self.near_turn_release <= self.near_turn_angle,
+            "near_turn_release",
+            "must be <= near_turn_angle",
+        )
+        require(self.align_release <= self.align_angle, "align_release", "must be <= align_angle")
+        require(self.max_retries >= 0, "max_retries", "must be >= 0")
 
 
 @dataclass

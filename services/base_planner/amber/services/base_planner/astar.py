@@ -57,7 +57,15 @@ class GridPath:
 
 
 class GridPlanner(Protocol):
-    """Global planner slot: plans between two cells of a costmap."""
+    """Global planner slot (``GLOBAL_PLANNERS``): plans between two cells of a costmap."""
+
+    def prepare(self, costmap: Costmap) -> None:
+        """Precompute what plans on ``costmap`` need (the navigator calls it once per map)."""
+        ...
+
+    def check_endpoints(self, costmap: Costmap, start: Cell, goal: Cell) -> None:
+        """Raise the matching :class:`BasePlannerError` if no plan can join the cells."""
+        ...
 
     def plan(self, costmap: Costmap, start: Cell, goal: Cell) -> GridPath:
         """An optimal (or best-effort) path; raises a :class:`BasePlannerError` subclass."""

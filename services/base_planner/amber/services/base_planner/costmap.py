@@ -24,11 +24,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from amber.common.errors import ConfigError
+from amber.common.params import require
+from amber.common.robot import BASE
 from amber.services.base_planner.grid import CellFrame, GridMap
 
 FREE = 0
@@ -37,31 +39,33 @@ LETHAL = 254
 NO_INFORMATION = 255
 
 
-@dataclass(frozen=True)
-class InflationConfig:
-    """Inflation parameters (costmap_2d names), m and 1/m.
+class InflationConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Inflation of the static global costmap (costmap_2d's inflation layer names)."""
 
-    Attributes:
-        inscribed_radius: Largest circle inside the footprint, m.
-        circumscribed_radius: Smallest circle around the footprint, m.
-        inflation_radius: Distance from an obstacle beyond which the cost is 0, m.
-        cost_scaling_factor: Exponential decay rate of the cost, 1/m.
-        occupied_thresh: Occupancy percent at or above which a map cell is an obstacle.
-    """
-
-    inscribed_radius: float
-    circumscribed_radius: float
+    inscribed_radius: float = BASE.inscribed_radius
+    """Largest circle inside the footprint, m (the robot's, ``amber.common.robot.BASE``)."""
+    circumscribed_radius: float = BASE.circumscribed_radius
+    """Smallest circle around the footprint, m (the robot's)."""
     inflation_radius: float = 1.0
+    """Distance from an obstacle beyond which the cost is 0, m."""
     cost_scaling_factor: float = 4.0
+    """Exponential decay rate of the cost beyond the inscribed radius, 1/m."""
     occupied_thresh: int = 65
+    """Occupancy, percent, at or above which a map cell is an obstacle."""
 
     def __post_init__(self) -> None:
-        if not 0 < self.inscribed_radius <= self.circumscribed_radius:
-            raise ConfigError("need 0 < inscribed_radius <= circumscribed_radius")
-        if self.inflation_radius < self.inscribed_radius or self.cost_scaling_factor <= 0:
-            raise ConfigError(
-                "need inflation_radius >= inscribed_radius and cost_scaling_factor > 0"
-            )
+        require(
+            0 < self.inscribed_radius <= self.circumscribed_radius,
+            "inscribed_radius",
+            "must be > 0 and <= circumscribed_radius",
+        )
+        require(
+            self.inflation_radius >= self.inscribed_radius,
+            "inflation_radius",
+            "must be >= inscribed_radius",
+        )
+        require(self.cost_scaling_factor > 0, "cost_scaling_factor", "must be > 0")
+        require(0 <= self.occupied_thresh <= 100, "occupied_thresh", "must be in [0, 100]")
 
 
 def inflation_cost(distance_m: NDArray[np.float64], config: InflationConfig) -> NDArray[np.uint8]:
@@ -174,23 +178,25 @@ def build_global_costmap(grid: GridMap, config: InflationConfig) -> Costmap:
     )
 
 
-@dataclass(frozen=True)
-class LocalCostmapConfig:
-    """Rolling-window costmap parameters.
-
-    Attributes:
-        size_m: Window side length, m (the window is centred on the robot, axis-aligned).
-        resolution: Cell size, m.
-        obstacle_range: Returns farther than this (m) are not marked.
-        raytrace_range: Rays clear free space up to this range, m.
-        use_static: Also copy obstacles of the static map into the window.
-    """
+class LocalCostmapConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Rolling-window local costmap from the lidar (costmap_2d's obstacle layer)."""
 
     size_m: float = 5.0
+    """Window side length, m (centred on the robot, axis-aligned)."""
     resolution: float = 0.05
+    """Cell size, m."""
     obstacle_range: float = 4.0
+    """Returns farther than this are not marked, m."""
     raytrace_range: float = 4.5
+    """Rays clear free space up to this range (beams with no return too), m."""
     use_static: bool = True
+    """Also copy the static map's obstacles into the window."""
+
+    def __post_init__(self) -> None:
+        require(self.resolution > 0, "resolution", "must be > 0")
+        require(self.size_m >= 3 * self.resolution, "size_m", "must be >= 3 cells")
+        require(self.obstacle_range > 0, "obstacle_range", "must be > 0")
+        require(self.raytrace_range > 0, "raytrace_range", "must be > 0")
 
 
 class LocalCostmap:

@@ -22,40 +22,72 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
 from amber.common.geometry import wrap_angles
+from amber.common.params import require
 from amber.services.base_planner.costmap import Costmap
 from amber.services.base_planner.footprint import Footprint
 
 
-@dataclass(frozen=True)
-class DwaConfig:
-    """DWA parameters (m, s, rad)."""
+class DwaConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """DWA local controller: limits, sampling, rollouts and score weights (module
+    docstring: every score term is normalised to about [0, 1])."""
 
     max_speed: float = 0.6
+    """Forward speed limit, m/s."""
     min_speed: float = 0.0
+    """Lowest sampled linear speed, m/s (0: DWA never reverses; recoveries do)."""
     max_yaw_rate: float = 1.2
+    """Yaw-rate limit, rad/s."""
     max_accel: float = 0.8
+    """Linear acceleration limit of the dynamic window, m/s²."""
     max_yaw_accel: float = 2.0
+    """Yaw acceleration limit of the dynamic window, rad/s²."""
     control_period: float = 0.05
+    """Control period the controller is stepped at, s (sim time)."""
     window_time: float = 0.25
-    """The window spans ``±accel · window_time`` around the current command: wider than
+    """The window spans ``±accel · window_time`` around the current command, s: wider than
     one period so a few steps can reach distant velocities even if the base lags."""
     linear_samples: int = 7
+    """Linear speeds sampled across the window."""
     angular_samples: int = 15
+    """Yaw rates sampled across the window."""
     horizon: float = 1.6
+    """Rollout duration scored, s."""
     rollout_dt: float = 0.1
+    """Time step of the rollout poses, s."""
     lookahead: float = 0.9
+    """Carrot distance along the path for the goal-progress term, m."""
     clearance_cap: float = 0.30
+    """Footprint clearance above this counts as fully clear, m."""
     safety_horizon: float = 1.6
-    """Rollout time (s) checked with the exact footprint; at least the stopping time."""
+    """Rollout time checked with the exact footprint, s; at least the stopping time."""
     w_path: float = 2.0
+    """Weight of the rollout end's distance from the path (per reach ``max_speed · horizon``)."""
     w_heading: float = 0.6
+    """Weight of the heading difference to the path there (per π)."""
     w_goal: float = 2.5
+    """Weight of the rollout end's distance to the carrot (per reach)."""
     w_clearance: float = 0.6
+    """Weight of the missing clearance (per ``clearance_cap``)."""
     w_speed: float = 0.4
+    """Reward for forward speed (per ``max_speed``)."""
+
+    def __post_init__(self) -> None:
+        require(self.max_speed > 0, "max_speed", "must be > 0")
+        require(self.min_speed <= self.max_speed, "min_speed", "must be <= max_speed")
+        require(self.max_yaw_rate >= 0, "max_yaw_rate", "must be >= 0")
+        require(self.max_accel > 0, "max_accel", "must be > 0")
+        require(self.max_yaw_accel > 0, "max_yaw_accel", "must be > 0")
+        require(self.control_period > 0, "control_period", "must be > 0")
+        require(self.linear_samples >= 1, "linear_samples", "must be >= 1")
+        require(self.angular_samples >= 1, "angular_samples", "must be >= 1")
+        require(self.rollout_dt > 0, "rollout_dt", "must be > 0")
+        require(self.horizon >= self.rollout_dt, "horizon", "must be >= rollout_dt")
+        require(self.clearance_cap > 0, "clearance_cap", "must be > 0")
 
 
 @dataclass

@@ -15,37 +15,40 @@ provided that improves on the start.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from amber.common.params import require
 from amber.services.base_planner.costmap import Costmap
 from amber.services.base_planner.footprint import Footprint
 
 
-@dataclass(frozen=True)
-class EscapeConfig:
-    """Escape search parameters.
-
-    Attributes:
-        speed: Linear speed of the arcs, m/s (slow: the base is close to obstacles).
-        yaw_rates: Yaw rates of the arcs and of the turns in place, rad/s.
-        primitive_time: Duration of one primitive, s.
-        depth: Maximum number of primitives in a sequence.
-        beam: Sequences kept per depth (the best by centre clearance).
-        turn_margin: Clearance beyond the circumscribed radius and the footprint
-            threshold that counts as "can turn in place", m.
-        goal_weight: Weight of the distance to the goal against clearance (m per m).
-    """
+class EscapeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Escape search: a beam search over short arcs to a pose the base can turn at."""
 
     speed: float = 0.15
+    """Linear speed of the arcs, m/s (slow: the base is close to obstacles)."""
     yaw_rates: tuple[float, ...] = (-0.6, -0.3, -0.12, 0.0, 0.12, 0.3, 0.6)
+    """Yaw rates of the arcs and of the turns in place, rad/s."""
     primitive_time: float = 2.0
+    """Duration of one primitive, s."""
     depth: int = 4
+    """Maximum number of primitives in a sequence."""
     beam: int = 24
+    """Sequences kept per depth (the best by centre clearance)."""
     turn_margin: float = 0.05
+    """Clearance beyond the circumscribed radius and the footprint threshold that counts
+    as "can turn in place", m."""
     goal_weight: float = 0.05
+    """Weight of the distance to the goal against clearance, m per m."""
+
+    def __post_init__(self) -> None:
+        require(self.speed > 0, "speed", "must be > 0")
+        require(self.primitive_time > 0, "primitive_time", "must be > 0")
+        require(self.depth >= 1, "depth", "must be >= 1")
+        require(self.beam >= 1, "beam", "must be >= 1")
 
 
 Primitive = tuple[float, float, float]
@@ -151,28 +154,25 @@ def sequence_end(
     return float(state[0, 0]), float(state[0, 1]), float(math.remainder(state[0, 2], 2 * math.pi))
 
 
-@dataclass(frozen=True)
-class TrackingConfig:
+class TrackingConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Gains of the arc-tracking controller (Kanayama et al., "A stable tracking control
     method for an autonomous mobile robot", ICRA 1990): ``v = v_r·cos e_θ + k_x·e_x``,
     ``ω = ω_r + v_r·(k_y·e_y + k_θ·sin e_θ) + k_ω·sin e_θ`` with the errors in the robot
     frame; the last term (not in the paper) keeps the heading servoed through turns in
-    place, where ``v_r = 0`` silences the others.
-
-    Attributes:
-        k_x: Along-track gain, 1/s.
-        k_y: Cross-track gain, 1/m².
-        k_theta: Heading gain, 1/m.
-        k_omega: Heading gain independent of speed, 1/s.
-        max_linear, max_angular: Command limits, m/s and rad/s.
-    """
+    place, where ``v_r = 0`` silences the others."""
 
     k_x: float = 2.0
+    """Along-track gain, 1/s."""
     k_y: float = 40.0
+    """Cross-track gain, 1/m²."""
     k_theta: float = 6.0
+    """Heading gain, 1/m."""
     k_omega: float = 2.0
+    """Heading gain independent of speed, 1/s."""
     max_linear: float = 0.25
+    """Linear command limit, m/s."""
     max_angular: float = 0.8
+    """Angular command limit, rad/s."""
 
 
 class ArcTracker:

@@ -20,14 +20,17 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
 from amber.common.geometry import SE2, wrap_angle
 from amber.common.messages.core import LaserScan
+from amber.common.params import require
+from amber.common.registry import Registry
 from amber.common.robot import BASE, MOUNTS
 from amber.services.base_planner.approach import ApproachConfig, FinalApproach
 from amber.services.base_planner.astar import AStarPlanner, GridPlanner, smooth_path
@@ -38,7 +41,7 @@ from amber.services.base_planner.costmap import (
     LocalCostmapConfig,
     build_global_costmap,
 )
-from amber.services.base_planner.dwa import DwaConfig, DwaController
+from amber.services.base_planner.dwa import DwaConfig, DwaController, LocalController
 from amber.services.base_planner.errors import (
     BasePlannerError,
     InObstacle,
@@ -51,6 +54,7 @@ from amber.services.base_planner.escape import (
     ArcTracker,
     EscapeConfig,
     Primitive,
+    TrackingConfig,
     plan_escape,
     reversed_sequence,
     sequence_end,
@@ -64,45 +68,101 @@ State = Literal[
 Pose2 = tuple[float, float, float]
 
 
-@dataclass(frozen=True)
-class NavigatorConfig:
-    """Navigation parameters (m, s, rad); defaults from ``amber.common.robot.BASE``."""
+def _base_dwa() -> DwaConfig:
+    return DwaConfig(
+        max_speed=BASE.max_linear_speed,
+        max_yaw_rate=BASE.max_angular_speed,
+        max_accel=BASE.max_linear_accel,
+        max_yaw_accel=BASE.max_angular_accel,
+    )
 
-    inflation: InflationConfig = field(
-        default_factory=lambda: InflationConfig(BASE.inscribed_radius, BASE.circumscribed_radius)
-    )
-    local: LocalCostmapConfig = field(default_factory=LocalCostmapConfig)
-    dwa: DwaConfig = field(
-        default_factory=lambda: DwaConfig(
-            max_speed=BASE.max_linear_speed,
-            max_yaw_rate=BASE.max_angular_speed,
-            max_accel=BASE.max_linear_accel,
-            max_yaw_accel=BASE.max_angular_accel,
-        )
-    )
-    approach: ApproachConfig = field(default_factory=ApproachConfig)
+
+class NavigatorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Navigation: plugins, global plan, following, progress checking and recoveries
+    (module docstring); the DWA limits default to ``amber.common.robot.BASE``."""
+
+    global_planner: str = "astar"
+    """Global planner plugin (``GLOBAL_PLANNERS``)."""
+    controller: str = "dwa"
+    """Local controller plugin (``LOCAL_CONTROLLERS``)."""
     cost_weight: float = 3.0
+    """Weight of the inflation cost against distance in the global plan: an edge costs
+    ``length · (1 + cost_weight · cost / 252)``."""
     footprint_margin: float = 0.02
+    """Clearance the controller keeps between the footprint and obstacles, m."""
     path_spacing: float = 0.05
+    """Spacing of the resampled global path, m."""
     pregoal_distance: float = 1.0
+    """Longest straight lead-in behind the goal along its yaw the plan goes through, m
+    (0: none)."""
     approach_radius: float = 0.60
+    """The final approach starts with this much path left, m."""
     approach_close: float = 0.30
+    """... or this close to the goal in a straight line, m."""
     max_approach_attempts: int = 3
+    """Final approaches re-run when the latch closes outside the goal tolerance."""
     slowdown_decel: float = 0.3
+    """Deceleration of the speed limit before the approach radius, m/s²."""
     approach_entry_speed: float = 0.18
+    """Speed limit at the approach radius, m/s."""
     local_path_length: float = 2.5
+    """Length of the global path handed to the local controller, m."""
     replan_deviation: float = 0.5
+    """Replan when the base is farther than this from the path, m."""
     pose_timeout: float = 1.0
+    """A localised pose older than this stops the base, sim s."""
     pose_abort: float = 5.0
+    """... and after this long without a fresh pose the goal aborts, sim s."""
     progress_window: float = 8.0
+    """The remaining path must shrink by ``progress_distance`` within this, sim s."""
     progress_distance: float = 0.10
+    """Progress that counts, m."""
     blocked_time: float = 1.5
+    """The controller finding no admissible command this long starts a recovery, sim s."""
     max_recoveries: int = 5
+    """Recoveries without progress before the goal aborts with ``stuck``."""
     recovery_rotate: float = math.pi / 2
-    escape: EscapeConfig = field(default_factory=EscapeConfig)
+    """Turn of the rotate recovery, rad."""
     shim_angle: float = 1.0
+    """Rotation shim: turn in place first when the path leaves at more than this from the
+    heading, rad."""
     shim_release: float = 0.35
+    """... until the heading is within this of it (hysteresis), rad."""
     shim_lookahead: float = 0.4
+    """Straight-line distance to the path point the shim aims at, m."""
+    inflation: InflationConfig = msgspec.field(default_factory=InflationConfig)
+    """Global costmap inflation."""
+    local: LocalCostmapConfig = msgspec.field(default_factory=LocalCostmapConfig)
+    """Local costmap."""
+    dwa: DwaConfig = msgspec.field(default_factory=_base_dwa)
+    """DWA local controller."""
+    approach: ApproachConfig = msgspec.field(default_factory=ApproachConfig)
+    """Final approach."""
+    escape: EscapeConfig = msgspec.field(default_factory=EscapeConfig)
+    """Escape arcs (recovery, undocking, staging)."""
+    tracking: TrackingConfig = msgspec.field(default_factory=TrackingConfig)
+    """Closed-loop tracking of escape and docking arcs."""
+
+    def __post_init__(self) -> None:
+        require(self.cost_weight >= 0, "cost_weight", "must be >= 0")
+        require(self.footprint_margin >= 0, "footprint_margin", "must be >= 0")
+        require(self.path_spacing > 0, "path_spacing", "must be > 0")
+        require(self.pregoal_distance >= 0, "pregoal_distance", "must be >= 0")
+        require(self.pose_timeout > 0, "pose_timeout", "must be > 0")
+        require(self.pose_abort >= self.pose_timeout, "pose_abort", "must be >= pose_timeout")
+        require(self.progress_window > 0, "progress_window", "must be > 0")
+        require(self.max_recoveries >= 0, "max_recoveries", "must be >= 0")
+        require(self.shim_release <= self.shim_angle, "shim_release", "must be <= shim_angle")
+        require(self.local_path_length > 0, "local_path_length", "must be > 0")
+
+
+GLOBAL_PLANNERS: Registry[GridPlanner] = Registry("global planner")
+"""Global planner slot: factories ``(NavigatorConfig) -> GridPlanner``."""
+GLOBAL_PLANNERS.register("astar", lambda c: AStarPlanner(cost_weight=c.cost_weight))
+
+LOCAL_CONTROLLERS: Registry[LocalController] = Registry("local controller")
+"""Local controller slot: factories ``(NavigatorConfig, Footprint) -> LocalController``."""
+LOCAL_CONTROLLERS.register("dwa", lambda c, footprint: DwaController(c.dwa, footprint))
 
 
 @dataclass
@@ -160,9 +220,8 @@ class Navigator:
         c = self.config
         self.grid = grid
         self.costmap: Costmap = build_global_costmap(grid, c.inflation)
-        self.planner: GridPlanner = planner or AStarPlanner(cost_weight=c.cost_weight)
-        if isinstance(self.planner, AStarPlanner):
-            self.planner.prepare(self.costmap)
+        self.planner: GridPlanner = planner or GLOBAL_PLANNERS.create(c.global_planner, c)
+        self.planner.prepare(self.costmap)
         self.footprint = Footprint(
             BASE.footprint(),
             BASE.inscribed_radius,
@@ -170,7 +229,7 @@ class Navigator:
             margin=c.footprint_margin,
         )
         self.local = LocalCostmap(c.local, self.costmap)
-        self.dwa = DwaController(c.dwa, self.footprint)
+        self.controller: LocalController = LOCAL_CONTROLLERS.create(c.controller, c, self.footprint)
         self.state: State = "idle"
         self.path: PlannedPath | None = None
         self.goal: Pose2 = (0.0, 0.0, 0.0)
@@ -200,8 +259,7 @@ class Navigator:
         start_cell = cm.world_to_cell(start[0], start[1])
         goal_cell = cm.world_to_cell(goal[0], goal[1])
         planner = self.planner
-        if isinstance(planner, AStarPlanner):
-            planner.check_endpoints(cm, start_cell, goal_cell)
+        planner.check_endpoints(cm, start_cell, goal_cell)
         target_cell, tail = goal_cell, None
         pre = self._pregoal(goal)
         if (
@@ -349,7 +407,7 @@ class Navigator:
         if self._undock:
             self.state = "dock"
             self._dock_start = now
-            self._dock_tracker = ArcTracker(pose, self._undock)
+            self._dock_tracker = ArcTracker(pose, self._undock, self.config.tracking)
         return path
 
     def _undocking(self, start: Pose2) -> list[Primitive]:
@@ -502,7 +560,7 @@ class Navigator:
             c.approach_entry_speed**2
             + 2.0 * c.slowdown_decel * max(0.0, remaining - c.approach_radius)
         )
-        cmd = self.dwa.command(
+        cmd = self.controller.command(
             pose, self._command, local_path, self.local_costmap(pose), speed_limit=limit
         )
         if not cmd.valid or (cmd.linear == 0.0 and abs(cmd.angular) < 1e-3):
@@ -600,7 +658,7 @@ class Navigator:
         if self._undock:
             return self._run_undock(now, pose, dist_goal)
         if self._dock_tracker is None:
-            self._dock_tracker = ArcTracker(self.target, self._dock)
+            self._dock_tracker = ArcTracker(self.target, self._dock, self.config.tracking)
         tracker = self._dock_tracker
         t = now - self._dock_start
         if t < tracker.duration + 1.0:

@@ -36,10 +36,17 @@ from amber.common.messages.base_planner import (
 )
 from amber.common.messages.core import LaserScan, Odometry, Path, Pose, PoseWithCovariance, Twist
 from amber.common.node import NodeContext, run_node, wait_for_stop
+from amber.common.params import add_params_args, params_from_args
 from amber.common.topics import topic
 from amber.services.base_planner.errors import BasePlannerError, Canceled, NoPose
 from amber.services.base_planner.grid import load_map_yaml
-from amber.services.base_planner.navigator import Navigator, NavigatorConfig, PlannedPath
+from amber.services.base_planner.navigator import (
+    GLOBAL_PLANNERS,
+    LOCAL_CONTROLLERS,
+    Navigator,
+    PlannedPath,
+)
+from amber.services.base_planner.params import BasePlannerParams
 from amber.services.base_planner.posefusion import OdometryHistory, forward_pose
 
 SERVICE = "base_planner"
@@ -50,13 +57,46 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--map", default="maps/default_room.yaml", help="map_server YAML of the static map"
     )
-    parser.add_argument("--rate", type=float, default=20.0, help="control rate, Hz of sim time")
-    parser.add_argument("--feedback-period", type=float, default=0.5, help="feedback period, sim s")
+    add_params_args(parser, SERVICE)
+    parser.add_argument("--rate", type=float, help="control rate, Hz of sim time (params: rate)")
+    parser.add_argument(
+        "--feedback-period", type=float, help="feedback period, sim s (params: feedback_period)"
+    )
     parser.add_argument(
         "--pose-timeout",
         type=float,
-        default=NavigatorConfig.pose_timeout,
-        help="stop the base when the localised pose is older than this, sim s",
+        help="stop the base when the localised pose is older than this, sim s "
+        "(params: navigator.pose_timeout)",
+    )
+    parser.add_argument(
+        "--global-planner",
+        choices=GLOBAL_PLANNERS.names(),
+        help="global planner plugin (params: navigator.global_planner)",
+    )
+    parser.add_argument(
+        "--controller",
+        choices=LOCAL_CONTROLLERS.names(),
+        help="local controller plugin (params: navigator.controller)",
+    )
+
+
+def load_params(args: argparse.Namespace) -> BasePlannerParams:
+    """The params file with ``--set`` and the flags on top.
+
+    Raises:
+        ConfigError: naming the file and the key.
+    """
+    return params_from_args(
+        args,
+        SERVICE,
+        BasePlannerParams,
+        {
+            "rate": args.rate,
+            "feedback_period": args.feedback_period,
+            "navigator.pose_timeout": args.pose_timeout,
+            "navigator.global_planner": args.global_planner,
+            "navigator.controller": args.controller,
+        },
     )
 
 
@@ -84,14 +124,10 @@ class BasePlannerNode:
         map_path = FsPath(args.map)
         if not map_path.is_file():
             raise ConfigError(f"map file {map_path} not found")
-        if args.rate <= 0:
-            raise ConfigError("--rate must be > 0")
+        params = load_params(args)
         self.ctx = ctx
-        if args.pose_timeout <= 0:
-            raise ConfigError("--pose-timeout must be > 0")
-        self.navigator = Navigator(
-            load_map_yaml(map_path), NavigatorConfig(pose_timeout=args.pose_timeout)
-        )
+        self.params = params
+        self.navigator = Navigator(load_map_yaml(map_path), params.navigator)
         self.lock = threading.Lock()
         keys = ctx.keys
         self.clock, self._clock_sub = SimClock.attach(ctx.session, keys)
@@ -105,8 +141,8 @@ class BasePlannerNode:
         self._scan_sub = subscribe(ctx.session, keys.sim_scan, LaserScan, self.scan)
         self.cmd = publisher_for(ctx.session, keys.robot, topic("sim/cmd/base_velocity"))
         self.path_pub = publisher_for(ctx.session, keys.robot, topic("base_planner/path"))
-        self.rate_hz = float(args.rate)
-        self.feedback_period = float(args.feedback_period)
+        self.rate_hz = params.rate
+        self.feedback_period = params.feedback_period
         self.control_meter = ctx.health.meter("control")
         self.plan_server = QueryServer(
             ctx.session, keys.base_planner_srv_plan, PlanRequest, self.on_plan
