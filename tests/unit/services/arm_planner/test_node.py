@@ -8,7 +8,7 @@ import pytest
 from amber.common.codec import decode, encode
 from amber.common.messages.core import JointTrajectory
 from amber.common.robot import ARM_JOINTS
-from amber.services.arm_planner.node import JointHistory, _joints, _pose_goal, trajectory_message
+from amber.services.arm_planner.node import _joints, _pose_goal, trajectory_message
 from amber.services.arm_planner.planners import ArmPlannerError
 from amber.services.arm_planner.timing import TrapezoidalParameterization
 
@@ -23,17 +23,6 @@ def test_trajectory_message_carries_every_sample_and_decodes() -> None:
     assert message.points[-1].positions == pytest.approx([0.4] * 6)
     assert message.points[-1].time_from_start == pytest.approx(timed.duration)
     assert all(len(p.velocities) == 6 and len(p.accelerations) == 6 for p in message.points)
-
-
-def test_joint_history_returns_the_state_nearest_a_stamp_and_resets() -> None:
-    history = JointHistory(capacity=10)
-    for k in range(5):
-        history.add(float(k), np.full(6, float(k)))
-    assert history.nearest(2.4)[0] == 2.0
-    assert history.nearest(2.6)[0] == 3.0
-    assert history.nearest(99.0)[0] == 4.0
-    history.add(0.5, np.full(6, -1.0))  # time went backwards: the sim was reset
-    assert history.nearest(3.0)[0] == -1.0
 
 
 def test_requests_in_other_frames_or_with_wrong_joint_counts_are_invalid() -> None:

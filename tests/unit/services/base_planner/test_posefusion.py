@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from amber.common.geometry import SE2
-from amber.services.base_planner.posefusion import OdometryHistory, forward_pose
+from amber.services.base_planner.posefusion import forward_pose, odometry_history
 
 
 @settings(max_examples=50, deadline=None)
@@ -23,7 +23,7 @@ from amber.services.base_planner.posefusion import OdometryHistory, forward_pose
 def test_forward_pose_matches_truth(ox: float, oy: float, oyaw: float, v: float, w: float) -> None:
     # odom drifted from map by a fixed transform; the base drives a constant arc
     map_from_odom = SE2(ox, oy, oyaw)
-    history = OdometryHistory()
+    history = odometry_history()
     truth_odom = SE2(1.0, 2.0, 0.5)
     poses = {}
     dt = 0.02
@@ -44,7 +44,7 @@ def test_forward_pose_matches_truth(ox: float, oy: float, oyaw: float, v: float,
 
 def test_without_odometry_the_pose_is_used_as_is() -> None:
     pose = SE2(1.0, 2.0, 0.3)
-    assert forward_pose(pose, 4.0, OdometryHistory()) == (pose, 4.0)
-    history = OdometryHistory()
+    assert forward_pose(pose, 4.0, odometry_history()) == (pose, 4.0)
+    history = odometry_history()
     history.add(1.0, SE2())
     assert forward_pose(pose, 4.0, history) == (pose, 4.0)  # odometry too old

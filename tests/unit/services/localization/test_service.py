@@ -11,7 +11,7 @@ from amber.common.geometry import SE2, quaternion_to_yaw
 from amber.common.messages.core import LaserScan, Odometry, Pose, PoseWithCovarianceBody, Quaternion
 from amber.common.messages.localization import SetPoseRequest
 from amber.services.localization.errors import InvalidPoseError
-from amber.services.localization.service import LocalizationCore, OdometryBuffer
+from amber.services.localization.service import LocalizationCore, odometry_buffer
 
 from .synthetic import rasterize, raycast, scene_segments
 
@@ -43,7 +43,7 @@ def _scan(stamp: float, pose: SE2) -> LaserScan:
 
 
 def test_odometry_buffer_interpolates_by_stamp() -> None:
-    buffer = OdometryBuffer()
+    buffer = odometry_buffer()
     buffer.add(1.0, SE2(0.0, 0.0, 3.0))
     buffer.add(1.1, SE2(1.0, 2.0, -3.0))  # yaw crosses ±π
     mid = buffer.at(1.05)
@@ -52,7 +52,7 @@ def test_odometry_buffer_interpolates_by_stamp() -> None:
     assert abs(mid.yaw) == pytest.approx(math.pi, abs=1e-9)
     assert buffer.at(0.5) is None  # older than the buffer
     assert buffer.at(1.2) is None  # not arrived yet
-    assert buffer.at(1.12, max_extrapolation=0.05) == SE2(1.0, 2.0, -3.0)
+    assert buffer.at(1.12, after=0.05) == SE2(1.0, 2.0, -3.0)
     buffer.add(0.2, SE2())  # the sim was reset: the buffer starts over
     assert buffer.resets == 1 and buffer.at(1.05) is None
 

@@ -9,18 +9,18 @@ import pytest
 from amber.common.geometry import SE2
 from amber.common.messages.core import RadiationReading
 from amber.services.scan_mission.errors import DependencyUnavailable
-from amber.services.scan_mission.node import PoseHistory, RadiationIntegrator
+from amber.services.scan_mission.node import RadiationIntegrator, pose_at, pose_history
 
 
 def test_pose_history_interpolates_and_wraps_yaw() -> None:
-    history = PoseHistory()
+    history = pose_history()
     history.add(1.0, SE2(0.0, 0.0, math.pi - 0.1))
     history.add(2.0, SE2(1.0, 2.0, -math.pi + 0.1))
-    mid = history.at(1.5, wall_timeout=0.0)
+    mid = pose_at(history, 1.5, wall_timeout=0.0)
     assert math.isclose(mid.x, 0.5) and math.isclose(mid.y, 1.0)
     assert math.isclose(abs(math.remainder(mid.yaw, 2 * math.pi)), math.pi, abs_tol=1e-9)
     with pytest.raises(DependencyUnavailable):
-        history.at(5.0, wall_timeout=0.0)
+        pose_at(history, 5.0, wall_timeout=0.0)
 
 
 def test_radiation_integrator_sums_the_dwell_after_the_start() -> None:
@@ -105,8 +105,8 @@ def test_arm_adapter_keeps_ik_failed_honest_and_unavailable_a_pause() -> None:
 
 def test_pose_history_at_a_stamp_just_past_the_newest_pose() -> None:
     # Seen on the stack: a dwell's mid-stamp within the tolerance after the newest pose.
-    history = PoseHistory()
+    history = pose_history()
     history.add(1.0, SE2(0.0, 0.0, 0.0))
     history.add(2.0, SE2(1.0, 0.0, 0.0))
-    pose = history.at(2.0 + 5e-10, wall_timeout=0.0)
+    pose = pose_at(history, 2.0 + 5e-10, wall_timeout=0.0)
     assert math.isclose(pose.x, 1.0)

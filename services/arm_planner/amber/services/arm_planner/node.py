@@ -14,9 +14,6 @@ arm is removed from the cloud where it was when the cloud was taken.
 from __future__ import annotations
 
 import argparse
-import bisect
-import threading
-from collections import deque
 from collections.abc import Callable
 
 import msgspec
@@ -26,6 +23,7 @@ from amber.common.bus import ActionServer, GoalHandle, Latest, QueryServer, call
 from amber.common.clock import SimClock
 from amber.common.errors import AmberError, RemoteError, ServiceUnavailable, TimeoutExpired
 from amber.common.geometry import matrix_to_pose, pose_to_matrix
+from amber.common.history import StampedHistory
 from amber.common.messages.actions import Progress
 from amber.common.messages.arm_planner import (
     IkReply,
@@ -91,33 +89,8 @@ def _joints(values: list[float], what: str) -> np.ndarray | None:
     return np.array(values, dtype=np.float64)
 
 
-class JointHistory:
-    """Recent joint states by stamp (to find the arm's pose when a cloud was taken)."""
-
-    def __init__(self, capacity: int = 400) -> None:
-        self._stamps: deque[float] = deque(maxlen=capacity)
-        self._positions: deque[np.ndarray] = deque(maxlen=capacity)
-        self._lock = threading.Lock()
-
-    def add(self, stamp: float, q: np.ndarray) -> None:
-        """Append; a stamp going backwards (sim reset) clears the history."""
-        with self._lock:
-            if self._stamps and stamp < self._stamps[-1]:
-                self._stamps.clear()
-                self._positions.clear()
-            self._stamps.append(stamp)
-            self._positions.append(q)
-
-    def nearest(self, stamp: float) -> np.ndarray | None:
-        """Joints at the stamp nearest ``stamp``, or None if empty."""
-        with self._lock:
-            if not self._stamps:
-                return None
-            stamps = list(self._stamps)
-            i = bisect.bisect_left(stamps, stamp)
-            candidates = [k for k in (i - 1, i) if 0 <= k < len(stamps)]
-            best = min(candidates, key=lambda k: abs(stamps[k] - stamp))
-            return self._positions[best]
+JOINT_HISTORY = 400
+"""Joint states kept to find the arm's pose when a cloud was taken (8 s at 50 Hz)."""
 
 
 class ArmPlannerNode:
@@ -126,7 +99,7 @@ class ArmPlannerNode:
     def __init__(self, ctx: NodeContext, planner: ArmPlanner) -> None:
         self.ctx = ctx
         self.planner = planner
-        self.history = JointHistory()
+        self.history: StampedHistory[np.ndarray] = StampedHistory(capacity=JOINT_HISTORY)
         self.joint_states: Latest[JointState] = Latest()
         self.points: Latest[PointCloud] = Latest()
         self._points_used = 0

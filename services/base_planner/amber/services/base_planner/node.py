@@ -47,7 +47,7 @@ from amber.services.base_planner.navigator import (
     PlannedPath,
 )
 from amber.services.base_planner.params import BasePlannerParams
-from amber.services.base_planner.posefusion import OdometryHistory, forward_pose
+from amber.services.base_planner.posefusion import forward_pose, odometry_history
 
 SERVICE = "base_planner"
 
@@ -135,7 +135,7 @@ class BasePlannerNode:
         self._pose_sub = subscribe(
             ctx.session, keys.localization_pose, PoseWithCovariance, self.pose
         )
-        self.odometry = OdometryHistory()
+        self.odometry = odometry_history()
         self._odom_sub = subscribe(ctx.session, keys.sim_odom, Odometry, self._on_odometry)
         self.scan: Latest[LaserScan] = Latest()
         self._scan_sub = subscribe(ctx.session, keys.sim_scan, LaserScan, self.scan)

@@ -13,16 +13,15 @@ dropped by the caller.
 
 from __future__ import annotations
 
-import bisect
 import logging
 import math
 import threading
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
-from amber.common.geometry import SE2, quaternion_to_yaw, wrap_angle
+from amber.common.geometry import SE2, quaternion_to_yaw
+from amber.common.history import StampedHistory, interpolate_se2
 from amber.common.messages.core import (
     LaserScan,
     Odometry,
@@ -50,54 +49,9 @@ def lidar_in_base() -> tuple[float, float, float]:
     return (MOUNTS.lidar_xyz[0], MOUNTS.lidar_xyz[1], MOUNTS.lidar_yaw)
 
 
-class OdometryBuffer:
-    """Recent ``odom`` poses by stamp, with interpolation. Thread-safe."""
-
-    def __init__(self, capacity: int = ODOM_BUFFER) -> None:
-        self._stamps: deque[float] = deque(maxlen=capacity)
-        self._poses: deque[SE2] = deque(maxlen=capacity)
-        self._lock = threading.Lock()
-        self.resets = 0
-
-    def add(self, stamp: float, pose: SE2) -> None:
-        """Append a pose; a stamp going backwards means the sim was reset: start over."""
-        with self._lock:
-            if self._stamps and stamp < self._stamps[-1]:
-                self._stamps.clear()
-                self._poses.clear()
-                self.resets += 1
-            if self._stamps and stamp == self._stamps[-1]:
-                self._poses[-1] = pose
-                return
-            self._stamps.append(stamp)
-            self._poses.append(pose)
-
-    @property
-    def newest(self) -> float:
-        """Stamp of the newest pose, −inf if empty."""
-        with self._lock:
-            return self._stamps[-1] if self._stamps else -math.inf
-
-    def at(self, stamp: float, max_extrapolation: float = 0.0) -> SE2 | None:
-        """The pose at ``stamp`` (interpolated), or None if ``stamp`` is outside the buffer
-        (beyond the newest pose by more than ``max_extrapolation`` s, or older than all)."""
-        with self._lock:
-            if not self._stamps:
-                return None
-            stamps = list(self._stamps)
-            if stamp >= stamps[-1]:
-                return self._poses[-1] if stamp - stamps[-1] <= max_extrapolation else None
-            i = bisect.bisect_right(stamps, stamp)
-            if i == 0:
-                return None
-            t0, t1 = stamps[i - 1], stamps[i]
-            p0, p1 = self._poses[i - 1], self._poses[i]
-        f = (stamp - t0) / (t1 - t0) if t1 > t0 else 0.0
-        return SE2(
-            p0.x + f * (p1.x - p0.x),
-            p0.y + f * (p1.y - p0.y),
-            wrap_angle(p0.yaw + f * wrap_angle(p1.yaw - p0.yaw)),
-        )
+def odometry_buffer(capacity: int = ODOM_BUFFER) -> StampedHistory[SE2]:
+    """Recent ``odom`` poses by stamp for pairing with scans (none before the oldest)."""
+    return StampedHistory(interpolate_se2, capacity=capacity)
 
 
 @dataclass(frozen=True)
@@ -129,7 +83,7 @@ class LocalizationCore:
         self.grid = grid
         self.options = options or CoreOptions()
         self.filter = Amcl(grid, config, sensor_pose=sensor_pose or lidar_in_base(), seed=seed)
-        self.odometry = OdometryBuffer()
+        self.odometry = odometry_buffer()
         self._lock = threading.Lock()
         self._range_max = 0.0
         self._odom_resets_seen = 0
@@ -147,13 +101,13 @@ class LocalizationCore:
 
     def odom_ready(self, stamp: float) -> bool:
         """True when odometry up to ``stamp`` (within the allowed lag) has arrived."""
-        return self.odometry.newest >= stamp - self.options.max_odom_lag
+        return self.odometry.newest_stamp >= stamp - self.options.max_odom_lag
 
     def process_scan(self, scan: LaserScan) -> PoseWithCovariance | None:
         """Update the filter with ``scan``; returns the pose (stamped with the scan's
         stamp) or None when the scan cannot be used (not initialised, no odometry at its
         stamp)."""
-        odom = self.odometry.at(scan.stamp, self.options.max_odom_lag)
+        odom = self.odometry.at(scan.stamp, after=self.options.max_odom_lag)
         with self._lock:
             if not self.filter.initialized or odom is None:
                 self.scans_dropped += 1

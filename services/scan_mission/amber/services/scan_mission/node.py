@@ -19,7 +19,6 @@ evaluation only; the pipeline never uses it.
 from __future__ import annotations
 
 import argparse
-import bisect
 import contextlib
 import faulthandler
 import math
@@ -41,6 +40,7 @@ from amber.common.bus import (
 from amber.common.clock import SimClock
 from amber.common.errors import RemoteError, ServiceUnavailable, TimeoutExpired
 from amber.common.geometry import SE2, matrix_to_pose
+from amber.common.history import StampedHistory, interpolate_se2
 from amber.common.messages.arm_planner import IkReply, IkRequest, MoveGoal, MoveResult
 from amber.common.messages.base_planner import NavigateGoal, NavigateResult
 from amber.common.messages.core import (
@@ -76,48 +76,33 @@ STALE_S = 2.0
 WALL_WAIT_S = 20.0
 
 
-class PoseHistory:
-    """Recent localised poses by stamp, interpolated (sim s → ``SE2`` in ``map``)."""
+POSE_HISTORY = 2000
+"""Localised poses kept for interpolating at reading stamps (10 min at 3 Hz)."""
+STAMP_TOLERANCE_S = 1e-9
+"""A stamp this far past the newest pose still reads the newest (float rounding)."""
 
-    def __init__(self, capacity: int = 2000) -> None:
-        self._stamps: deque[float] = deque(maxlen=capacity)
-        self._poses: deque[SE2] = deque(maxlen=capacity)
-        self._cond = threading.Condition()
 
-    def add(self, stamp: float, pose: SE2) -> None:
-        """Append (a stamp going backwards — a sim reset — clears the history)."""
-        with self._cond:
-            if self._stamps and stamp < self._stamps[-1]:
-                self._stamps.clear()
-                self._poses.clear()
-            self._stamps.append(stamp)
-            self._poses.append(pose)
-            self._cond.notify_all()
+def pose_history() -> StampedHistory[SE2]:
+    """Recent localised poses by stamp (sim s → ``SE2`` in ``map``)."""
+    return StampedHistory(interpolate_se2, capacity=POSE_HISTORY)
 
-    def at(self, stamp: float, *, wall_timeout: float = WALL_WAIT_S) -> SE2:
-        """Pose at ``stamp``: waits for a pose at or after it, then interpolates.
 
-        Raises:
-            DependencyUnavailable: if no pose reaches ``stamp`` in ``wall_timeout``.
-        """
-        with self._cond:
-            if not self._cond.wait_for(
-                lambda: bool(self._stamps) and self._stamps[-1] >= stamp - 1e-9, wall_timeout
-            ):
-                last = f"{self._stamps[-1]:.2f}" if self._stamps else "none"
-                raise DependencyUnavailable(f"no localised pose at {stamp:.2f} s (latest: {last})")
-            stamps = list(self._stamps)
-            i = bisect.bisect_left(stamps, stamp)
-            if i == 0:
-                return self._poses[0]
-            if i >= len(stamps):
-                # ``stamp`` within the 1e-9 s tolerance past the newest pose.
-                return self._poses[-1]
-            a, b = self._poses[i - 1], self._poses[i]
-            t0, t1 = stamps[i - 1], stamps[i]
-            w = 0.0 if t1 <= t0 else (stamp - t0) / (t1 - t0)
-            dyaw = math.remainder(b.yaw - a.yaw, 2 * math.pi)
-            return SE2(a.x + w * (b.x - a.x), a.y + w * (b.y - a.y), a.yaw + w * dyaw)
+def pose_at(
+    history: StampedHistory[SE2], stamp: float, *, wall_timeout: float = WALL_WAIT_S
+) -> SE2:
+    """Pose at ``stamp``: waits for a pose at or after it, then interpolates (a stamp
+    before the oldest pose reads the oldest).
+
+    Raises:
+        DependencyUnavailable: if no pose reaches ``stamp`` in ``wall_timeout``.
+    """
+    if history.wait_for(stamp - STAMP_TOLERANCE_S, wall_timeout):
+        pose = history.at(stamp, before=math.inf, after=STAMP_TOLERANCE_S)
+        if pose is not None:
+            return pose
+    newest = history.newest()
+    last = f"{newest[0]:.2f}" if newest is not None else "none"
+    raise DependencyUnavailable(f"no localised pose at {stamp:.2f} s (latest: {last})")
 
 
 class RadiationIntegrator:
@@ -174,7 +159,7 @@ class BusSensors:
 
     def __init__(self, ctx: NodeContext, clock: SimClock) -> None:
         self.clock = clock
-        self.poses = PoseHistory()
+        self.poses = pose_history()
         self.radiation = RadiationIntegrator()
         self.scan: Latest[LaserScan] = Latest()
         self.joints: Latest[JointState] = Latest()
@@ -204,7 +189,7 @@ class BusSensors:
             raise DependencyUnavailable("no recent lidar scan") from exc
 
     def pose_at(self, stamp: float) -> SE2:
-        return self.poses.at(stamp)
+        return pose_at(self.poses, stamp)
 
     def joint_states(self) -> JointState:
         joints = self.joints.get()
