@@ -21,6 +21,7 @@ from amber.common.messages.core import (
     Odometry,
     PoseArray,
     PoseWithCovariance,
+    TransformStamped,
     Twist,
 )
 from amber.common.messages.localization import SetPoseReply, SetPoseRequest
@@ -86,8 +87,9 @@ def _wait(predicate, timeout: float) -> bool:  # type: ignore[no-untyped-def]
 
 def test_pose_follows_ground_truth_while_driving(stack) -> None:  # type: ignore[no-untyped-def]
     keys = stack.keys
-    truth, estimate = Recorder(), Recorder()
+    truth, estimate, odometry = Recorder(), Recorder(), Recorder()
     particles: list[PoseArray] = []
+    transforms: list[TransformStamped] = []
     clock = SimClock()
     subs = [
         subscribe(
@@ -100,6 +102,10 @@ def test_pose_follows_ground_truth_while_driving(stack) -> None:  # type: ignore
             lambda m: estimate.add(m.stamp, _se2(m)),
         ),
         subscribe(stack.session, keys.localization_particles, PoseArray, particles.append),
+        subscribe(
+            stack.session, keys.localization_map_to_odom, TransformStamped, transforms.append
+        ),
+        subscribe(stack.session, keys.sim_odom, Odometry, lambda m: odometry.add(m.stamp, _se2(m))),
         subscribe(stack.session, keys.sim_clock, Clock, clock.on_clock),
     ]
     stack.start("sim", "--world", "worlds/default_room.toml", "--rtf", "3")
@@ -153,6 +159,23 @@ def test_pose_follows_ground_truth_while_driving(stack) -> None:  # type: ignore
         f"max yaw error {math.degrees(error[:, 1].max()):.2f} deg"
     )
     assert particles and all(p.frame_id == "map" and p.poses for p in particles)
+    # map → odom (REP-105) with each pose: chained with the odometry at the pose's stamp it
+    # gives the published map pose
+    assert len(transforms) >= len(samples)
+    chained = 0
+    for tf in transforms[-20:]:
+        assert (tf.frame_id, tf.child_frame_id) == ("map", "odom")
+        # the same linear interpolation of odometry as the filter's, whatever the gap
+        odom_pose = odometry.at(tf.stamp, max_gap=1.0)
+        map_pose = estimate.at(tf.stamp, max_gap=1.0)  # at its own stamp: exact
+        if odom_pose is None or map_pose is None:
+            continue
+        t = tf.transform
+        map_to_odom = SE2(t.translation.x, t.translation.y, quaternion_to_yaw(t.rotation))
+        # within what 0.06 s of allowed odometry lag at 0.3 m/s can move the base
+        assert (map_to_odom * odom_pose).distance(map_pose) < 0.02
+        chained += 1
+    assert chained >= 10
 
 
 def test_set_pose_and_map_queries(stack) -> None:  # type: ignore[no-untyped-def]

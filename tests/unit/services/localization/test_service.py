@@ -7,11 +7,23 @@ import math
 import numpy as np
 import pytest
 
+from amber.common.codec import decode, encode
 from amber.common.geometry import SE2, quaternion_to_yaw
-from amber.common.messages.core import LaserScan, Odometry, Pose, PoseWithCovarianceBody, Quaternion
+from amber.common.messages.core import (
+    LaserScan,
+    Odometry,
+    Pose,
+    PoseWithCovarianceBody,
+    Quaternion,
+    TransformStamped,
+)
 from amber.common.messages.localization import SetPoseRequest
 from amber.services.localization.errors import InvalidPoseError
-from amber.services.localization.service import LocalizationCore, odometry_buffer
+from amber.services.localization.service import (
+    LocalizationCore,
+    map_to_odom_message,
+    odometry_buffer,
+)
 
 from .synthetic import rasterize, raycast, scene_segments
 
@@ -81,6 +93,22 @@ def test_pose_carries_the_scan_stamp_and_tracks(grid) -> None:  # type: ignore[n
     assert quaternion_to_yaw(pose.orientation) == pytest.approx(final.yaw, abs=math.radians(0.3))
     cov = np.array(message.pose.covariance).reshape(6, 6)
     assert np.all(np.linalg.eigvalsh(cov[np.ix_([0, 1, 5], [0, 1, 5])]) > 0)
+    # map → odom (REP-105): the odom frame's true pose in map, and it maps the odometry
+    # pose at the scan's stamp onto the published pose exactly
+    assert core.map_to_odom is not None
+    true_map_to_odom = truth * odom_origin.inverse()
+    assert (
+        math.hypot(core.map_to_odom.x - true_map_to_odom.x, core.map_to_odom.y - true_map_to_odom.y)
+        < 0.02
+    )
+    odom_at_scan = core.odometry.at(message.stamp)
+    assert odom_at_scan is not None
+    chained = core.map_to_odom * odom_at_scan
+    assert (chained.x, chained.y) == pytest.approx((pose.position.x, pose.position.y), abs=1e-9)
+    tf = decode(encode(map_to_odom_message(core.map_to_odom, message.stamp)), TransformStamped)
+    assert (tf.frame_id, tf.child_frame_id, tf.stamp) == ("map", "odom", message.stamp)
+    assert tf.transform.translation.x == pytest.approx(core.map_to_odom.x)
+    assert quaternion_to_yaw(tf.transform.rotation) == pytest.approx(core.map_to_odom.yaw)
 
 
 def test_scan_without_odometry_is_dropped(grid) -> None:  # type: ignore[no-untyped-def]

@@ -35,7 +35,11 @@ from amber.common.occupancy import load_map
 from amber.common.topics import topic
 from amber.services.localization.errors import LocalizationError
 from amber.services.localization.last_pose import StoredPose, load_pose, save_pose
-from amber.services.localization.service import DEFAULT_INITIAL_STD, LocalizationCore
+from amber.services.localization.service import (
+    DEFAULT_INITIAL_STD,
+    LocalizationCore,
+    map_to_odom_message,
+)
 
 SERVICE = "localization"
 PARTICLES_PERIOD_S = 1.0
@@ -138,6 +142,7 @@ def _body(ctx: NodeContext) -> None:
     keys = ctx.keys
     pose_pub = publisher_for(ctx.session, keys.robot, topic("localization/pose"))
     particles_pub = publisher_for(ctx.session, keys.robot, topic("localization/particles"))
+    map_to_odom_pub = publisher_for(ctx.session, keys.robot, topic("localization/map_to_odom"))
     map_message = grid.to_message()
     slot = ScanSlot()
     odom_arrived = threading.Condition()
@@ -204,6 +209,8 @@ def _body(ctx: NodeContext) -> None:
                 drop_meter.tick()
                 continue
             pose_pub.put(pose)
+            if core.map_to_odom is not None:
+                map_to_odom_pub.put(map_to_odom_message(core.map_to_odom, scan.stamp))
             pose_meter.tick()
             if args.pose_file is not None and scan.stamp >= next_save:
                 p = pose.pose.pose

@@ -28,6 +28,8 @@ from amber.common.messages.core import (
     PoseArray,
     PoseWithCovariance,
     PoseWithCovarianceBody,
+    Transform,
+    TransformStamped,
 )
 from amber.common.messages.localization import SetPoseReply, SetPoseRequest
 from amber.common.occupancy import OccupancyMap
@@ -90,6 +92,8 @@ class LocalizationCore:
         self.scans_processed = 0
         self.scans_dropped = 0
         self.last_stamp = -1.0
+        self.map_to_odom: SE2 | None = None
+        """``map`` → ``odom`` at the last processed scan (REP-105), None before one."""
 
     def on_odometry(self, message: Odometry) -> None:
         """Buffer an ``Odometry`` (pose in ``odom``)."""
@@ -131,6 +135,8 @@ class LocalizationCore:
             estimate = self.filter.update(odom, data)
             self.scans_processed += 1
             self.last_stamp = scan.stamp
+            # T_map_odom = T_map_base(t) · T_odom_base(t)⁻¹ at the scan's stamp
+            self.map_to_odom = estimate.pose * odom.inverse()
         return pose_message(estimate, scan.stamp)
 
     def set_pose(self, request: SetPoseRequest) -> SetPoseReply:
@@ -181,6 +187,17 @@ class LocalizationCore:
     def last_estimate(self) -> Estimate | None:
         """The most recent estimate."""
         return self.filter.last_estimate
+
+
+def map_to_odom_message(map_to_odom: SE2, stamp: float) -> TransformStamped:
+    """``TransformStamped`` ``map`` → ``odom`` (the pose of ``odom`` in ``map``) at ``stamp``."""
+    pose = map_to_odom.to_pose()
+    return TransformStamped(
+        stamp=stamp,
+        frame_id="map",
+        child_frame_id="odom",
+        transform=Transform(translation=pose.position, rotation=pose.orientation),
+    )
 
 
 def pose_message(estimate: Estimate, stamp: float) -> PoseWithCovariance:
