@@ -1,0 +1,1 @@
+"""``amber console``: the operator web console (Starlette + uvicorn), a Zenoh client like any other."""
