@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 from typing import Any
 
 from amber.common.errors import ConfigError
@@ -64,6 +65,15 @@ def main(argv: list[str] | None = None) -> int:
             server = uvicorn.Server(
                 uvicorn.Config(app, host=args.host, port=args.port, log_level="warning")
             )
+
+            def on_signal(_signum: int, _frame: Any) -> None:
+                server.should_exit = True
+
+            # Our handlers under uvicorn's: it restores them and re-raises the signal it
+            # caught after its graceful shutdown, which then ends here instead of killing
+            # the process before the hub and the Zenoh session are closed.
+            signal.signal(signal.SIGINT, on_signal)
+            signal.signal(signal.SIGTERM, on_signal)
             print(
                 f"amber console: http://{args.host}:{args.port}/ "
                 f"({'operator login required' if require_login else 'no login'})",

@@ -170,7 +170,12 @@ function showProgress(p) {
     `measured ${p.points.measured}, unreachable ${p.points.unreachable}, skipped ${p.points.skipped}`;
   $("progress-counts").dataset.done = String(doneOf(p.points));
   const listed = state.missions.find((m) => m.mission_id === p.mission_id);
-  if (!listed || listed.state !== p.state) refreshMissions();
+  if (!listed || listed.state !== p.state) {
+    refreshMissions();
+  } else if (doneOf(listed.points) !== doneOf(p.points) || listed.detail !== p.detail) {
+    Object.assign(listed, p);
+    renderMissions();
+  }
 }
 
 // ------------------------------------------------------------------ map

@@ -309,7 +309,7 @@ def render_report_html(
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
         f"<title>{_e(title)}</title><style>{STYLE}</style></head><body>",
         f"<h1>{_e(title)}</h1>",
-        f"<p>World <b>{_e(summary.get('world', ''))}</b>, status "
+        f"<p>World <b>{_e(summary.get('world') or '(not named)')}</b>, status "
         f'<b class="status-{_e(status)}">{_e(status)}</b>.</p>',
         f'<div class="kpi">{kpi_html}</div>',
         '<h2 id="sources">Sources</h2>',
