@@ -6,6 +6,8 @@ Commands then need an operator login on the page; the console sends them as that
 On a stack without authentication (``amber up``), anyone who reaches the page may
 command, as anyone on that Zenoh network may with ``amber mission``; bind to loopback
 (the default) or pass ``--login`` to insist on credentials checked by a secure router.
+Credentials travel as HTTP Basic authorisation: off loopback, serve HTTPS
+(``--ssl-certfile``/``--ssl-keyfile``).
 """
 
 from __future__ import annotations
@@ -53,6 +55,8 @@ def main(argv: list[str] | None = None) -> int:
         help="require operator credentials for commands (default when the console's own "
         "session authenticates, i.e. on the secure stack)",
     )
+    parser.add_argument("--ssl-certfile", help="serve HTTPS with this PEM certificate")
+    parser.add_argument("--ssl-keyfile", help="private key of --ssl-certfile")
     add_session_args(parser)
     args = parser.parse_args(argv)
     setup_logging("console")
@@ -63,7 +67,14 @@ def main(argv: list[str] | None = None) -> int:
         try:
             app = create_app(hub)
             server = uvicorn.Server(
-                uvicorn.Config(app, host=args.host, port=args.port, log_level="warning")
+                uvicorn.Config(
+                    app,
+                    host=args.host,
+                    port=args.port,
+                    log_level="warning",
+                    ssl_certfile=args.ssl_certfile,
+                    ssl_keyfile=args.ssl_keyfile,
+                )
             )
 
             def on_signal(_signum: int, _frame: Any) -> None:
@@ -74,8 +85,9 @@ def main(argv: list[str] | None = None) -> int:
             # the process before the hub and the Zenoh session are closed.
             signal.signal(signal.SIGINT, on_signal)
             signal.signal(signal.SIGTERM, on_signal)
+            scheme = "https" if args.ssl_certfile else "http"
             print(
-                f"amber console: http://{args.host}:{args.port}/ "
+                f"amber console: {scheme}://{args.host}:{args.port}/ "
                 f"({'operator login required' if require_login else 'no login'})",
                 flush=True,
             )

@@ -51,6 +51,8 @@ class FoxgloveClient:
     _decoders: dict[str, Any] = field(default_factory=dict)
 
     def __enter__(self) -> FoxgloveClient:
+        if self.ws is not None:  # already connected (e.g. by a retrying helper)
+            return self
         connection = connect(self.url, subprotocols=[SUBPROTOCOL], open_timeout=10, max_size=None)  # type: ignore[list-item]
         self.ws = connection.__enter__()
         deadline = time.monotonic() + 10.0

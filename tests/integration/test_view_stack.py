@@ -230,3 +230,67 @@ def test_view_streams_the_robot_and_its_data(stack: Stack, tmp_path: Path) -> No
             assert matched >= 5
             assert client.server_time_ns is not None  # the sim clock, broadcast
     assert proc.returncode == 0, log_path.read_text()[-3000:]
+
+
+def test_view_runs_as_the_viewer_on_the_secure_stack(tmp_path: Path) -> None:
+    from amber.cli import open_router_session, read_credentials
+    from amber.common.session import SessionOptions
+
+    secure = ROOT / "deploy" / "secure"
+    credentials = read_credentials(secure / "credentials.txt")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    options = SessionOptions(config=secure / "router.json5", mode="router", listen=[endpoint])
+    sim_log = tmp_path / "sim.log"
+    with open_router_session(options), sim_log.open("wb") as log_file:
+        sim = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "amber.cli",
+                "service",
+                "sim",
+                "--mode",
+                "client",
+                "--connect",
+                endpoint,
+                "--user",
+                "sim",
+                "--world",
+                "worlds/default_room.toml",
+                "--rtf",
+                "2",
+            ],
+            cwd=ROOT,
+            stdout=log_file,
+            stderr=subprocess.STDOUT,
+            env=dict(os.environ, PYTHONUNBUFFERED="1", AMBER_PASSWORD=credentials["sim"]),
+            start_new_session=True,
+        )
+        try:
+            log_path = tmp_path / "view.log"
+            env = dict(os.environ, AMBER_PASSWORD=credentials["viewer"])
+            extra = ("--mode", "client", "--user", "viewer")
+            with (
+                view_process(endpoint, "amber", log_path, *extra, env=env) as (proc, port),
+                connect(port, proc, log_path) as client,
+            ):
+                assert set(client.server_info["capabilities"]) <= {"time", "assets"}
+                topics = ["/amber/sim/scan", "/amber/sim/joint_states", "/tf"]
+                client.wait_for_topics(topics, timeout=30.0)
+                client.subscribe(topics)
+                # The viewer may subscribe: the sim's data streams through.
+                client.wait_for_messages(topics, timeout=60.0, count=5)
+                frames = {
+                    t.child_frame_id
+                    for _time, payload in client.messages["/tf"]
+                    for t in client.decode("/tf", payload).transforms
+                }
+                assert set(UR5_LINKS) <= frames
+            assert proc.returncode == 0, log_path.read_text()[-3000:]
+        finally:
+            os.killpg(sim.pid, signal.SIGTERM)
+            try:
+                sim.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(sim.pid, signal.SIGKILL)
+                sim.wait(5)
