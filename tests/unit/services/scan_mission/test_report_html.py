@@ -134,3 +134,21 @@ def test_blocked_parts_and_a_run_without_evaluation(tmp_path: Path) -> None:
     assert "<in front>" not in text
     assert "0.75" in words  # the blocked length
     assert "No source found" in words or "sources" in page.ids
+
+
+def test_time_budget_and_area_coverage_when_the_summary_has_them(tmp_path: Path) -> None:
+    store, _estimator, grid = finished_mission(tmp_path)
+    files = write_report(store, "rep", tmp_path / "out", grid=grid)  # type: ignore[arg-type]
+    summary = json.loads(files.summary.read_text())
+    summary["time_budget_s"] = {"drive": 120.0, "dwell": 60.0, "arm": 20.0}
+    summary["walls"][0]["area_coverage"] = 0.875
+    summary["area_coverage"] = {"overall": 0.5}
+    page = Page()
+    page.feed(
+        render_report_html(
+            summary, store.rows("rep"), top_view=files.top_view, heatmaps=files.heatmaps
+        )
+    )
+    words = " ".join(page.text)
+    assert "drive" in words and "120.0" in words and "60.0 %" in words  # 120 of 200 s
+    assert "87.5 %" in words and "50.0 %" in words

@@ -125,19 +125,31 @@ def _sources(summary: Mapping[str, Any]) -> str:
 
 def _coverage(summary: Mapping[str, Any], rows: Sequence[Mapping[str, Any]]) -> str:
     walls = summary.get("walls") or []
-    table = _table(
-        ["wall", "length [m]", "points measured", "coverage"],
-        [
-            [
-                _e(w.get("id")),
-                _num(w.get("length"), 2),
-                _e(w.get("points_measured", "—")),
-                _num(100.0 * float(w.get("coverage", 0.0)), 1, "%"),
-            ]
-            for w in walls
-        ],
-        set(),
-    )
+    # Area coverage (the share of the wall band within reach of a reading) where the
+    # mission reports it, next to the along-wall coverage of the measured columns.
+    has_area = any(w.get("area_coverage") is not None for w in walls)
+    header = ["wall", "length [m]", "points measured", "coverage (along the wall)"]
+    if has_area:
+        header.append("area coverage")
+    table_rows = []
+    for w in walls:
+        row = [
+            _e(w.get("id")),
+            _num(w.get("length"), 2),
+            _e(w.get("points_measured", "—")),
+            _num(100.0 * float(w.get("coverage", 0.0)), 1, "%"),
+        ]
+        if has_area:
+            area = w.get("area_coverage")
+            row.append(_num(100.0 * float(area), 1, "%") if area is not None else "—")
+        table_rows.append(row)
+    table = _table(header, table_rows, set())
+    overall = summary.get("area_coverage")
+    if isinstance(overall, Mapping) and overall.get("overall") is not None:
+        table += (
+            f'<p class="note">Area coverage of all walls: '
+            f"{_num(100.0 * float(overall['overall']), 1, '%')}.</p>"
+        )
     blocked = summary.get("blocked_parts") or []
     if blocked:
         blocked_html = _table(
@@ -220,10 +232,25 @@ def _time_budget(summary: Mapping[str, Any]) -> str:
             _num(float(sim) / measured, 2, "s") if sim and measured else "—",
         ],
     ]
-    extra = summary.get("time_budget")
-    if isinstance(extra, Mapping):
-        rows += [[_e(k), _e(v)] for k, v in extra.items()]
-    return _table(["", "value"], rows, {0})
+    table = _table(["", "value"], rows, {0})
+    # Sim seconds per activity, where the mission records them.
+    budget = summary.get("time_budget_s") or summary.get("time_budget")
+    if isinstance(budget, Mapping) and budget:
+        total = sum(float(v) for v in budget.values() if isinstance(v, int | float))
+        table += _table(
+            ["activity", "simulated time [s]", "share"],
+            [
+                [
+                    _e(name),
+                    _num(float(seconds), 1),
+                    _num(100.0 * float(seconds) / total, 1, "%") if total else "—",
+                ]
+                for name, seconds in sorted(budget.items(), key=lambda kv: -float(kv[1]))
+                if isinstance(seconds, int | float)
+            ],
+            {0},
+        )
+    return table
 
 
 def _key_values(mapping: Mapping[str, Any]) -> str:
