@@ -102,30 +102,49 @@ $("login").addEventListener("submit", async (event) => {
   }
 });
 
+// Rows are updated in place (not rebuilt), so a button does not vanish under the
+// pointer when a progress update arrives; a row's buttons change only with its state.
+const ACTIVE = new Set(["planning", "running", "paused"]);
+const RESUMABLE = new Set(["canceled", "failed"]);
+
+function actionsFor(m) {
+  return ACTIVE.has(m.state) ? "cancel" : RESUMABLE.has(m.state) ? "resume" : "none";
+}
+
 function renderMissions() {
   const body = document.querySelector("#missions tbody");
-  body.replaceChildren();
+  const existing = new Map([...body.children].map((tr) => [tr.dataset.mission, tr]));
+  const keep = new Set();
   for (const m of state.missions) {
-    const tr = document.createElement("tr");
-    tr.dataset.mission = m.mission_id;
-    for (const text of [m.mission_id, m.state, `${doneOf(m.points)}/${m.points.planned}`, m.detail]) {
-      const td = document.createElement("td");
-      td.textContent = text;
-      tr.appendChild(td);
+    let tr = existing.get(m.mission_id);
+    if (!tr) {
+      tr = document.createElement("tr");
+      tr.dataset.mission = m.mission_id;
+      for (let i = 0; i < 5; i++) tr.appendChild(document.createElement("td"));
     }
-    const td = document.createElement("td");
-    if (m.state === "running" || m.state === "planning" || m.state === "paused") {
-      td.appendChild(button("cancel", () => command(`/api/missions/${m.mission_id}/cancel`, undefined,
-        (p) => `mission ${p.mission_id}: ${p.state}`)));
+    const cells = tr.children;
+    cells[0].textContent = m.mission_id;
+    cells[1].textContent = m.state;
+    cells[2].textContent = `${doneOf(m.points)}/${m.points.planned}`;
+    cells[3].textContent = m.detail;
+    const kind = actionsFor(m);
+    if (tr.dataset.actions !== kind) {
+      tr.dataset.actions = kind;
+      const td = cells[4];
+      td.replaceChildren();
+      if (kind === "cancel") {
+        td.appendChild(button("cancel", () => command(`/api/missions/${m.mission_id}/cancel`, undefined,
+          (p) => `mission ${p.mission_id}: ${p.state}`)));
+      } else if (kind === "resume") {
+        td.appendChild(button("resume", () => command(`/api/missions/${m.mission_id}/resume`, undefined,
+          (p) => `mission ${p.mission_id}: ${p.state}`)));
+      }
+      td.appendChild(button("show", () => showMission(m.mission_id)));
     }
-    if (m.state === "canceled" || m.state === "failed") {
-      td.appendChild(button("resume", () => command(`/api/missions/${m.mission_id}/resume`, undefined,
-        (p) => `mission ${p.mission_id}: ${p.state}`)));
-    }
-    td.appendChild(button("show", () => showMission(m.mission_id)));
-    tr.appendChild(td);
-    body.appendChild(tr);
+    body.appendChild(tr); // moves an existing row into list order
+    keep.add(m.mission_id);
   }
+  for (const [id, tr] of existing) if (!keep.has(id)) tr.remove();
 }
 
 function button(label, onClick) {
