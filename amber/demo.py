@@ -39,6 +39,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--walls", default="all", help='"all", comma-separated wall ids, or "x,y,yaw"'
     )
     parser.add_argument("--spacing", type=float, default=None, help="scan point spacing, m")
+    try:
+        from amber.services.scan_mission.cli import add_scan_args
+    except ImportError:  # no scan-mission service installed: the demo only observes
+        pass
+    else:
+        add_scan_args(parser)
     parser.add_argument("--out", type=Path, default=Path("results"), help="results directory")
     parser.add_argument(
         "--rtf", type=float, default=4.0, help="sim real-time factor (0 = as fast as possible)"
@@ -108,6 +114,12 @@ def mission_spec(args: argparse.Namespace, world_name: str) -> Any:
             data["walls"] = [int(p) for p in parts]
     if args.spacing is not None:
         data["spacing"] = args.spacing
+    for name in ("row_pitch", "band", "sweep_speed"):
+        value = getattr(args, name, None)
+        if value is not None:
+            data[name] = list(value) if isinstance(value, (list, tuple)) else value
+    if getattr(args, "scan_mode", None) is not None:
+        data["mode"] = args.scan_mode
     return spec_from_mapping(data, source="amber demo flags")
 
 
@@ -147,6 +159,14 @@ def run_demo_mission(session: Any, args: argparse.Namespace, world_path: Path) -
             f"points measured, {points.get('unreachable')} unreachable, "
             f"{len(summary.get('walls', []))} walls, {len(summary.get('sources', []))} sources"
         )
+        area = summary.get("area_coverage") or {}
+        if area:
+            band = area.get("band") or [0.0, 0.0]
+            print(
+                f"  mode {summary.get('spec', {}).get('mode')}, band {band[0]:.2f}–{band[1]:.2f} m, "
+                f"{len(summary.get('heights', []))} rows: area coverage {area.get('overall', 0.0):.3f}, "
+                f"{summary.get('sim_duration_s', 0.0):.0f} sim s"
+            )
         for source in summary.get("sources", []):
             x, y, z = source["position"]
             print(

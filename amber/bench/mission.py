@@ -19,10 +19,22 @@ Figures:
 * ``section_gap_m_max``: largest along-wall gap between measured columns of two stations.
 * ``sim_duration_s`` / ``wall_duration_s``: the mission's sim and wall time (store);
   ``bench_wall_s``: the whole benchmark including start-up and shutdown.
+* ``time_budget_s``: where the mission's sim time went, summing to ``sim_duration_s``:
+  ``base_motion`` (navigating to stations), ``arm_transit`` (arm trajectories that are
+  not sweeps: stowing, reaching a sweep start or a stop-mode point), ``sweep_dwell``
+  (sweep trajectories, or stop-mode dwells), ``planner_wait`` (from a move request to
+  its trajectory starting, plus the result's way back, and failed attempts),
+  ``repark_settle`` (lidar scan, re-parking, the arm settling after a trajectory) and
+  ``other`` (the rest: pauses, storing, reporting progress). The runner books each
+  step's sim time as it goes (store table ``time_budget``).
 * ``motion_lower_bound_s``: sim seconds no schedule could beat with these stations —
   base legs between consecutive stations at the drive limits (straight line,
-  ``max(distance / v_max, |Δyaw| / ω_max)``) plus one dwell per measured point; arm
-  motion is not counted, so the bound is loose. ``sim_over_lower_bound`` is the ratio.
+  ``max(distance / v_max, |Δyaw| / ω_max)``) plus the arm's own motion: the duration of
+  every executed arm trajectory (time-optimal at the UR5 joint limits, sweeps at the
+  constant tool speed) and every dwell. ``sim_over_lower_bound`` is the ratio.
+* ``area_coverage`` (overall share of the band's 10 × 10 cm cells with a measurement
+  within 7.5 cm), ``band``, ``rows``, ``area_m2`` (walls × band) and
+  ``area_rate_m2_per_h`` = covered area per sim hour.
 """
 
 from __future__ import annotations
@@ -58,6 +70,18 @@ def motion_lower_bound(base_poses: Sequence[dict[str, Any]], measured: int, dwel
     return total
 
 
+BUDGET_KEYS = ("base_motion", "arm_transit", "sweep_dwell", "planner_wait", "repark_settle")
+"""Activities of the time budget the runner books (the remainder is ``other``)."""
+
+
+def time_budget(booked: dict[str, float], sim_duration: float) -> dict[str, float]:
+    """The booked activities plus ``other``, so the values sum to ``sim_duration``."""
+    out = {key: float(booked.get(key, 0.0)) for key in BUDGET_KEYS}
+    out.update({k: float(v) for k, v in booked.items() if k not in out})
+    out["other"] = sim_duration - sum(out.values())
+    return out
+
+
 def figures(results_dir: Path, mission_id: str) -> dict[str, Any]:
     """The benchmark's figures from the store and the report of ``mission_id``."""
     from amber.services.scan_mission.service import STORE_NAME
@@ -68,13 +92,19 @@ def figures(results_dir: Path, mission_id: str) -> dict[str, Any]:
         header = store.mission(mission_id)
         counts = store.counts(mission_id)
         base_poses = store.base_poses(mission_id)
+        booked = store.time_budget(mission_id)
     walls = summary.get("walls", [])
     length = sum(float(w["length"]) for w in walls)
     coverage = (
         sum(float(w["length"]) * float(w["coverage"]) for w in walls) / length if length else 0.0
     )
     evaluation = summary.get("evaluation") or {}
-    bound = motion_lower_bound(base_poses, counts.measured, header.spec.dwell)
+    budget = time_budget(booked, header.sim_elapsed)
+    arm_motion = budget["arm_transit"] + budget["sweep_dwell"]
+    bound = motion_lower_bound(base_poses, 0, 0.0) + arm_motion
+    area = summary.get("area_coverage") or {}
+    area_m2 = float(area.get("area_m2", 0.0))
+    covered = area_m2 * float(area.get("overall", 0.0))
     return {
         "mission_id": mission_id,
         "state": header.state,
@@ -91,10 +121,42 @@ def figures(results_dir: Path, mission_id: str) -> dict[str, Any]:
         "section_gap_m_max": summary.get("section_gap_m_max"),
         "stations_visited": len(base_poses),
         "sim_duration_s": header.sim_elapsed,
+        "time_budget_s": budget,
         "motion_lower_bound_s": bound,
         "sim_over_lower_bound": header.sim_elapsed / bound if bound > 0 else None,
         "wall_duration_s": header.wall_elapsed,
+        "mode": header.spec.mode,
+        "sweep_speed": header.spec.sweep_speed if header.spec.mode == "sweep" else None,
+        "band": area.get("band"),
+        "rows": len(summary.get("heights", [])),
+        "readings": summary.get("readings", 0),
+        "area_coverage": area.get("overall"),
+        "area_coverage_per_wall": area.get("per_wall"),
+        "area_m2": area_m2,
+        "area_rate_m2_per_h": covered / header.sim_elapsed * 3600.0
+        if header.sim_elapsed > 0
+        else None,
+        "sources": [
+            {"position": src.get("position"), "dose_rate_1m": src.get("dose_rate_1m")}
+            for src in summary.get("sources", [])
+        ],
+        "source_errors_m": evaluation.get("source_errors_m"),
+        "false_sources": evaluation.get("false_sources"),
     }
+
+
+def _scan_flags(args: argparse.Namespace) -> list[str]:
+    """The scan-layout flags to pass on to the demo."""
+    out: list[str] = []
+    if args.mode is not None:
+        out += ["--mode", args.mode]
+    if args.row_pitch is not None:
+        out += ["--row-pitch", str(args.row_pitch)]
+    if args.band is not None:
+        out += ["--band", str(args.band[0]), str(args.band[1])]
+    if args.sweep_speed is not None:
+        out += ["--sweep-speed", str(args.sweep_speed)]
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -105,6 +167,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--spacing", type=float, default=0.10, help="scan point spacing, m")
     parser.add_argument("--walls", default="all", help='"all" or comma-separated wall ids')
     parser.add_argument("--rtf", type=float, default=4.0, help="sim real-time factor")
+    parser.add_argument("--mode", choices=("sweep", "stop"), default=None)
+    parser.add_argument("--row-pitch", type=float, default=None, help="m")
+    parser.add_argument("--band", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"))
+    parser.add_argument("--sweep-speed", type=float, default=None, help="m/s")
     parser.add_argument(
         "--out", type=Path, default=None, help="results/log directory (default: a temp dir)"
     )
@@ -135,6 +201,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     str(results_dir),
                     "--log-dir",
                     str(log_dir),
+                    *_scan_flags(args),
                 ]
             )
         bench_wall = time.monotonic() - started

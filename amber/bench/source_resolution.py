@@ -36,6 +36,7 @@ from amber.common.world import load_world
 from amber.services.scan_mission.estimate import EstimatorConfig, PoissonMLEstimator, Readings
 from amber.services.scan_mission.report import match_sources
 from amber.services.scan_mission.scan_points import Wall, layout_chain
+from amber.services.scan_mission.stations import StationConfig, scan_heights
 
 #: Along-wall length measured from one station (≈ the planner's section width), m.
 SECTION_LENGTH = 1.1
@@ -59,8 +60,9 @@ def _run(
         else MissionSpec(spacing=spacing, standoff=standoff)
     )
     walls = [Wall(i, a, b) for i, (a, b) in enumerate(world.room.walls())]
+    heights, _ = scan_heights(spec, StationConfig())
     layout = layout_chain(
-        walls, spacing=spacing, heights=spec.heights, standoff=spec.standoff, closed=True
+        walls, spacing=spacing, heights=heights, standoff=spec.standoff, closed=True
     )
     true_xyz = np.array([p.position for p in layout.points])
     rng = np.random.default_rng(seed)

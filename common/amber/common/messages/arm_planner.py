@@ -29,6 +29,11 @@ from amber.common.messages.core import JointTrajectory, Pose
 
 Joints = Annotated[list[Finite], Meta(max_length=MAX_JOINTS)]
 IkModeName = Literal["6dof", "5dof"]
+#: Most via poses of one Cartesian request (a station's whole sweep is a few hundred).
+MAX_VIA_POSES = 4096
+ViaPoses = Annotated[list[Pose], Meta(max_length=MAX_VIA_POSES)]
+ToolSpeed = Annotated[float, Meta(ge=0.0, le=2.0)]
+"""Detector cruise speed, m/s (0: time optimal)."""
 PlannerName = Literal["auto", "cartesian", "rrt_connect"]
 
 
@@ -78,6 +83,10 @@ class PlanRequest(Message, kw_only=True):
         planner: ``auto`` (Cartesian for nearby tool goals, else direct, else RRT-Connect),
             ``cartesian`` or ``rrt_connect``.
         mode: IK mode for a pose goal (and the Cartesian line).
+        via_poses: Detector poses a Cartesian path passes through, in order, before
+            ``goal_pose`` (straight lines between them; needs ``planner="cartesian"``).
+        tool_speed: Cruise speed of the detector along a Cartesian path, m/s; 0 = time
+            optimal. The detector holds it wherever the UR5 limits allow.
     """
 
     stamp: Stamp = 0.0
@@ -87,6 +96,8 @@ class PlanRequest(Message, kw_only=True):
     goal_pose: Pose | None = None
     planner: PlannerName = "auto"
     mode: IkModeName = "5dof"
+    via_poses: ViaPoses = msgspec.field(default_factory=list)
+    tool_speed: ToolSpeed = 0.0
 
 
 class PlanReply(Message, kw_only=True):
@@ -116,6 +127,10 @@ class MoveGoal(Message, kw_only=True):
     execute through the sim and confirm arrival from joint states.
 
     Attributes:
+        via_poses, tool_speed: As in :class:`PlanRequest`.
+        allow_partial: With via poses: if the Cartesian path cannot reach them all (an IK
+            branch ends, a collision), execute it up to the last pose it reaches instead
+            of failing; ``MoveResult.poses_reached`` says how many.
         position_tolerance: Largest joint error accepted at arrival, rad.
         settle_timeout_s: Sim seconds allowed after the trajectory's end to arrive.
     """
@@ -125,6 +140,9 @@ class MoveGoal(Message, kw_only=True):
     goal_pose: Pose | None = None
     planner: PlannerName = "auto"
     mode: IkModeName = "5dof"
+    via_poses: ViaPoses = msgspec.field(default_factory=list)
+    tool_speed: ToolSpeed = 0.0
+    allow_partial: bool = False
     position_tolerance: Positive = 0.01
     settle_timeout_s: Positive = 2.0
 
@@ -139,6 +157,11 @@ class MoveResult(Message, kw_only=True):
         planner: What produced the path.
         duration_s: Planned trajectory duration, s.
         detector_pose: Measured detector pose (from the arrival joints) in ``base_link``.
+        started: Sim time the trajectory was handed to the sim, s (0 if unknown): the time
+            before it is the planner's, ``started + duration_s`` to ``stamp`` is settling.
+        poses_reached: Via poses + goal the executed path reached, in order (all of them
+            unless the goal allowed a partial path); 1 for a move without via poses.
+        stop_reason: Why a partial path stopped ("" if it did not).
     """
 
     positions: Joints
@@ -147,6 +170,9 @@ class MoveResult(Message, kw_only=True):
     planner: Text
     duration_s: NonNegative
     detector_pose: Pose
+    started: Stamp = 0.0
+    poses_reached: Annotated[int, Meta(ge=0)] = 1
+    stop_reason: Text = ""
 
 
 __all__ = [

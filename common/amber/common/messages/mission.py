@@ -9,6 +9,7 @@ Lengths in m, times in simulation seconds, dose rates in µSv/h, positions in ``
 
 from __future__ import annotations
 
+import itertools
 import re
 from typing import Annotated, Literal
 
@@ -39,7 +40,14 @@ because the map shows no collision-free base pose that reaches it (an obstacle i
 of that wall part); the reason says so."""
 
 #: Largest number of scan heights a spec may ask for.
-MAX_HEIGHTS = 32
+MAX_HEIGHTS = 64
+
+ScanMode = Literal["sweep", "stop"]
+"""``sweep``: continuous rows at a constant detector speed; ``stop``: stop and measure."""
+
+#: Default detector speed along a sweep row, m/s (chosen by measurement:
+#: docs/scan_mission.md, "Sweep speed").
+DEFAULT_SWEEP_SPEED = 0.25
 
 
 class MissionSpec(Message, kw_only=True):
@@ -52,7 +60,21 @@ class MissionSpec(Message, kw_only=True):
             the seed — the mission starts on the wall this pose faces, at its position along
             the wall, and continues wall after wall around the room.
         spacing: Along-wall distance between scan columns, m (the actual spacing is ≤ it).
-        heights: Detector heights above the floor, m, strictly increasing.
+            In ``sweep`` mode the columns are the waypoints of the rows and the cells the
+            readings are binned into for the per-point rows; the readings themselves come
+            every 0.1 s along the rows.
+        heights: Detector heights above the floor, m, strictly increasing: an explicit
+            override of the rows. ``None`` (default): rows ``row_pitch`` apart (at most)
+            across ``band``, each at the centre of its strip.
+        row_pitch: Largest vertical distance between rows when ``heights`` is not given, m.
+        band: ``[low, high]`` heights of the wall band to survey, m; ``None`` (default): the
+            band the station planner's reach model reaches at the standoff (reported in
+            the plan and summary as ``band``). Area coverage is scored on this band.
+        mode: ``sweep`` (default): the detector moves along each row at ``sweep_speed``
+            and every 0.1 s reading is stored with its path; ``stop``: the seed's
+            stop-and-measure, ``dwell`` seconds at every point.
+        sweep_speed: Constant detector speed along the rows in ``sweep`` mode, m/s
+            (docs/scan_mission.md says how the default was chosen).
         standoff: Detector centre to wall distance, m. 0.12 by default, the value the
             whole-room runs are measured with. At 0.08 the lowest row (0.5 m) failed on the
             real stack; that was later traced to the UR5 wrist meeting the chassis (see
@@ -72,9 +94,20 @@ class MissionSpec(Message, kw_only=True):
     ) = "all"
     goal: Annotated[list[Finite], Meta(min_length=3, max_length=3)] | None = None
     spacing: Annotated[float, Meta(ge=0.01, le=2.0)] = 0.10
-    heights: Annotated[
-        list[Annotated[float, Meta(gt=0.0, le=5.0)]], Meta(min_length=1, max_length=MAX_HEIGHTS)
-    ] = msgspec.field(default_factory=lambda: [0.5, 0.9, 1.3])
+    heights: (
+        Annotated[
+            list[Annotated[float, Meta(gt=0.0, le=5.0)]],
+            Meta(min_length=1, max_length=MAX_HEIGHTS),
+        ]
+        | None
+    ) = None
+    row_pitch: Annotated[float, Meta(ge=0.02, le=1.0)] = 0.10
+    band: (
+        Annotated[list[Annotated[float, Meta(ge=0.0, le=5.0)]], Meta(min_length=2, max_length=2)]
+        | None
+    ) = None
+    mode: ScanMode = "sweep"
+    sweep_speed: Annotated[float, Meta(gt=0.0, le=1.0)] = DEFAULT_SWEEP_SPEED
     standoff: Annotated[float, Meta(ge=0.01, le=0.5)] = 0.12
     overlap: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.10
     dwell: Annotated[float, Meta(gt=0.0, le=600.0)] = 1.0
@@ -82,8 +115,11 @@ class MissionSpec(Message, kw_only=True):
     world: Name = ""
 
     def __post_init__(self) -> None:
-        if any(b <= a for a, b in zip(self.heights, self.heights[1:], strict=False)):
+        heights = self.heights or []
+        if any(b <= a for a, b in itertools.pairwise(heights)):
             raise ValueError("heights must be strictly increasing")
+        if self.band is not None and self.band[1] <= self.band[0]:
+            raise ValueError("band must be [low, high] with low < high")
         if isinstance(self.walls, list) and len(set(self.walls)) != len(self.walls):
             raise ValueError("walls lists a wall twice")
 
@@ -222,6 +258,7 @@ __all__ = [
     "MissionState",
     "PointCounts",
     "PointStatus",
+    "ScanMode",
     "StartRequest",
     "valid_mission_id",
 ]

@@ -20,7 +20,7 @@ from amber.common.messages.core import JointState, LaserScan, RadiationReading
 from amber.common.radiation import PointSource, counts_to_dose_rate, dose_rate, sample_counts
 from amber.common.robot import ARM_JOINTS, MOUNTS
 from amber.services.scan_mission.errors import DependencyUnavailable, MoveFailed
-from amber.services.scan_mission.runner import Tolerances
+from amber.services.scan_mission.runner import MoveTiming, Tolerances
 
 from .synthetic import ray_scan
 
@@ -67,9 +67,27 @@ class FakeRobot:
     navigations: list[SE2] = field(default_factory=list)
     placed: list[np.ndarray] = field(default_factory=list)
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(5))
+    sweep_refuses: Callable[[np.ndarray], bool] = lambda _p: False
+    sweeps: list[float] = field(default_factory=list)
+    tool_log: list[tuple[float, np.ndarray]] = field(default_factory=list)
 
     def detector_in_map(self) -> np.ndarray:
         return np.asarray(se2_to_matrix3d(self.pose) @ self.tool)
+
+    def set_tool(self, tool: np.ndarray) -> None:
+        """The tool pose from now on (logged, so readings can look back in time)."""
+        self.tool = np.array(tool)
+        self.tool_log.append((self.now, self.tool.copy()))
+
+    def tool_at(self, stamp: float) -> np.ndarray:
+        """The tool pose (base_link) at sim time ``stamp``: the last logged one before it."""
+        best = None
+        for t, pose in self.tool_log:
+            if t <= stamp + 1e-9:
+                best = pose
+            else:
+                break
+        return np.array(best if best is not None else self.tool)
 
 
 class FakeBase:
@@ -107,11 +125,38 @@ class FakeArm:
         if planner == "cartesian" and self.robot.cartesian_refuses(target[:3, 3]):
             raise MoveFailed("cartesian path in collision")
         self.robot.now += 0.5
-        self.robot.tool = np.array(tool_pose)
+        self.robot.set_tool(tool_pose)
         self.robot.placed.append(self.robot.detector_in_map())
 
+    def sweep(self, tool_poses: Sequence[np.ndarray], *, speed: float) -> MoveTiming | None:
+        """Straight lines at ``speed`` through the poses, logged every 5 ms; stops before
+        the first pose ``sweep_refuses`` (reporting how many it reached)."""
+        self.robot.moves.append(("sweep", 0))
+        self.robot.sweeps.append(speed)
+        if self.robot.arm_failures:
+            code = self.robot.arm_failures.pop(0)
+            raise MoveFailed(f"{code}: fake", code=code)
+        reached = 0
+        for pose in tool_poses:
+            target = se2_to_matrix3d(self.robot.pose) @ pose
+            if self.robot.sweep_refuses(target[:3, 3]) or self.robot.arm_refuses(target[:3, 3]):
+                break
+            start = self.robot.tool.copy()
+            length = float(np.linalg.norm(pose[:3, 3] - start[:3, 3]))
+            steps = max(1, math.ceil(length / speed / 0.005))
+            for k in range(1, steps + 1):
+                here = np.array(pose)
+                here[:3, 3] = start[:3, 3] + (pose[:3, 3] - start[:3, 3]) * k / steps
+                self.robot.now += length / speed / steps
+                self.robot.set_tool(here)
+            reached += 1
+        if reached == 0:
+            raise MoveFailed("cartesian path: no pose reached")
+        self.robot.placed.append(self.robot.detector_in_map())
+        return MoveTiming(0.0, 0.0, 0.0, reached)
+
     def stow(self) -> None:
-        self.robot.tool = np.eye(4)
+        self.robot.set_tool(np.eye(4))
 
 
 class FakeSensors:
@@ -168,15 +213,58 @@ class FakeSensors:
             stamp=self.robot.now,
         )
 
+    def readings_between(self, start: float, end: float) -> list[RadiationReading]:
+        """0.1 s readings ending every 0.1 s of ``[start, end]``, from the dose averaged
+        over the tool's logged path in each window (advances the clock to ``end``)."""
+        self._check()
+        out = []
+        t = math.floor(start * 10 + 1e-6) / 10 + 0.1
+        while t <= end + 1e-9:
+            if t - 0.1 >= start - 1e-9:
+                where = np.array(
+                    [
+                        (se2_to_matrix3d(self.robot.pose) @ self.robot.tool_at(s))[:3, 3]
+                        for s in np.linspace(t - 0.1, t, 6)[1:]
+                    ]
+                )
+                rate = float(
+                    np.mean(
+                        dose_rate(
+                            where,
+                            self.robot.sources,
+                            background=self.robot.background,
+                            detector_radius=MOUNTS.detector_radius,
+                        )
+                    )
+                )
+                counts = sample_counts(rate, 0.1, self.robot.rng)
+                out.append(
+                    RadiationReading(
+                        dose_rate_usv_h=counts_to_dose_rate(counts, 0.1),
+                        counts=counts,
+                        dwell_s=0.1,
+                        stamp=float(t),
+                    )
+                )
+            t += 0.1
+        self.robot.now = max(self.robot.now, end)
+        return out
+
+    def joints_at(self, stamp: float) -> JointState:
+        self._check()
+        return JointState(name=list(ARM_JOINTS), position=[0.0] * 6, stamp=stamp)
+
 
 class FakeKinematics:
-    """'Measured' joints → the pose the fake arm really holds."""
+    """'Measured' joints → the pose the fake arm really held at their stamp."""
 
     def __init__(self, robot: FakeRobot) -> None:
         self.robot = robot
 
     def detector_in_base(self, joint_state: JointState) -> np.ndarray:
-        return np.array(self.robot.tool)
+        if joint_state.stamp >= self.robot.now - 1e-9:
+            return np.array(self.robot.tool)
+        return self.robot.tool_at(joint_state.stamp)
 
 
 class FakeClock:

@@ -17,7 +17,7 @@ from .fakes import FakeRobot, fakes
 from .synthetic import rasterise
 
 ROOM = [(0.0, 0.0), (3.0, 0.0), (3.0, 2.4), (0.0, 2.4)]
-SPEC = MissionSpec(spacing=0.3, heights=[0.6, 1.1], standoff=0.08, dwell=1.0)
+SPEC = MissionSpec(spacing=0.3, heights=[0.6, 1.1], standoff=0.08, dwell=1.0, mode="stop")
 
 
 def _mission(

@@ -21,7 +21,7 @@ from .fakes import FakeArm, FakeRobot, fakes
 from .synthetic import rasterise
 
 ROOM = [(0.0, 0.0), (3.0, 0.0), (3.0, 2.4), (0.0, 2.4)]
-SPEC = MissionSpec(spacing=0.3, heights=[0.6, 1.1])
+SPEC = MissionSpec(spacing=0.3, heights=[0.6, 1.1], mode="stop")
 
 
 class GatedArm(FakeArm):

@@ -154,7 +154,7 @@ def test_obstacle_against_a_wall_is_reported_and_skipped() -> None:
     assert len(south) == 1
     part = south[0]
     # The blocked part lies behind the cabinet (x ≈ 2.1–2.9) and is narrower than it plus the reach.
-    assert 2.0 <= part.u_start <= 2.6 and 2.4 <= part.u_end <= 3.0
+    assert 1.9 <= part.u_start <= 2.6 and 2.4 <= part.u_end <= 3.0
     assert "obstacle" in part.reason or "blocked" in part.reason
     for station in plan.stations:
         assert footprint_free(grid, station.pose, 0.05)

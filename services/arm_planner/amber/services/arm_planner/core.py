@@ -86,12 +86,36 @@ class ArmPlannerConfig:
 
 @dataclass
 class PlanResult:
-    """A validated, timed plan."""
+    """A validated, timed plan.
+
+    ``poses_reached``: for a Cartesian path through via poses, how many of the via poses
+    and goal it reaches (all of them unless the plan was cut with ``allow_partial``).
+    """
 
     path: PlannedPath
     trajectory: TimedTrajectory
     goal_q: FloatArray
     timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def poses_reached(self) -> int:
+        """Via poses + goal the path reaches (1 for a path without via poses)."""
+        return len(self.path.segment_ends) if self.path.segment_ends else 1
+
+
+def _cut_at_last_pose(path: PlannedPath) -> PlannedPath:
+    """``path`` up to the waypoint of the last via pose it reached."""
+    end = path.segment_ends[-1] + 1
+    return PlannedPath(
+        waypoints=path.waypoints[:end].copy(),
+        planner=path.planner,
+        fraction=path.fraction,
+        planning_time_s=path.planning_time_s,
+        details={**path.details, "cut": 1.0},
+        stop_reason=path.stop_reason,
+        path_param=None if path.path_param is None else path.path_param[:end].copy(),
+        segment_ends=list(path.segment_ends),
+    )
 
 
 class ArmPlanner:
@@ -206,12 +230,35 @@ class ArmPlanner:
         start: FloatArray | None = None,
         planner: str = "auto",
         mode: IkMode = "5dof",
+        via_poses: list[FloatArray] | None = None,
+        tool_speed: float = 0.0,
+        allow_partial: bool = False,
     ) -> PlanResult:
         """Plan, re-validate densely and time a motion from ``start`` (default: current).
+
+        Args:
+            via_poses: Detector poses (4×4, ``base_link``) a Cartesian path passes through
+                before ``goal_pose`` (``planner`` must be ``cartesian``).
+            tool_speed: Cruise speed of the detector along a Cartesian path, m/s (0: time
+                optimal). The path is timed by the tool's path length, so the detector
+                moves at this constant speed wherever the UR5 limits allow (it slows only
+                to start, stop and turn).
+            allow_partial: A Cartesian path through via poses that stops early (IK branch
+                ends, collision) is cut at the last pose it reached and returned instead of
+                failing (``PlanResult.poses_reached`` says how far); a path that reaches
+                none still fails.
 
         Raises:
             InvalidRequest, CollisionError, IkFailed, PlanFailed (see :mod:`.planners`).
         """
+        if via_poses and planner != "cartesian":
+            raise InvalidRequest("via poses need the cartesian planner")
+        if tool_speed < 0.0 or not np.isfinite(tool_speed):
+            raise InvalidRequest(f"tool speed must be ≥ 0, got {tool_speed}")
+        if tool_speed > 0.0 and planner != "cartesian":
+            raise InvalidRequest("a tool speed needs the cartesian planner")
+        if tool_speed > 0.0 and not isinstance(self.smooth, TimeOptimalParameterization):
+            raise InvalidRequest("a tool speed needs the 'topp' time parameterisation")
         if planner not in self.planners:
             raise InvalidRequest(f"unknown planner {planner!r}; known: {', '.join(PLANNERS)}")
         if (goal_q is None) == (goal_pose is None):
@@ -230,9 +277,10 @@ class ArmPlanner:
                 goal_q=None if goal_q is None else np.asarray(goal_q, dtype=np.float64),
                 goal_pose=goal_pose,
                 mode=mode,
+                via_poses=list(via_poses or []),
             )
             path, trajectory, timings = self._plan_validated(
-                self.planners[planner], problem, planner
+                self.planners[planner], problem, planner, tool_speed, allow_partial
             )
             timings["total_s"] = time.perf_counter() - began
         return PlanResult(
@@ -240,7 +288,12 @@ class ArmPlanner:
         )
 
     def _plan_validated(
-        self, planner: PathPlanner, problem: PlanningProblem, name: str
+        self,
+        planner: PathPlanner,
+        problem: PlanningProblem,
+        name: str,
+        tool_speed: float = 0.0,
+        allow_partial: bool = False,
     ) -> tuple[PlannedPath, TimedTrajectory, dict[str, float]]:
         """Plan, time, and densely re-validate what will be executed; replan (RRT) on failure."""
         attempts = self.config.rrt_attempts if name != "cartesian" else 1
@@ -251,18 +304,44 @@ class ArmPlanner:
             path = planner.plan(problem)
             t1 = time.perf_counter()
             timings["plan_s"] += t1 - t0
-            if path.fraction < 1.0:
+            if path.fraction < 1.0 and allow_partial and path.segment_ends:
+                path = _cut_at_last_pose(path)
+            elif path.fraction < 1.0:
                 raise PlanFailed(
                     f"cartesian path achieved only {path.fraction:.0%} of the line"
                     + (f" ({path.stop_reason})" if path.stop_reason else "")
                 )
-            trajectory = self._timed(path.waypoints)
+            if tool_speed > 0.0:
+                trajectory = self._timed_at_speed(path, tool_speed)
+            else:
+                trajectory = self._timed(path.waypoints)
             timings["timing_s"] += time.perf_counter() - t1
             if trajectory is not None:
                 return path, trajectory, timings
             # A contact between the planner's coarser checks: plan again (RRT draws a new tree).
             last_error = f"{path.planner} path failed dense re-validation"
         raise PlanFailed(last_error)
+
+    def _timed_at_speed(self, path: PlannedPath, tool_speed: float) -> TimedTrajectory | None:
+        """The Cartesian path timed for a constant tool speed, densely validated, or None.
+
+        No stop-at-waypoints fallback: stopping every 2 cm is no constant-speed sweep, so a
+        timing that fails validation fails the plan (the caller then splits the motion).
+        """
+        assert isinstance(self.smooth, TimeOptimalParameterization)
+        limits = (self.arm.velocity_limit, self.arm.acceleration_limit)
+        try:
+            trajectory = self.smooth.parameterize(
+                path.waypoints, path_param=path.path_param, max_path_speed=tool_speed
+            )
+        except (RuntimeError, ValueError):
+            return None
+        if limit_ratio(trajectory, *limits) > 1.0 + 1e-9:
+            return None
+        resolution = self.config.validation_resolution
+        if self.collision.first_invalid(trajectory.positions, resolution) is not None:
+            return None
+        return trajectory
 
     def _timed(self, waypoints: FloatArray) -> TimedTrajectory | None:
         """The timed trajectory, densely validated, or None if the path itself is invalid.

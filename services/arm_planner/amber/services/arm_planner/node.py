@@ -161,12 +161,16 @@ class ArmPlannerNode:
 
     def _plan(self, request: PlanRequest | MoveGoal, start: np.ndarray | None) -> PlanResult:
         self.refresh_environment()
+        via = [_pose_goal(request.frame_id, p) for p in request.via_poses]
         return self.planner.plan(
             goal_q=_joints(request.goal_joints, "goal_joints"),
             goal_pose=_pose_goal(request.frame_id, request.goal_pose),
             start=start,
             planner=request.planner,
             mode=request.mode,
+            via_poses=[v for v in via if v is not None],
+            tool_speed=request.tool_speed,
+            allow_partial=isinstance(request, MoveGoal) and request.allow_partial,
         )
 
     def on_plan(self, request: PlanRequest) -> PlanReply:
@@ -193,6 +197,8 @@ class ArmPlannerNode:
             raise InvalidRequest("give exactly one of goal_joints or goal_pose")
         _joints(goal.goal_joints, "goal_joints")
         _pose_goal(goal.frame_id, goal.goal_pose)
+        if (goal.via_poses or goal.tool_speed > 0.0) and goal.planner != "cartesian":
+            raise InvalidRequest("via poses and a tool speed need the cartesian planner")
 
     def execute_move(
         self, handle: GoalHandle, feedback: Callable[[msgspec.Struct], None]
@@ -280,6 +286,9 @@ class ArmPlannerNode:
             planner=result.path.planner,
             duration_s=duration,
             detector_pose=matrix_to_pose(self.planner.arm.frame_pose(q)),
+            started=max(0.0, sent_at),
+            poses_reached=result.poses_reached,
+            stop_reason=result.path.stop_reason[:4000] if result.path.details.get("cut") else "",
         )
 
     def _hold(self) -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -69,6 +70,8 @@ class PlanningProblem:
     goal_q: FloatArray | None = None
     goal_pose: FloatArray | None = None
     mode: IkMode = "5dof"
+    via_poses: list[FloatArray] = field(default_factory=list)
+    """Detector poses (4×4) a Cartesian path passes through, in order, before ``goal_pose``."""
 
 
 @dataclass
@@ -83,6 +86,11 @@ class PlannedPath:
     details: dict[str, float] = field(default_factory=dict)
     stop_reason: str = ""
     """Why a Cartesian plan stopped early (empty when it did not)."""
+    path_param: FloatArray | None = None
+    """Tool path length at each waypoint, m (Cartesian plans; ``None`` otherwise)."""
+    segment_ends: list[int] = field(default_factory=list)
+    """Cartesian plans: index of the waypoint ending each completed segment (one per via
+    pose or goal reached, in order)."""
 
     @property
     def length(self) -> float:
@@ -170,7 +178,9 @@ class CartesianPlanner:
         self.data = arm.create_data()
 
     def plan(self, problem: PlanningProblem) -> PlannedPath:
-        """Waypoints along the tool line; ``fraction`` < 1 if it stopped early.
+        """Waypoints along the tool line (through ``problem.via_poses`` first, if any);
+        ``fraction`` < 1 if it stopped early. ``path_param`` of the result is the tool's
+        path length at each waypoint (see :func:`tool_path_length`).
 
         Raises:
             InvalidRequest: without a goal pose.
@@ -184,10 +194,73 @@ class CartesianPlanner:
             raise CollisionError(
                 f"start configuration is in collision: {self.collision.contacts(start)}"
             )
-        start_pose = self.arm.frame_pose(start, data=self.data)
-        goal = np.asarray(problem.goal_pose, dtype=np.float64)
+        targets = [np.asarray(v, dtype=np.float64) for v in problem.via_poses]
+        targets.append(np.asarray(problem.goal_pose, dtype=np.float64))
+        segment_start = self.arm.frame_pose(start, data=self.data)
+        waypoints = [start]
+        params = [0.0]
+        segment_ends: list[int] = []
+        q = start
+        total_steps = 0
+        achieved = 0
+        stop_reason = ""
+        for index, goal in enumerate(targets):
+            steps, line = self._line(segment_start, goal, problem.mode)
+            total_steps += steps
+            if stop_reason:
+                continue
+            previous = segment_start
+            for k in range(1, steps + 1):
+                target = line(k / steps, q)
+                if k == steps and problem.mode == "6dof":
+                    target = goal
+                q_next = self.ik.converge(target, q, problem.mode)
+                where = f"step {k}/{steps}" + (
+                    f" of segment {index + 1}" if len(targets) > 1 else ""
+                )
+                if q_next is None:
+                    stop_reason = f"IK did not converge at {where}"
+                    break
+                if float(np.max(np.abs(q_next - q))) > self.max_joint_jump:
+                    stop_reason = f"joint jump at {where}"
+                    break
+                # Only the waypoint (≤ 2 cm / 6° of tool motion from the last) is checked here;
+                # the segments are covered by the dense re-validation of the timed result.
+                if not self.collision.is_valid(q_next):
+                    if not self.arm.within_limits(q_next):
+                        stop_reason = f"joint limit at {where}"
+                    else:
+                        pairs = ", ".join(f"{a}–{b}" for a, b in self.collision.contacts(q_next))
+                        stop_reason = f"collision {pairs} at {where}"
+                    break
+                waypoints.append(q_next)
+                params.append(params[-1] + tool_path_length(previous, target))
+                previous = target
+                q = q_next
+                achieved += 1
+            if not stop_reason:
+                segment_ends.append(len(waypoints) - 1)
+            # The next segment starts from this segment's goal as asked (the IK residual is
+            # sub-millimetre), so the tool line does not drift segment after segment.
+            segment_start = goal
+        return PlannedPath(
+            waypoints=np.array(waypoints),
+            planner=self.name,
+            fraction=achieved / total_steps if total_steps else 1.0,
+            planning_time_s=time.perf_counter() - began,
+            details={"steps": float(total_steps)},
+            stop_reason=stop_reason,
+            path_param=np.array(params),
+            segment_ends=segment_ends,
+        )
+
+    def _line(
+        self, start_pose: FloatArray, goal: FloatArray, mode: IkMode
+    ) -> tuple[int, Callable[[float, FloatArray], FloatArray]]:
+        """Step count and the interpolated target at fraction ``t`` of one straight segment
+        (position linear; orientation slerped, or in ``5dof`` only the axis turned)."""
         translation = goal[:3, 3] - start_pose[:3, 3]
-        if problem.mode == "5dof":
+        if mode == "5dof":
             a, b = start_pose[:3, 2], goal[:3, 2]
             turn_axis = np.cross(a, b)
             turn = math.atan2(float(np.linalg.norm(turn_axis)), float(np.clip(a @ b, -1.0, 1.0)))
@@ -203,49 +276,33 @@ class CartesianPlanner:
                 max(float(np.linalg.norm(translation)) / self.position_step, turn / self.angle_step)
             ),
         )
-        waypoints = [start]
-        q = start
-        achieved = 0
-        stop_reason = ""
-        for k in range(1, steps + 1):
-            t = k / steps
+
+        def line(t: float, q: FloatArray) -> FloatArray:
             target = np.eye(4)
             target[:3, 3] = start_pose[:3, 3] + t * translation
-            if problem.mode == "5dof":
+            if mode == "5dof":
                 # Axis turned in the world frame; the roll is whatever IK keeps.
                 axis = pin.exp3(t * rotation_log) @ start_pose[:3, 2]
                 target[:3, :3] = _align_axis(self.arm.frame_pose(q, data=self.data)[:3, :3], axis)
             else:
                 target[:3, :3] = start_pose[:3, :3] @ pin.exp3(t * rotation_log)
-            if k == steps and problem.mode == "6dof":
-                target = goal
-            q_next = self.ik.converge(target, q, problem.mode)
-            if q_next is None:
-                stop_reason = f"IK did not converge at step {k}/{steps}"
-                break
-            if float(np.max(np.abs(q_next - q))) > self.max_joint_jump:
-                stop_reason = f"joint jump at step {k}/{steps}"
-                break
-            # Only the waypoint (≤ 2 cm / 6° of tool motion from the last) is checked here;
-            # the segments are covered by the dense re-validation of the timed result.
-            if not self.collision.is_valid(q_next):
-                if not self.arm.within_limits(q_next):
-                    stop_reason = f"joint limit at step {k}/{steps}"
-                else:
-                    pairs = ", ".join(f"{a}–{b}" for a, b in self.collision.contacts(q_next))
-                    stop_reason = f"collision {pairs} at step {k}/{steps}"
-                break
-            waypoints.append(q_next)
-            q = q_next
-            achieved = k
-        return PlannedPath(
-            waypoints=np.array(waypoints),
-            planner=self.name,
-            fraction=achieved / steps,
-            planning_time_s=time.perf_counter() - began,
-            details={"steps": float(steps)},
-            stop_reason=stop_reason,
-        )
+            return target
+
+        return steps, line
+
+
+#: Lever arm that converts a tool rotation into a path length, m: a turn of θ about the
+#: detector counts as ``TOOL_TURN_RADIUS · θ`` of path (the detector offset from the
+#: flange), so a turn in place at a corner still has a length and a speed.
+TOOL_TURN_RADIUS = 0.10
+
+
+def tool_path_length(a: FloatArray, b: FloatArray) -> float:
+    """Length of the tool motion between poses ``a`` and ``b`` (4×4), m:
+    ``sqrt(|Δp|² + (TOOL_TURN_RADIUS · Δθ)²)`` with Δθ the angle between the tool axes."""
+    dp = float(np.linalg.norm(b[:3, 3] - a[:3, 3]))
+    cos = float(np.clip(a[:3, 2] @ b[:3, 2], -1.0, 1.0))
+    return math.hypot(dp, TOOL_TURN_RADIUS * math.acos(cos))
 
 
 class RrtConnectPlanner:

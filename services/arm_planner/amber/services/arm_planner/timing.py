@@ -22,9 +22,10 @@ import itertools
 import logging
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 from amber.services.arm_planner.model import FloatArray
 
@@ -65,6 +66,37 @@ def densify(waypoints: FloatArray, max_step: float) -> FloatArray:
         for k in range(1, n + 1):
             out.append(a + (b - a) * (k / n))
     return np.array(out)
+
+
+def densify_with(
+    waypoints: FloatArray, max_step: float, param: FloatArray | None
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`densify` that also interpolates a per-waypoint path parameter linearly
+    (``None``: the joint-space chord length is the parameter)."""
+    w = np.asarray(waypoints, dtype=np.float64)
+    if param is None:
+        knots = densify(w, max_step)
+        chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(knots, axis=0), axis=1))])
+        return knots, chord
+    out, values = [w[0]], [float(param[0])]
+    for i, (a, b) in enumerate(itertools.pairwise(w)):
+        n = max(1, math.ceil(float(np.max(np.abs(b - a))) / max_step))
+        for k in range(1, n + 1):
+            out.append(a + (b - a) * (k / n))
+            values.append(float(param[i] + (param[i + 1] - param[i]) * (k / n)))
+    return np.array(out), np.array(values)
+
+
+def _drop_duplicates_with(
+    waypoints: FloatArray, param: FloatArray, tolerance: float = 1e-9
+) -> tuple[FloatArray, FloatArray]:
+    """Drop waypoints equal to the previous kept one, with their parameter values."""
+    keep, values = [waypoints[0]], [float(param[0])]
+    for p, v in zip(waypoints[1:], param[1:], strict=True):
+        if float(np.max(np.abs(p - keep[-1]))) > tolerance:
+            keep.append(p)
+            values.append(float(v))
+    return np.array(keep), np.array(values)
 
 
 def _drop_duplicates(waypoints: FloatArray, tolerance: float = 1e-9) -> FloatArray:
@@ -283,6 +315,9 @@ class TimeOptimalParameterization:
             knot made curved paths 15–20 % slower than ``toppra``, 10 per knot matches it).
         limit_margin: Fraction of the limits planned with (constraints hold at the grid
             points; between them the samples are checked and rescaled if needed).
+        local_passes: With a path-speed cap (a constant-speed sweep), passes that lower
+            the cap only around samples over the limits before falling back to the
+            uniform slow-down.
     """
 
     name = "topp"
@@ -294,9 +329,10 @@ class TimeOptimalParameterization:
         *,
         dt: float = 0.02,
         densify_step: float = 0.05,
-        grid_points: tuple[int, int] = (30, 1000),
+        grid_points: tuple[int, int] = (30, 4000),
         grid_per_knot: int = 10,
         limit_margin: float = 0.97,
+        local_passes: int = 8,
     ) -> None:
         self.velocity_limit = np.asarray(velocity_limit, dtype=np.float64)
         self.acceleration_limit = np.asarray(acceleration_limit, dtype=np.float64)
@@ -305,27 +341,94 @@ class TimeOptimalParameterization:
         self.grid_points = grid_points
         self.grid_per_knot = grid_per_knot
         self.limit_margin = limit_margin
+        self.local_passes = local_passes
 
-    def parameterize(self, waypoints: FloatArray) -> TimedTrajectory:
-        """Time-optimal samples every ``dt`` (see the class docstring)."""
+    def parameterize(
+        self,
+        waypoints: FloatArray,
+        *,
+        path_param: FloatArray | None = None,
+        max_path_speed: float | None = None,
+    ) -> TimedTrajectory:
+        """Time-optimal samples every ``dt`` (see the class docstring).
+
+        Args:
+            waypoints: (N, 6) joint path, rad.
+            path_param: Optional (N,) non-decreasing length of the path at each waypoint in
+                another space, e.g. the tool's arc length, m. The spline is then
+                parameterised by it (instead of the joint-space chord), so a bound on the
+                path speed is a bound on the speed in that space.
+            max_path_speed: Largest speed along ``path_param`` (m/s): the tool's cruise
+                speed. With it the result accelerates at the joint limits up to this speed,
+                holds it wherever the joint limits allow, and decelerates to rest.
+        """
         from scipy.interpolate import CubicSpline
 
-        w = _drop_duplicates(np.asarray(waypoints, dtype=np.float64))
+        raw = np.asarray(waypoints, dtype=np.float64)
+        if path_param is not None:
+            param = np.asarray(path_param, dtype=np.float64).reshape(-1)
+            if param.shape != (len(raw),) or np.any(np.diff(param) < -1e-12):
+                raise ValueError("path_param must be non-decreasing with one value per waypoint")
+            w, param = _drop_duplicates_with(raw, param)
+        else:
+            w, param = _drop_duplicates(raw), None
         if len(w) == 1:
             return _at_rest(w[0])
-        knots = densify(w, self.densify_step)
+        knots, knot_param = densify_with(w, self.densify_step, param)
         if len(knots) == 2:
             knots = np.array([knots[0], 0.5 * (knots[0] + knots[1]), knots[1]])
-        chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(knots, axis=0), axis=1))])
-        spline = CubicSpline(chord / chord[-1], knots, bc_type="not-a-knot")
+            knot_param = np.array(
+                [knot_param[0], 0.5 * (knot_param[0] + knot_param[1]), knot_param[1]]
+            )
+        total = float(knot_param[-1] - knot_param[0])
+        if total <= 0.0 or np.any(np.diff(knot_param) <= 0.0):
+            raise ValueError("path_param must increase between distinct waypoints")
+        spline = CubicSpline((knot_param - knot_param[0]) / total, knots, bc_type="not-a-knot")
         n = int(np.clip(self.grid_per_knot * len(knots), *self.grid_points))
         grid = np.linspace(0.0, 1.0, n + 1)
-        delta = 1.0 / n
         qs = spline(grid, 1)
         qss = spline(grid, 2)
         vmax = self.velocity_limit * self.limit_margin
         amax = self.acceleration_limit * self.limit_margin
         x_max, a_over, b = _admissible(qs, qss, vmax, amax)
+        if max_path_speed is not None:
+            # ṡ ≤ v / L with s ∈ [0, 1] spanning the length L: x = ṡ² ≤ (v / L)².
+            x_max = np.minimum(x_max, (max_path_speed / total) ** 2)
+        if max_path_speed is None:
+            trajectory, _, _ = self._profile(spline, grid, x_max, a_over, b, w)
+            return _within_limits(trajectory, self.velocity_limit, self.acceleration_limit)
+        # A constant-speed path: a limit exceeded between grid points (at a sharp turn)
+        # lowers the speed cap only around that turn, so the rest keeps the requested
+        # speed; a uniform slow-down would slow the whole sweep for one corner.
+        caps = x_max.copy()
+        for _ in range(self.local_passes):
+            trajectory, index, x = self._profile(spline, grid, caps, a_over, b, w)
+            ratio = np.maximum(
+                np.max(np.abs(trajectory.velocities) / self.velocity_limit, axis=1),
+                np.max(np.abs(trajectory.accelerations) / self.acceleration_limit, axis=1),
+            )
+            over = np.nonzero(ratio > 1.0)[0]
+            if not len(over):
+                return trajectory
+            for sample in over:
+                i = int(index[sample])
+                lo, hi = max(0, i - 3), min(len(caps), i + 5)
+                caps[lo:hi] = np.minimum(caps[lo:hi], x[i] / ratio[sample] ** 2 * 0.9)
+        return _within_limits(trajectory, self.velocity_limit, self.acceleration_limit)
+
+    def _profile(
+        self,
+        spline: Any,
+        grid: FloatArray,
+        x_max: FloatArray,
+        a_over: FloatArray,
+        b: FloatArray,
+        w: FloatArray,
+    ) -> tuple[TimedTrajectory, NDArray[np.int64], FloatArray]:
+        """The two passes for the caps ``x_max``: the sampled trajectory, the grid interval
+        of each sample and x = ṡ² at the grid points."""
+        n = len(grid) - 1
+        delta = 1.0 / n
         # Backward pass: largest x at each grid point from which rest at s = 1 is reachable:
         # x + 2Δ(−a_j/|q'_j| + b_j x) ≤ K_{i+1} for every joint j (a_over = inf if still).
         slope = 1.0 + 2.0 * delta * b  # (n+1, 6)
@@ -368,7 +471,7 @@ class TimeOptimalParameterization:
         positions[0], positions[-1] = w[0], w[-1]
         velocities[0] = velocities[-1] = 0.0
         trajectory = TimedTrajectory(times, positions, velocities, accelerations, self.name)
-        return _within_limits(trajectory, self.velocity_limit, self.acceleration_limit)
+        return trajectory, k, x
 
 
 def _admissible(

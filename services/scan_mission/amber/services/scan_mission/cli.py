@@ -41,11 +41,53 @@ def _spec_from_args(args: argparse.Namespace) -> MissionSpec:
         data["walls"] = "all" if args.walls == ["all"] else [int(w) for w in args.walls]
     if args.goal is not None:
         data["goal"] = list(args.goal)
-    for name in ("spacing", "heights", "standoff", "overlap", "dwell", "world", "name"):
-        value = getattr(args, name)
+    for name in (
+        "spacing",
+        "heights",
+        "row_pitch",
+        "band",
+        "sweep_speed",
+        "standoff",
+        "overlap",
+        "dwell",
+        "world",
+        "name",
+    ):
+        value = getattr(args, name, None)
         if value is not None:
-            data[name] = value
+            data[name] = list(value) if isinstance(value, (list, tuple)) else value
+    if getattr(args, "scan_mode", None) is not None:
+        data["mode"] = args.scan_mode
     return spec_from_mapping(data, source="command line")
+
+
+def add_scan_args(parser: argparse.ArgumentParser, *, mode_flag: bool = True) -> None:
+    """The scan-layout flags shared by ``amber mission start`` and ``amber demo``.
+
+    ``--scan-mode`` always; ``--mode`` as its alias only where the command has no Zenoh
+    session flags (``amber mission start`` has: there ``--mode`` is the session mode).
+    """
+    parser.add_argument(
+        *(("--scan-mode", "--mode") if mode_flag else ("--scan-mode",)),
+        dest="scan_mode",
+        choices=("sweep", "stop"),
+        default=None,
+        help="sweep: continuous rows at --sweep-speed (default); stop: stop and measure",
+    )
+    parser.add_argument(
+        "--row-pitch", type=float, default=None, help="largest distance between rows, m (0.10)"
+    )
+    parser.add_argument(
+        "--band",
+        type=float,
+        nargs=2,
+        metavar=("LOW", "HIGH"),
+        default=None,
+        help="wall band to survey, m (default: what the arm reaches at the standoff)",
+    )
+    parser.add_argument(
+        "--sweep-speed", type=float, default=None, help="detector speed along a row, m/s"
+    )
 
 
 def _as_dict(spec: MissionSpec) -> dict[str, Any]:
@@ -129,7 +171,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--goal", nargs=3, type=float, metavar=("X", "Y", "YAW"), help="start station (m, m, rad)"
     )
     start.add_argument("--spacing", type=float)
-    start.add_argument("--heights", type=float, nargs="+")
+    start.add_argument("--heights", type=float, nargs="+", help="explicit row heights, m")
+    add_scan_args(start, mode_flag=False)
     start.add_argument("--standoff", type=float)
     start.add_argument("--overlap", type=float)
     start.add_argument("--dwell", type=float)

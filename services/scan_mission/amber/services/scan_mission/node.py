@@ -25,8 +25,10 @@ import math
 import signal
 import threading
 from collections import deque
+from collections.abc import Sequence
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from amber.common.bus import (
@@ -63,7 +65,7 @@ from amber.common.topics import topic
 from amber.services.scan_mission.errors import DependencyUnavailable, MissionError, MoveFailed
 from amber.services.scan_mission.estimate import EstimatorConfig, PoissonMLEstimator
 from amber.services.scan_mission.kinematics import DetectorKinematics
-from amber.services.scan_mission.runner import MissionRunner, RunnerConfig, Tolerances
+from amber.services.scan_mission.runner import MissionRunner, MoveTiming, RunnerConfig, Tolerances
 from amber.services.scan_mission.service import MissionService, ServiceConfig
 from amber.services.scan_mission.stations import GridMap
 from amber.services.scan_mission.store import ResultsStore
@@ -120,6 +122,27 @@ class RadiationIntegrator:
             self._readings.append(reading)
             self._cond.notify_all()
 
+    def between(self, start: float, end: float, *, wall_timeout: float) -> list[RadiationReading]:
+        """The readings whose integration window lies inside ``[start, end]`` (sim s).
+
+        Waits (up to ``wall_timeout``) until a reading ending at or after ``end`` arrived,
+        so none inside the interval is still on its way.
+
+        Raises:
+            DependencyUnavailable: if the readings stopped before ``end``.
+        """
+        with self._cond:
+            if not self._cond.wait_for(
+                lambda: bool(self._readings) and self._readings[-1].stamp >= end - 1e-6,
+                wall_timeout,
+            ):
+                raise DependencyUnavailable("radiation readings stopped")
+            return [
+                r
+                for r in self._readings
+                if r.stamp - r.dwell_s >= start - 1e-6 and r.stamp <= end + 1e-6
+            ]
+
     def integrate(self, start: float, dwell_s: float, *, wall_timeout: float) -> RadiationReading:
         """One reading from the readings that started at or after ``start`` (sim s).
 
@@ -154,6 +177,52 @@ class RadiationIntegrator:
         )
 
 
+class JointHistory:
+    """Recent measured arm joint states by stamp, interpolated (sim s → ``JointState``)."""
+
+    def __init__(self, capacity: int = 12_000) -> None:
+        # 50 Hz joint states: 12 000 samples are four sim minutes, longer than any sweep.
+        self._stamps: deque[float] = deque(maxlen=capacity)
+        self._states: deque[JointState] = deque(maxlen=capacity)
+        self._cond = threading.Condition()
+
+    def add(self, message: JointState) -> None:
+        """Append (a stamp going backwards — a sim reset — clears the history)."""
+        with self._cond:
+            if self._stamps and message.stamp < self._stamps[-1]:
+                self._stamps.clear()
+                self._states.clear()
+            self._stamps.append(message.stamp)
+            self._states.append(message)
+            self._cond.notify_all()
+
+    def at(self, stamp: float, *, wall_timeout: float = WALL_WAIT_S) -> JointState:
+        """Joint positions at ``stamp``, linear between the two samples around it.
+
+        Raises:
+            DependencyUnavailable: if no joint state reaches ``stamp`` in ``wall_timeout``,
+                or ``stamp`` is older than the history.
+        """
+        with self._cond:
+            if not self._cond.wait_for(
+                lambda: bool(self._stamps) and self._stamps[-1] >= stamp - 1e-9, wall_timeout
+            ):
+                raise DependencyUnavailable(f"no joint state at {stamp:.2f} s")
+            stamps = list(self._stamps)
+            i = bisect.bisect_left(stamps, stamp)
+            if i == 0:
+                if stamp < stamps[0] - 0.05:
+                    raise DependencyUnavailable(f"joint states at {stamp:.2f} s are gone")
+                return self._states[0]
+            if i >= len(stamps):
+                return self._states[-1]
+            a, b = self._states[i - 1], self._states[i]
+        t0, t1 = a.stamp, b.stamp
+        w = 0.0 if t1 <= t0 else (stamp - t0) / (t1 - t0)
+        position = [pa + w * (pb - pa) for pa, pb in zip(a.position, b.position, strict=True)]
+        return JointState(stamp=stamp, frame_id=a.frame_id, name=list(a.name), position=position)
+
+
 class BusSensors:
     """:class:`~amber.services.scan_mission.runner.Sensors` over the bus."""
 
@@ -163,17 +232,22 @@ class BusSensors:
         self.radiation = RadiationIntegrator()
         self.scan: Latest[LaserScan] = Latest()
         self.joints: Latest[JointState] = Latest()
+        self.joint_history = JointHistory()
         self.truth: Latest[Odometry] = Latest()
         self._subs = [
             subscribe(ctx.session, ctx.keys.localization_pose, PoseWithCovariance, self._on_pose),
             subscribe(ctx.session, ctx.keys.sim_scan, LaserScan, self.scan),
-            subscribe(ctx.session, ctx.keys.sim_joint_states, JointState, self.joints),
+            subscribe(ctx.session, ctx.keys.sim_joint_states, JointState, self._on_joints),
             subscribe(ctx.session, ctx.keys.sim_radiation, RadiationReading, self.radiation.add),
             subscribe(ctx.session, ctx.keys.sim_ground_truth, Odometry, self.truth),
         ]
 
     def _on_pose(self, message: PoseWithCovariance) -> None:
         self.poses.add(message.stamp, SE2.from_pose(message.pose.pose))
+
+    def _on_joints(self, message: JointState) -> None:
+        self.joints(message)
+        self.joint_history.add(message)
 
     def _now(self) -> float:
         if not self.clock.started:
@@ -201,6 +275,12 @@ class BusSensors:
         start = self._now()
         # At a real-time factor ≥ 1 the dwell takes at most dwell_s wall seconds.
         return self.radiation.integrate(start, dwell_s, wall_timeout=WALL_WAIT_S + dwell_s * 2)
+
+    def readings_between(self, start: float, end: float) -> list[RadiationReading]:
+        return self.radiation.between(start, end, wall_timeout=WALL_WAIT_S)
+
+    def joints_at(self, stamp: float) -> JointState:
+        return self.joint_history.at(stamp)
 
     def true_pose(self) -> SE2 | None:
         truth = self.truth.get()
@@ -253,7 +333,7 @@ class BusArm:
         self.client = ActionClient(ctx.session, ctx.keys.arm_planner_move, MoveResult)
         self.wall_timeout = wall_timeout
 
-    def _move(self, goal: MoveGoal) -> None:
+    def _move(self, goal: MoveGoal) -> MoveTiming:
         try:
             goal_id = self.client.send(goal)
             status = self.client.wait(goal_id, timeout=self.wall_timeout)
@@ -270,14 +350,21 @@ class BusArm:
                 f"{status.error_code or status.state}: {status.error_message}".strip(),
                 code=status.error_code or "move_failed",
             )
+        try:
+            result = self.client.result(status)
+        except (RemoteError, msgspec.DecodeError, msgspec.ValidationError):
+            # A result we cannot read changes nothing about the move: only its timing is lost.
+            return MoveTiming(0.0, 0.0, 0.0)
+        return MoveTiming(result.started, result.duration_s, result.stamp, result.poses_reached)
 
     def move_to(
         self, tool_pose: FloatArray, *, planner: str = "rrt_connect", ik_seed: int = 0
-    ) -> None:
+    ) -> MoveTiming:
         pose = matrix_to_pose(np.asarray(tool_pose, dtype=np.float64))
         if planner == "cartesian" or ik_seed == 0:
-            self._move(MoveGoal(frame_id="base_link", goal_pose=pose, planner=planner, mode="5dof"))  # type: ignore[arg-type]
-            return
+            return self._move(
+                MoveGoal(frame_id="base_link", goal_pose=pose, planner=planner, mode="5dof")  # type: ignore[arg-type]
+            )
         # Re-seeding: take the ik_seed-th IK branch (ranked by distance from the current
         # joints) and plan to it in joint space.
         try:
@@ -296,7 +383,7 @@ class BusArm:
                 f"IK: only {len(reply.solutions)} solution branch(es), none left to re-seed from"
             )
         joints = dict(zip(reply.joint_names, reply.solutions[ik_seed].positions, strict=True))
-        self._move(
+        return self._move(
             MoveGoal(
                 frame_id="base_link",
                 goal_joints=[joints[j] for j in ARM_JOINTS],
@@ -304,8 +391,24 @@ class BusArm:
             )
         )
 
-    def stow(self) -> None:
-        self._move(MoveGoal(goal_joints=[float(v) for v in ARM_HOME], planner="rrt_connect"))
+    def sweep(self, tool_poses: Sequence[FloatArray], *, speed: float) -> MoveTiming:
+        poses = [matrix_to_pose(np.asarray(p, dtype=np.float64)) for p in tool_poses]
+        if not poses:
+            raise MoveFailed("a sweep needs at least one pose")
+        return self._move(
+            MoveGoal(
+                frame_id="base_link",
+                goal_pose=poses[-1],
+                via_poses=poses[:-1],
+                planner="cartesian",
+                mode="5dof",
+                tool_speed=speed,
+                allow_partial=True,
+            )
+        )
+
+    def stow(self) -> MoveTiming:
+        return self._move(MoveGoal(goal_joints=[float(v) for v in ARM_HOME], planner="rrt_connect"))
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:

@@ -10,6 +10,7 @@ inside the node).
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -21,6 +22,7 @@ import numpy as np
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 from matplotlib.ticker import LogFormatter
+from numpy.typing import NDArray
 from scipy.interpolate import RBFInterpolator
 from scipy.optimize import linear_sum_assignment
 
@@ -29,6 +31,8 @@ from amber.services.scan_mission.report_html import write_report_html
 from amber.services.scan_mission.scan_points import Wall
 from amber.services.scan_mission.stations import GridMap, RoomPlan
 from amber.services.scan_mission.store import ResultsStore
+
+FloatArray = NDArray[np.float64]
 
 CSV_COLUMNS = (
     "seq",
@@ -57,6 +61,7 @@ class ReportFiles:
     heatmaps: list[Path]
     top_view: Path
     html: Path | None = None
+    readings: Path | None = None
 
 
 def wall_coverage(
@@ -86,6 +91,133 @@ def wall_coverage(
             start, end = lo, hi
     covered += end - start
     return min(1.0, covered / wall.length)
+
+
+@dataclass(frozen=True)
+class WallSamples:
+    """Measurements seen on one wall, projected onto its face (the seed's eq. 4.10: the
+    detector centre's along-wall coordinate and height; the distance from the face is
+    kept to tell wall readings from others).
+
+    Attributes:
+        u0, v0, u1, v1: Projected start and end of each reading's path (equal for a
+            stop-and-measure reading), m.
+        distance: Distance of the reading's mid-point from the face, m (+ into the room).
+        dose: Dose rate of the reading, µSv/h.
+    """
+
+    u0: FloatArray
+    v0: FloatArray
+    u1: FloatArray
+    v1: FloatArray
+    distance: FloatArray
+    dose: FloatArray
+
+    @property
+    def u(self) -> FloatArray:
+        """Mid-window along-wall coordinate, m."""
+        return np.asarray(0.5 * (self.u0 + self.u1), dtype=np.float64)
+
+    @property
+    def v(self) -> FloatArray:
+        """Mid-window height, m."""
+        return np.asarray(0.5 * (self.v0 + self.v1), dtype=np.float64)
+
+    def __len__(self) -> int:
+        return len(self.dose)
+
+
+def measured_paths(
+    rows: Sequence[Mapping[str, Any]], readings: Sequence[Mapping[str, Any]]
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Start and end detector positions (N, 3) in ``map`` and the dose of every measurement:
+    the sweep readings if there are any, else the measured point rows (start = end)."""
+    if readings:
+        start = np.array([[r["x0"], r["y0"], r["z0"]] for r in readings], dtype=np.float64)
+        end = np.array([[r["x1"], r["y1"], r["z1"]] for r in readings], dtype=np.float64)
+        dose = np.array([r["dose_rate_usv_h"] for r in readings], dtype=np.float64)
+        return start, end, dose
+    measured = [r for r in rows if r["status"] == "measured"]
+    xyz = np.array([[r["x"], r["y"], r["z"]] for r in measured], dtype=np.float64).reshape(-1, 3)
+    dose = np.array([r["dose_rate_usv_h"] for r in measured], dtype=np.float64)
+    return xyz, xyz.copy(), dose
+
+
+def wall_samples(
+    wall: Wall,
+    start: FloatArray,
+    end: FloatArray,
+    dose: FloatArray,
+    *,
+    max_distance: float,
+    margin: float = 0.10,
+) -> WallSamples:
+    """The measurements (paths ``start`` → ``end``, ``map``) that see ``wall`` squarely:
+    mid-point between the face and ``max_distance`` m in front of it and within ``margin``
+    of its ends, projected onto the face."""
+    start = np.asarray(start, dtype=np.float64).reshape(-1, 3)
+    end = np.asarray(end, dtype=np.float64).reshape(-1, 3)
+    origin = np.asarray(wall.start)
+
+    def project(p: FloatArray) -> tuple[FloatArray, FloatArray]:
+        rel = p[:, :2] - origin
+        return rel @ wall.direction, rel @ wall.normal
+
+    u0, d0 = project(start)
+    u1, d1 = project(end)
+    um, dm = 0.5 * (u0 + u1), 0.5 * (d0 + d1)
+    keep = (dm >= -0.02) & (dm <= max_distance) & (um >= -margin) & (um <= wall.length + margin)
+    return WallSamples(
+        u0[keep], start[keep, 2], u1[keep], end[keep, 2], dm[keep], np.asarray(dose)[keep]
+    )
+
+
+def coverage_cells(
+    length: float, band: tuple[float, float], cell: float
+) -> tuple[FloatArray, FloatArray]:
+    """Centres (u, v) of the ≈ ``cell``-sized cells tiling a wall's length × the band, m."""
+    nu = max(1, round(length / cell))
+    nv = max(1, round((band[1] - band[0]) / cell))
+    us = (np.arange(nu) + 0.5) * length / nu
+    vs = band[0] + (np.arange(nv) + 0.5) * (band[1] - band[0]) / nv
+    gu, gv = np.meshgrid(us, vs)
+    return gu.ravel(), gv.ravel()
+
+
+def covered_cells(
+    samples: WallSamples, cu: FloatArray, cv: FloatArray, radius: float
+) -> NDArray[np.bool_]:
+    """Per cell centre: some measurement's projected path passes within ``radius`` m."""
+    out = np.zeros(len(cu), dtype=bool)
+    if not len(samples) or not len(cu):
+        return out
+    a = np.column_stack([samples.u0, samples.v0])
+    ab = np.column_stack([samples.u1, samples.v1]) - a
+    length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)
+    # Cells against samples in chunks: a whole wall is a few thousand of each.
+    for lo in range(0, len(cu), 256):
+        c = np.column_stack([cu[lo : lo + 256], cv[lo : lo + 256]])
+        ac = c[:, None, :] - a[None, :, :]
+        t = np.clip(np.sum(ac * ab[None], axis=2) / length2[None], 0.0, 1.0)
+        nearest = a[None] + t[:, :, None] * ab[None]
+        d2 = np.sum((c[:, None, :] - nearest) ** 2, axis=2)
+        out[lo : lo + 256] = np.any(d2 <= radius * radius, axis=1)
+    return out
+
+
+def area_coverage(
+    samples: WallSamples,
+    length: float,
+    band: tuple[float, float],
+    *,
+    cell: float = 0.10,
+    radius: float = 0.075,
+) -> tuple[int, int]:
+    """(covered, total) cells of ``cell`` × ``cell`` m over the wall's length and the band:
+    a cell is covered if a measurement (its path, for a sweep reading) passes within
+    ``radius`` of its centre."""
+    cu, cv = coverage_cells(length, band, cell)
+    return int(np.count_nonzero(covered_cells(samples, cu, cv, radius))), len(cu)
 
 
 def section_gaps(rows: Sequence[Mapping[str, Any]], plan: RoomPlan) -> float:
@@ -202,9 +334,22 @@ def write_report(
     header = store.mission(mission_id)
     plan = store.plan(mission_id)
     rows = store.rows(mission_id)
+    readings = store.readings(mission_id)
     counts = store.counts(mission_id)
     spacing = header.spec.spacing
     sources = estimate.sources if estimate else []
+    band = plan.band or _band_of(plan)
+    start, end, dose = measured_paths(rows, readings)
+    near = header.spec.standoff + SAMPLE_DISTANCE_MARGIN
+    samples = {w.wall_id: wall_samples(w, start, end, dose, max_distance=near) for w in plan.walls}
+    scanned = _scanned_walls(plan, header.spec.walls)
+    area = {
+        w.wall_id: area_coverage(samples[w.wall_id], w.length, band)
+        for w in plan.walls
+        if w.wall_id in scanned
+    }
+    covered_total = sum(c for c, _ in area.values())
+    cells_total = sum(n for _, n in area.values())
     summary: dict[str, Any] = {
         "mission_id": mission_id,
         "world": world or header.spec.world,
@@ -225,9 +370,27 @@ def write_report(
                     1 for r in rows if r["wall_id"] == w.wall_id and r["status"] == "measured"
                 ),
                 "coverage": wall_coverage(rows, w, spacing, header.spec.standoff),
+                "area_coverage": (area[w.wall_id][0] / area[w.wall_id][1])
+                if w.wall_id in area
+                else None,
             }
             for w in plan.walls
         ],
+        "area_coverage": {
+            "overall": covered_total / cells_total if cells_total else 0.0,
+            "per_wall": {
+                str(wid): covered / total if total else 0.0
+                for wid, (covered, total) in area.items()
+            },
+            "cell_m": 0.10,
+            "radius_m": 0.075,
+            "band": list(band),
+            "area_m2": sum(w.length for w in plan.walls if w.wall_id in scanned)
+            * (band[1] - band[0]),
+        },
+        "band": list(band),
+        "heights": list(plan.heights) or sorted({p.v for p in plan.points}),
+        "readings": len(readings),
         "blocked_parts": [
             {"wall_id": b.wall_id, "u_start": b.u_start, "u_end": b.u_end, "reason": b.reason}
             for b in plan.blocked_parts
@@ -255,10 +418,15 @@ def write_report(
             "goal": header.spec.goal,
             "spacing": spacing,
             "heights": header.spec.heights,
+            "row_pitch": header.spec.row_pitch,
+            "band": header.spec.band,
+            "mode": header.spec.mode,
+            "sweep_speed": header.spec.sweep_speed,
             "standoff": header.spec.standoff,
             "overlap": header.spec.overlap,
             "dwell": header.spec.dwell,
         },
+        "time_budget_s": store.time_budget(mission_id),
     }
     localisation = localisation_errors(store.base_poses(mission_id))
     if evaluation is not None or localisation is not None:
@@ -273,8 +441,26 @@ def write_report(
         writer.writerow(CSV_COLUMNS)
         for r in rows:
             writer.writerow(["" if r[c] is None else r[c] for c in CSV_COLUMNS])
+    readings_path: Path | None = None
+    if readings:
+        readings_path = out / "readings.csv"
+        with readings_path.open("w", newline="", encoding="utf-8") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(READINGS_COLUMNS)
+            for r in readings:
+                writer.writerow(
+                    [json.dumps(r[c]) if isinstance(r[c], list) else r[c] for c in READINGS_COLUMNS]
+                )
     heatmaps = [
-        _wall_heatmap(out / f"wall_{w.wall_id}.png", w, rows, plan, sources)
+        wall_heatmap(
+            out / f"wall_{w.wall_id}.png",
+            w,
+            samples[w.wall_id],
+            rows,
+            plan,
+            sources,
+            band,
+        )
         for w in plan.walls
         if any(r["wall_id"] == w.wall_id for r in rows)
         or any(p.wall_id == w.wall_id for p in plan.points)
@@ -283,7 +469,54 @@ def write_report(
     page = write_report_html(
         out / "report.html", summary_path, rows, top_view=top, heatmaps=heatmaps
     )
-    return ReportFiles(summary_path, csv_path, heatmaps, top, page)
+    return ReportFiles(summary_path, csv_path, heatmaps, top, page, readings_path)
+
+
+#: Measurements up to this far beyond the standoff count as seeing a wall squarely, m.
+SAMPLE_DISTANCE_MARGIN = 0.10
+
+READINGS_COLUMNS = (
+    "seq",
+    "station",
+    "wall_id",
+    "stamp",
+    "dwell_s",
+    "counts",
+    "dose_rate_usv_h",
+    "x0",
+    "y0",
+    "z0",
+    "x1",
+    "y1",
+    "z1",
+    "qx",
+    "qy",
+    "qz",
+    "qw",
+    "joints0",
+    "joints1",
+    "base_x",
+    "base_y",
+    "base_yaw",
+)
+"""readings.csv columns: each sweep reading with the detector's path over its window
+(start ``x0 y0 z0``, end ``x1 y1 z1``, ``map``), its orientation (quaternion) and the
+measured joints at both ends (JSON lists, rad)."""
+
+
+def _band_of(plan: RoomPlan) -> tuple[float, float]:
+    """The band of a plan stored before bands existed: its rows ± half a row gap."""
+    heights = sorted({p.v for p in plan.points}) or [0.0]
+    gaps = [b - a for a, b in itertools.pairwise(heights)]
+    half = (min(gaps) if gaps else 0.10) / 2
+    return heights[0] - half, heights[-1] + half
+
+
+def _scanned_walls(plan: RoomPlan, walls: Any) -> set[int]:
+    """Ids of the walls a mission set out to scan."""
+    if walls == "all":
+        return {w.wall_id for w in plan.walls}
+    return {int(w) for w in walls}
 
 
 def _finite(value: Any) -> Any:
@@ -305,16 +538,18 @@ def _json_default(value: object) -> object:
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
-def _wall_heatmap(
-    path: Path,
+def wall_heatmap_figure(
     wall: Wall,
+    samples: WallSamples,
     rows: Sequence[Mapping[str, Any]],
     plan: RoomPlan,
     sources: Sequence[Any],
-) -> Path:
-    """Heatmap of one wall in (u, v): RBF-interpolated log dose, points overlaid."""
+    band: tuple[float, float] | None = None,
+) -> Figure:
+    """Heatmap of one wall in (u, v) from the measured detector positions projected on
+    the face: RBF-interpolated log dose, the measurements, the points not measured
+    (planned positions) and the estimated sources. Reusable (e.g. an HTML report)."""
     mine = [r for r in rows if r["wall_id"] == wall.wall_id]
-    measured = [r for r in mine if r["status"] == "measured"]
     unmeasured = [r for r in mine if r["status"] != "measured"]
     planned_ids = {int(r["point_id"]) for r in mine}
     pending = [
@@ -323,10 +558,11 @@ def _wall_heatmap(
     fig = Figure(figsize=(max(6.0, min(16.0, wall.length * 2.0)), 3.8))
     ax = fig.subplots()
     heights = [p.v for p in plan.points if p.wall_id == wall.wall_id] or [0.0, 2.0]
-    v_lo, v_hi = min(heights) - 0.15, max(heights) + 0.15
-    if len(measured) >= 3:
-        uv = np.array([[float(r["u"]), float(r["v"])] for r in measured])
-        dose = np.array([max(float(r["dose_rate_usv_h"]), 1e-4) for r in measured])
+    lo = min([*heights, *(band or ())])
+    hi = max([*heights, *(band or ())])
+    v_lo, v_hi = lo - 0.10, hi + 0.10
+    uv, dose = _binned(samples)
+    if len(uv) >= 3:
         gu, gv = np.meshgrid(np.linspace(0.0, wall.length, 300), np.linspace(v_lo, v_hi, 80))
         grid_points = np.column_stack([gu.ravel(), gv.ravel()])
         # Interpolate log dose (µSv/h spans decades); thin-plate RBF as in the seed, with
@@ -357,17 +593,19 @@ def _wall_heatmap(
             )
         except (np.linalg.LinAlgError, ValueError):
             pass  # degenerate layout (e.g. one column): points only
+    if len(samples):
         ax.scatter(
-            uv[:, 0], uv[:, 1], s=6, c="white", edgecolors="black", linewidths=0.3, label="measured"
+            samples.u,
+            samples.v,
+            s=6 if len(samples) < 1000 else 1,
+            c="white",
+            edgecolors="black" if len(samples) < 1000 else "none",
+            linewidths=0.3,
+            label="measured (detector position)",
         )
-    elif measured:
-        ax.scatter(
-            [float(r["u"]) for r in measured],
-            [float(r["v"]) for r in measured],
-            s=8,
-            c="black",
-            label="measured",
-        )
+    if band is not None:
+        for edge in band:
+            ax.axhline(edge, color="tab:cyan", lw=0.8, ls="--")
     if unmeasured:
         ax.scatter(
             [float(r["u"]) for r in unmeasured],
@@ -410,15 +648,46 @@ def _wall_heatmap(
     ax.set_ylim(v_lo, v_hi)
     ax.set_xlabel(f"along wall {wall.wall_id} from ({wall.start[0]:.2f}, {wall.start[1]:.2f}) [m]")
     ax.set_ylabel("height [m]")
-    ax.set_title(f"wall {wall.wall_id}: {len(measured)} measured, {len(unmeasured)} not")
+    ax.set_title(
+        f"wall {wall.wall_id}: {len(samples)} measurements, {len(unmeasured)} points not measured"
+    )
     handles, labels = ax.get_legend_handles_labels()
     unique = dict(zip(labels, handles, strict=True))
     if unique:
         ax.legend(unique.values(), unique.keys(), loc="upper right", fontsize=7)
     # Fixed margins instead of tight_layout (which re-measures every tick label).
     fig.subplots_adjust(left=0.09, right=0.97, bottom=0.14, top=0.9)
-    fig.savefig(path, dpi=110)
+    return fig
+
+
+def wall_heatmap(
+    path: Path,
+    wall: Wall,
+    samples: WallSamples,
+    rows: Sequence[Mapping[str, Any]],
+    plan: RoomPlan,
+    sources: Sequence[Any],
+    band: tuple[float, float] | None = None,
+) -> Path:
+    """:func:`wall_heatmap_figure` saved as a PNG at ``path``."""
+    wall_heatmap_figure(wall, samples, rows, plan, sources, band).savefig(path, dpi=110)
     return path
+
+
+def _binned(samples: WallSamples, cell: float = 0.04) -> tuple[FloatArray, FloatArray]:
+    """Mid positions and doses averaged (in log) over ``cell``-sized bins: thousands of
+    sweep readings cost the RBF fit far more than they add to a picture at this scale."""
+    if not len(samples):
+        return np.zeros((0, 2)), np.zeros(0)
+    uv = np.column_stack([samples.u, samples.v])
+    log_dose = np.log10(np.maximum(samples.dose, 1e-4))
+    keys = np.floor(uv / cell).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    sums = np.zeros((len(counts), 3))
+    np.add.at(sums, inverse, np.column_stack([uv, log_dose]))
+    mean = sums / counts[:, None]
+    return mean[:, :2], 10.0 ** mean[:, 2]
 
 
 def _top_view(

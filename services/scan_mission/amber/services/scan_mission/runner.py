@@ -29,6 +29,7 @@ unreachable with every attempt's reason — never with a copied value.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import threading
@@ -42,10 +43,10 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from amber.common.geometry import SE2, se2_to_matrix3d
+from amber.common.geometry import SE2, matrix_to_quat, se2_to_matrix3d
 from amber.common.messages.core import JointState, LaserScan, RadiationReading
 from amber.common.messages.mission import MeasurementRecord, MissionProgress, MissionState
-from amber.common.robot import MOUNTS
+from amber.common.robot import ARM_JOINTS, MOUNTS
 from amber.services.scan_mission.errors import (
     ARM_DEPENDENCY_CODES,
     BASE_DEPENDENCY_CODES,
@@ -62,7 +63,7 @@ from amber.services.scan_mission.scan_points import (
     wall_from_segment,
 )
 from amber.services.scan_mission.stations import ReachModel, RoomPlan, Station
-from amber.services.scan_mission.store import ResultsStore
+from amber.services.scan_mission.store import ResultsStore, SweepReading
 
 FloatArray = NDArray[np.float64]
 T = TypeVar("T")
@@ -85,12 +86,33 @@ class BaseMover(Protocol):
         ...
 
 
+@dataclass(frozen=True)
+class MoveTiming:
+    """Where an arm move's sim time went (from the arm planner's result).
+
+    Attributes:
+        started: Sim time the trajectory went to the sim, s (before: planning).
+        duration: Planned trajectory duration, s (at the UR5 limits / the tool speed).
+        arrived: Sim time arrival was confirmed, s (after ``started + duration``: settling).
+        reached: For a sweep, how many of its poses the executed path reached (``None``:
+            all of them).
+    """
+
+    started: float
+    duration: float
+    arrived: float
+    reached: int | None = None
+
+
 class ArmMover(Protocol):
-    """Moves the arm; raises ``MoveFailed`` or ``DependencyUnavailable``."""
+    """Moves the arm; raises ``MoveFailed`` or ``DependencyUnavailable``.
+
+    The moves may return a :class:`MoveTiming` (used for the time budget) or ``None``.
+    """
 
     def move_to(
         self, tool_pose: FloatArray, *, planner: str = "rrt_connect", ik_seed: int = 0
-    ) -> None:
+    ) -> MoveTiming | None:
         """Move the ``detector`` frame to ``tool_pose`` (4×4 in ``base_link``) and confirm arrival.
 
         ``planner``: ``"cartesian"`` (straight line from the current pose) or
@@ -99,7 +121,16 @@ class ArmMover(Protocol):
         """
         ...
 
-    def stow(self) -> None:
+    def sweep(self, tool_poses: Sequence[FloatArray], *, speed: float) -> MoveTiming | None:
+        """Move the detector from where it is through ``tool_poses`` (4×4 in ``base_link``)
+        along straight lines at the constant tool speed ``speed`` (m/s) and confirm arrival.
+
+        If the arm can follow the lines only part of the way it stops at the last pose it
+        reaches and says how many in ``MoveTiming.reached``; if it cannot start, it raises
+        ``MoveFailed``."""
+        ...
+
+    def stow(self) -> MoveTiming | None:
         """Move to the stowed configuration (before the base drives)."""
         ...
 
@@ -121,6 +152,15 @@ class Sensors(Protocol):
 
     def integrate_radiation(self, dwell_s: float) -> RadiationReading:
         """A detector reading integrated over ``dwell_s`` sim seconds from now."""
+        ...
+
+    def readings_between(self, start: float, end: float) -> list[RadiationReading]:
+        """The detector's own readings (0.1 s each) whose integration window lies inside
+        ``[start, end]`` sim seconds, in order."""
+        ...
+
+    def joints_at(self, stamp: float) -> JointState:
+        """Measured arm joint states at sim time ``stamp`` (interpolated)."""
         ...
 
 
@@ -162,6 +202,12 @@ class RunnerConfig:
         pause_timeout_s: Sim seconds of unavailability before the mission fails.
         pause_wall_timeout_s: Wall-clock bound of a pause too (a stalled sim clock never
             reaches ``pause_timeout_s``).
+        reach: The station planner's reach model (deferral decisions).
+        sweep_max_distance: A sweep reading counts for a planned point's cell only if the
+            detector was within the standoff plus this of the wall face, m (readings while
+            the arm turns away are stored but fill no cell).
+        still_readings_s: Sim seconds of readings taken standing at a pose a sweep could
+            not continue from (so its cell is measured before the arm moves on).
     """
 
     tolerances: Tolerances = field(default_factory=Tolerances)
@@ -178,6 +224,8 @@ class RunnerConfig:
     pause_timeout_s: float = 300.0
     pause_wall_timeout_s: float = 900.0
     reach: ReachModel = field(default_factory=ReachModel)
+    sweep_max_distance: float = 0.06
+    still_readings_s: float = 0.3
 
 
 class MissionRunner:
@@ -228,6 +276,8 @@ class MissionRunner:
         self._walls = {w.wall_id: w for w in self.plan.walls}
         self._extractor = SplitAndMerge()
         self._correction = SE2(0.0, 0.0, 0.0)
+        self._budget: dict[str, float] = {}
+        self._localised = SE2(0.0, 0.0, 0.0)
 
     # ------------------------------------------------------------ control
 
@@ -281,10 +331,19 @@ class MissionRunner:
     def _run_station(
         self, station: Station, pending: list[int], deferred: dict[int, list[int]]
     ) -> None:
+        try:
+            self._run_station_steps(station, pending, deferred)
+        finally:
+            self._flush_budget()
+
+    def _run_station_steps(
+        self, station: Station, pending: list[int], deferred: dict[int, list[int]]
+    ) -> None:
         self._station, self._wall = station.index, station.wall_id
         self._progress(f"station {station.index + 1}/{len(self.plan.stations)}: driving")
         self._stow()
         reached, reasons = None, []
+        began = self._now()
         for pose in [station.pose, *station.alternatives]:
             if self.canceled:
                 return
@@ -298,6 +357,7 @@ class MissionRunner:
                 break
             except MoveFailed as exc:
                 reasons.append(f"({pose.x:.2f}, {pose.y:.2f}, {pose.yaw:.2f}): {exc.message}")
+        began = self._spend("base_motion", began)
         if reached is None:
             reason = "base could not reach the station or its alternatives: " + "; ".join(reasons)
             self._defer_or_fail(station, pending, deferred, reason)
@@ -343,6 +403,7 @@ class MissionRunner:
                 self._correction = SE2(float(offset[0]), float(offset[1]), float(d_theta))
                 fitted = [_moved(w, self._correction) for w in fitted]
                 localised = self._correction * localised
+        self._localised = localised
         self.store.record_base_pose(
             self.mission_id,
             station.index,
@@ -350,29 +411,27 @@ class MissionRunner:
             localised,
             self.true_pose() if self.true_pose else None,
         )
+        self._spend("repark_settle", began)
         self._progress(
-            f"station {station.index + 1}/{len(self.plan.stations)}: scanning {len(pending)} points"
+            f"station {station.index + 1}/{len(self.plan.stations)}: "
+            f"{'sweeping' if self.spec.mode == 'sweep' else 'scanning'} {len(pending)} points"
         )
         world_to_base = np.linalg.inv(se2_to_matrix3d(localised))
-        previous_ok = False
-        failed: list[tuple[int, str]] = []
+        targets: dict[int, FloatArray] = {}
         for point_id in pending:
-            if self.canceled:
-                return
             point = self._points[point_id]
             target = point
             if fitted:
                 target = refine_with_lines(
                     point, self._walls[point.wall_id], fitted, self.spec.standoff
                 ).point
-            tool = world_to_base @ target.tool_pose()
-            error = self._move_arm(tool, previous_ok)
-            if error is not None:
-                previous_ok = False
-                failed.append((point_id, error))
-                continue
-            previous_ok = True
-            self._measure(point)
+            targets[point_id] = world_to_base @ target.tool_pose()
+        if self.spec.mode == "sweep":
+            failed = self._sweep_station(station, pending, targets)
+        else:
+            failed = self._stop_station(pending, targets)
+        if self.canceled:
+            return
         if failed:
             ids = [pid for pid, _ in failed]
             reasons_by_id = dict(failed)
@@ -385,12 +444,262 @@ class MissionRunner:
                         self._points[pid], "unreachable", "arm: " + reasons_by_id[pid]
                     )
 
+    def _stop_station(
+        self, pending: list[int], targets: dict[int, FloatArray]
+    ) -> list[tuple[int, str]]:
+        """Stop and measure at each point in turn; returns the points that failed."""
+        previous_ok = False
+        failed: list[tuple[int, str]] = []
+        for point_id in pending:
+            if self.canceled:
+                break
+            error = self._move_arm(targets[point_id], previous_ok)
+            if error is not None:
+                previous_ok = False
+                failed.append((point_id, error))
+                continue
+            previous_ok = True
+            self._measure(self._points[point_id])
+        return failed
+
+    # -------------------------------------------------------------- sweeps
+
+    def _rows(self, pending: list[int]) -> list[list[int]]:
+        """Pending points as sweep rows, top row first, alternating direction (zig-zag),
+        each row in column order along the station's section."""
+        by_height: dict[float, list[int]] = {}
+        for pid in pending:
+            by_height.setdefault(round(self._points[pid].v, 6), []).append(pid)
+        rows = []
+        for k, v in enumerate(sorted(by_height, reverse=True)):
+            row = sorted(by_height[v], key=lambda pid: (self._points[pid].column, pid))
+            rows.append(row if k % 2 == 0 else row[::-1])
+        return rows
+
+    def _sweep_station(
+        self, station: Station, pending: list[int], targets: dict[int, FloatArray]
+    ) -> list[tuple[int, str]]:
+        """Sweep the station's rows; returns the points left without a reading.
+
+        One constant-speed Cartesian path through every row (zig-zag, row changes
+        included), so the arm does not stop between rows. Where the arm planner cannot
+        continue it (the IK branch of the high rows is not the one of the low rows), it
+        executes the path up to the last pose it reaches; the runner then moves to the
+        next pose by RRT-Connect (a new branch) and sweeps on from there. A pose the arm
+        cannot get to at all is passed over (its point is left to the caller: deferred to
+        the next station or stored unreachable with the reasons).
+        """
+        ids = [pid for row in self._rows(pending) for pid in row]
+        left = set(pending)
+        reasons: dict[int, str] = {}
+        i = 0
+        while i < len(ids) and not self.canceled:
+            error = self._move_arm(targets[ids[i]], False)
+            if error is not None:
+                reasons[ids[i]] = "transit to the sweep: " + error
+                i += 1
+                continue
+            if i == len(ids) - 1:
+                self._still_readings(station, ids[i:], left)
+                break
+            began = self._now()
+            try:
+                timing = self._call(
+                    partial(
+                        self.arm.sweep,
+                        [targets[pid] for pid in ids[i + 1 :]],
+                        speed=self.spec.sweep_speed,
+                    ),
+                    transient=ARM_DEPENDENCY_CODES,
+                )
+            except MoveFailed as exc:
+                # Not even the first segment: measure here standing, then move on.
+                self._spend("planner_wait", began)
+                reasons[ids[i + 1]] = "sweep: " + exc.message
+                self._still_readings(station, ids[i : i + 1], left)
+                i += 1
+                continue
+            ended = self._now()
+            self._arm_budget(timing, began, ended, "sweep_dwell")
+            reached = len(ids) - i - 1
+            if timing is not None and timing.reached is not None:
+                if timing.reached < reached:
+                    log.info(
+                        "station %d: sweep cut after %d of %d poses; moving on by RRT-Connect",
+                        station.index,
+                        timing.reached,
+                        reached,
+                    )
+                reached = min(reached, timing.reached)
+            start = timing.started if timing is not None and timing.started > 0 else began
+            readings = self._call(partial(self.sensors.readings_between, start, ended))
+            self._store_sweep(station, ids[i : i + 1 + reached], readings, left)
+            i += 1 + reached
+        for pid in ids:
+            if pid in left and pid not in reasons:
+                reasons[pid] = "sweep: no reading within the point's cell"
+        return [(pid, reasons[pid]) for pid in pending if pid in left]
+
+    def _still_readings(self, station: Station, point_ids: list[int], left: set[int]) -> None:
+        """Readings with the detector standing at the last pose, for its cell."""
+        began = self._now()
+        window = self.config.still_readings_s
+        readings = self._call(partial(self.sensors.readings_between, began, began + window))
+        self._spend("sweep_dwell", began)
+        self._store_sweep(station, point_ids, readings, left)
+
+    def _store_sweep(
+        self,
+        station: Station,
+        point_ids: list[int],
+        readings: Sequence[RadiationReading],
+        left: set[int],
+    ) -> None:
+        """Locate each reading along the detector's measured path, bin the readings into
+        the swept points' cells, and store both in one transaction."""
+        located = [self._locate(station, r) for r in readings]
+        if not located:
+            return
+        mids = np.array([r.mid for r in located])
+        rows_gap = self._row_gap()
+        # Each reading fills at most one cell: the swept point nearest it (along the wall
+        # and in height), if the reading lies within that point's cell and near its wall.
+        inf = np.inf
+        cost = np.full((len(point_ids), len(located)), inf)
+        for k, pid in enumerate(point_ids):
+            point = self._points[pid]
+            wall = self._walls[point.wall_id]
+            rel = mids[:, :2] - np.asarray(wall.start)
+            du = rel @ wall.direction - point.u
+            dv = mids[:, 2] - point.v
+            d = rel @ wall.normal
+            inside = (
+                (np.abs(du) <= self.spec.spacing / 2 + 1e-9)
+                & (np.abs(dv) <= rows_gap / 2 + 1e-9)
+                & (d >= 0.0)
+                & (d <= self.spec.standoff + self.config.sweep_max_distance)
+            )
+            cost[k, inside] = np.hypot(du[inside], dv[inside])
+        owner = np.argmin(cost, axis=0)
+        owned = np.isfinite(cost[owner, np.arange(len(located))])
+        records: list[MeasurementRecord] = []
+        for k, pid in enumerate(point_ids):
+            point = self._points[pid]
+            chosen = [located[i] for i in np.nonzero(owned & (owner == k))[0]]
+            if not chosen:
+                continue
+            dwell = sum(r.dwell_s for r in chosen)
+            centre = np.mean([r.mid for r in chosen], axis=0)
+            records.append(
+                MeasurementRecord(
+                    mission_id=self.mission_id,
+                    point_id=pid,
+                    wall_id=point.wall_id,
+                    x=float(centre[0]),
+                    y=float(centre[1]),
+                    z=float(centre[2]),
+                    u=point.u,
+                    v=point.v,
+                    dose_rate_usv_h=sum(r.dose_rate_usv_h * r.dwell_s for r in chosen) / dwell,
+                    counts=sum(r.counts for r in chosen),
+                    dwell_s=dwell,
+                    stamp=max(r.stamp for r in chosen),
+                    status="measured",
+                )
+            )
+        stored = self.store.record_sweep(self.mission_id, located, records, self._localised)
+        for record in stored:
+            left.discard(record.point_id)
+            if self.on_measurement:
+                self.on_measurement(record)
+        for record in records:
+            left.discard(record.point_id)
+        self._progress(
+            f"station {station.index + 1}/{len(self.plan.stations)}: "
+            f"swept {len(located)} readings, {len(records)} points"
+        )
+
+    def _row_gap(self) -> float:
+        """Vertical extent of a point's cell: the row pitch of the plan's rows, m."""
+        heights = sorted(set(self.plan.heights)) or sorted({p.v for p in self.plan.points})
+        gaps = [b - a for a, b in itertools.pairwise(heights)]
+        return min(gaps) if gaps else self.spec.row_pitch
+
+    def _locate(self, station: Station, reading: RadiationReading) -> SweepReading:
+        """A reading with the detector's measured path over its integration window."""
+        t0, t1 = reading.stamp - reading.dwell_s, reading.stamp
+        joints0 = self._call(partial(self.sensors.joints_at, t0))
+        joints1 = self._call(partial(self.sensors.joints_at, t1))
+        mid_joints = self._call(partial(self.sensors.joints_at, 0.5 * (t0 + t1)))
+        base = self._correction * self._call(partial(self.sensors.pose_at, 0.5 * (t0 + t1)))
+        world = se2_to_matrix3d(base)
+        start = world @ self.kinematics.detector_in_base(joints0)
+        end = world @ self.kinematics.detector_in_base(joints1)
+        mid = world @ self.kinematics.detector_in_base(mid_joints)
+        return SweepReading(
+            station=station.index,
+            wall_id=self._nearest_wall(station, mid[:3, 3]),
+            stamp=reading.stamp,
+            dwell_s=reading.dwell_s,
+            counts=reading.counts,
+            dose_rate_usv_h=reading.dose_rate_usv_h,
+            start=(float(start[0, 3]), float(start[1, 3]), float(start[2, 3])),
+            end=(float(end[0, 3]), float(end[1, 3]), float(end[2, 3])),
+            orientation=matrix_to_quat(mid[:3, :3]),
+            joints_start=tuple(_arm_positions(joints0)),
+            joints_end=tuple(_arm_positions(joints1)),
+            base=base,
+        )
+
+    def _nearest_wall(self, station: Station, position: FloatArray) -> int:
+        """The wall (of the station's points) whose face is nearest ``position``."""
+        ids = {self._points[pid].wall_id for pid in station.point_ids} or {station.wall_id}
+        best = min(
+            ids,
+            key=lambda wid: (
+                abs(self._walls[wid].distance(position))
+                + max(0.0, -self._walls[wid].along(position))
+                + max(0.0, self._walls[wid].along(position) - self._walls[wid].length)
+            ),
+        )
+        return int(best)
+
+    # --------------------------------------------------------- time budget
+
+    def _spend(self, category: str, since: float) -> float:
+        """Book the sim time since ``since`` to ``category``; returns now."""
+        now = self._now()
+        self._budget[category] = self._budget.get(category, 0.0) + max(0.0, now - since)
+        return now
+
+    def _arm_budget(
+        self, timing: MoveTiming | None, began: float, ended: float, motion: str
+    ) -> None:
+        """Split an arm move's sim time: planner wait, motion (its trajectory), settling."""
+        total = max(0.0, ended - began)
+        if timing is None or timing.started <= 0.0:
+            self._budget[motion] = self._budget.get(motion, 0.0) + total
+            return
+        wait = max(0.0, timing.started - began) + max(0.0, ended - timing.arrived)
+        settle = max(0.0, timing.arrived - timing.started - timing.duration)
+        moving = max(0.0, total - wait - settle)
+        for key, value in (("planner_wait", wait), ("repark_settle", settle), (motion, moving)):
+            self._budget[key] = self._budget.get(key, 0.0) + value
+
+    def _flush_budget(self) -> None:
+        if self._budget:
+            self.store.add_time(self.mission_id, self._budget)
+            self._budget = {}
+
     def _stow(self) -> None:
         """Stow the arm; a failed stow is reported in the progress, not fatal (the readings
         do not depend on it, and the base planner still checks the footprint)."""
+        began = self._now()
         try:
-            self._call(self.arm.stow, transient=ARM_DEPENDENCY_CODES)
+            timing = self._call(self.arm.stow, transient=ARM_DEPENDENCY_CODES)
+            self._arm_budget(timing, began, self._now(), "arm_transit")
         except MoveFailed as exc:
+            self._spend("planner_wait", began)
             self._progress(f"stow failed: {exc.message}", exc.code)
 
     def _move_arm(self, tool: FloatArray, previous_ok: bool) -> str | None:
@@ -400,19 +709,24 @@ class MissionRunner:
         )
         reasons: list[str] = []
         for planner, seed in attempts:
+            began = self._now()
             try:
-                self._call(
+                timing = self._call(
                     partial(self.arm.move_to, tool, planner=planner, ik_seed=seed),
                     transient=ARM_DEPENDENCY_CODES,
                 )
+                self._arm_budget(timing, began, self._now(), "arm_transit")
                 return None
             except MoveFailed as exc:
+                self._spend("planner_wait", began)
                 reasons.append(f"{planner}#{seed}: {exc.message}")
         return "; ".join(reasons)
 
     def _measure(self, point: ScanPoint) -> None:
         dwell = self.spec.dwell
+        began = self._now()
         reading = self._call(partial(self.sensors.integrate_radiation, dwell))
+        self._spend("sweep_dwell", began)
         joints = self._call(self.sensors.joint_states)
         # The pose at the middle of the dwell: the detector stood still all along.
         pose = self._call(
@@ -601,6 +915,7 @@ class MissionRunner:
     def _finish(
         self, state: MissionState, detail: str, code: str, sim_start: float, wall_start: float
     ) -> None:
+        self._flush_budget()
         row = self.store.mission(self.mission_id)
         sim_elapsed = row.sim_elapsed + max(0.0, self._now() - sim_start)
         wall_elapsed = row.wall_elapsed + (time.monotonic() - wall_start)
@@ -658,6 +973,14 @@ def wall_gap_error(
         if abs(error) <= max_error and (best is None or abs(error) < abs(best)):
             best = error
     return 0.0 if best is None else best
+
+
+def _arm_positions(joints: JointState) -> list[float]:
+    """The UR5 joints of a joint state in ``ARM_JOINTS`` order (all values if unnamed)."""
+    index = {n: i for i, n in enumerate(joints.name)}
+    if all(j in index for j in ARM_JOINTS):
+        return [float(joints.position[index[j]]) for j in ARM_JOINTS]
+    return [float(v) for v in joints.position]
 
 
 def _moved(wall: Wall, transform: SE2) -> Wall:

@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from amber.common.geometry import SE2
 from amber.common.messages.mission import (
     ListRequest,
@@ -31,6 +33,7 @@ from amber.common.messages.mission import (
 from amber.services.scan_mission.errors import MissionBusy, MissionError, UnknownMission
 from amber.services.scan_mission.estimate import (
     PoissonMLEstimator,
+    Readings,
     SourceEstimator,
     readings_from_rows,
 )
@@ -40,6 +43,24 @@ from amber.services.scan_mission.stations import GridMap, StationConfig, plan_ro
 from amber.services.scan_mission.store import ResultsStore
 
 log = logging.getLogger("amber.scan_mission")
+
+
+def mission_readings(rows: list[dict[str, Any]], sweep_readings: list[dict[str, Any]]) -> Readings:
+    """What the estimator fits: the sweep readings, each with the detector's measured
+    path over its window, if the mission swept; else the stop-and-measure point rows.
+    (A swept mission's point rows are those readings binned per cell: fitting both
+    would count every count twice.)"""
+    if not sweep_readings:
+        return readings_from_rows(rows)
+    r = sweep_readings
+    return Readings.from_paths(
+        np.array([[x["x0"], x["y0"], x["z0"]] for x in r], dtype=np.float64),
+        np.array([[x["x1"], x["y1"], x["z1"]] for x in r], dtype=np.float64),
+        np.array([x["counts"] for x in r], dtype=np.float64),
+        np.array([x["dwell_s"] for x in r], dtype=np.float64),
+        np.array([x["wall_id"] for x in r], dtype=np.int64),
+    )
+
 
 #: File name of the results database inside the results directory.
 STORE_NAME = "results.sqlite"
@@ -302,7 +323,7 @@ class MissionService:
         """Estimate sources and write the report of ``mission_id``; returns its folder."""
         plan = self.store.plan(mission_id)
         rows = self.store.rows(mission_id)
-        readings = readings_from_rows(rows)
+        readings = mission_readings(rows, self.store.readings(mission_id))
         estimate = (
             self.config.estimator.estimate(readings, plan.walls) if len(readings.counts) else None
         )

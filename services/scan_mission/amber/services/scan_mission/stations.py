@@ -240,8 +240,15 @@ class ReachModel:
     along its axis) lies in a spherical shell around the shoulder, in front of the arm
     (the detector must look away from the base) and outside the chassis grown by
     ``chassis_margin`` (the wrist and tool would hit it: a low point straight ahead of a
-    base parked close to the wall is out of reach although within the shell). The UR5
-    reaches 0.85 m; the margin keeps wrist orientations and IK solutions comfortable.
+    base parked close to the wall is out of reach although within the shell), and not
+    below ``min_height``.
+
+    The numbers are measured with the arm planner itself (IK, self-collision, joint limits
+    and constant-speed Cartesian rows; ``tests/unit/services/arm_planner/test_wall_reach.py``
+    keeps them honest): with the flange 0.20 m in front of the chassis, horizontal
+    detector rows ±0.3 m long or longer sweep from 0.40 m up to 1.65 m, i.e. the flange
+    reaches 0.82–0.92 m from this shoulder point across the band (the UR5's nominal
+    reach is 0.85 m from its base axis); 0.88 is the shell that matches the band's ends.
 
     Attributes:
         max_reach, min_reach: Shell radii around the shoulder, m.
@@ -251,13 +258,18 @@ class ReachModel:
             the collision hulls: ``CollisionModel.wrist_depth_behind_flange()``), so a
             horizontal detector below the chassis top needs the flange ≥ 0.144 m
             (with the self-collision padding) in front of the chassis; with 0.10 the low
-            row in front of the chassis ended unreachable in whole-room runs.
+            row in front of the chassis ended unreachable in whole-room runs. At 0.15 the
+            forearm still met the chassis on every row below 0.50 m; 0.20 (the base 5 cm
+            farther back) frees the rows down to 0.40 m.
+        min_height: Lowest detector height, m: below it the forearm or wrist meets the
+            chassis front whatever the branch (measured: 0.35 m fails, 0.40 m sweeps).
     """
 
-    max_reach: float = 0.75
+    max_reach: float = 0.88
     min_reach: float = 0.25
     tool_offset: float = MOUNTS.detector_offset
-    chassis_margin: float = 0.15
+    chassis_margin: float = 0.20
+    min_height: float = 0.40
 
     @staticmethod
     def shoulder_in_base() -> FloatArray:
@@ -288,7 +300,12 @@ class ReachModel:
             & (flange[:, 2] < BASE.chassis_top + m)
         )
         return np.asarray(
-            (dist <= self.max_reach) & (dist >= self.min_reach) & ahead & facing & ~in_chassis
+            (dist <= self.max_reach)
+            & (dist >= self.min_reach)
+            & ahead
+            & facing
+            & ~in_chassis
+            & (pos[:, 2] >= self.min_height - 1e-9)
         )
 
 
@@ -316,6 +333,11 @@ class StationConfig:
             the low points straight ahead), m.
         yaw_offsets: Yaw offsets of alternative poses, rad.
         max_alternatives: Alternatives kept per station.
+        min_half_width: The default survey band is the heights a station reaches over at
+            least this far either side of its centre, m (:func:`reach_band`). Smaller
+            widens the band but narrows every section (a section is as wide as its
+            narrowest row), so the base moves more often: at 0.30 the reach model gives
+            0.40–1.62 m (13 rows at 0.10 m) and sections about 0.68 m apart.
     """
 
     front_clearance: float | None = None
@@ -325,6 +347,7 @@ class StationConfig:
     setbacks: tuple[float, ...] = (0.0, 0.1, -0.08, 0.2, -0.16)
     yaw_offsets: tuple[float, ...] = (0.0, -0.35, 0.35)
     max_alternatives: int = 4
+    min_half_width: float = 0.40
     reach: ReachModel = field(default_factory=ReachModel)
 
 
@@ -368,6 +391,8 @@ class RoomPlan:
         blocked: Point id → reason for points no station can reach.
         blocked_parts: Those points as wall intervals, for the report.
         ranges: Scannable (u0, u1) per wall id after corner trimming.
+        heights: Row heights of the layout, m.
+        band: Survey band ``(low, high)``, m (area coverage is scored on it).
     """
 
     walls: list[Wall]
@@ -376,6 +401,8 @@ class RoomPlan:
     blocked: dict[int, str]
     blocked_parts: list[BlockedPart]
     ranges: dict[int, tuple[float, float]]
+    heights: list[float] = field(default_factory=list)
+    band: tuple[float, float] | None = None
 
 
 def footprint_free(grid: GridMap, pose: SE2, clearance: float) -> bool:
@@ -430,8 +457,7 @@ def section_half_width(
 ) -> float:
     """Along-wall half-width a facing station reaches at every height, m (reach model)."""
     shoulder = ReachModel.shoulder_in_base()
-    arm_to_face = BASE.length / 2 + front_gap(standoff, config) - shoulder[0]
-    depth = arm_to_face - standoff - config.reach.tool_offset
+    depth = _flange_depth(standoff, config)
     worst = max(abs(h - shoulder[2]) for h in spec_heights)
     rest = config.reach.max_reach**2 - depth**2 - worst**2
     if rest <= 0:
@@ -439,6 +465,60 @@ def section_half_width(
             f"heights {list(spec_heights)} at standoff {standoff} m are out of the arm's reach from a station"
         )
     return math.sqrt(rest)
+
+
+def reach_band(standoff: float, config: StationConfig) -> tuple[float, float]:
+    """Heights a facing station reaches over at least ``config.min_half_width`` either side
+    of its centre, at the standoff (reach model), m: the default survey band.
+
+    At height ``h`` the section half-width is ``sqrt(R² − d² − (h − h_s)²)`` (``R`` the
+    reach shell, ``d`` the flange's depth in front of the shoulder, ``h_s`` the shoulder
+    height), so the band is ``h_s ± sqrt(R² − d² − w_min²)``, clipped at the reach
+    model's ``min_height``.
+
+    Raises:
+        PlanningError: if no height reaches ``min_half_width`` at this standoff.
+    """
+    shoulder = ReachModel.shoulder_in_base()
+    depth = _flange_depth(standoff, config)
+    rest = config.reach.max_reach**2 - depth**2 - config.min_half_width**2
+    if rest <= 0:
+        raise PlanningError(
+            f"no height is reached over ±{config.min_half_width} m at standoff {standoff} m"
+        )
+    half = math.sqrt(rest)
+    return max(config.reach.min_height, float(shoulder[2] - half)), float(shoulder[2] + half)
+
+
+def row_heights(band: tuple[float, float], pitch: float) -> list[float]:
+    """Rows across ``band``: the fewest with a pitch ≤ ``pitch``, each at the centre of its
+    strip (so the strips tile the band), m."""
+    low, high = band
+    n = max(1, math.ceil((high - low) / pitch - 1e-9))
+    step = (high - low) / n
+    return [low + (k + 0.5) * step for k in range(n)]
+
+
+def scan_heights(
+    spec: MissionSpec, config: StationConfig
+) -> tuple[list[float], tuple[float, float]]:
+    """The rows and the survey band of a mission: ``spec.heights`` if given, else rows
+    ``spec.row_pitch`` apart across the band; the band is ``spec.band`` or the reach
+    model's (:func:`reach_band`)."""
+    band = (
+        (float(spec.band[0]), float(spec.band[1]))
+        if spec.band is not None
+        else reach_band(spec.standoff, config)
+    )
+    heights = list(spec.heights) if spec.heights else row_heights(band, spec.row_pitch)
+    return heights, band
+
+
+def _flange_depth(standoff: float, config: StationConfig) -> float:
+    """Horizontal distance from the shoulder to the flange of a point straight ahead, m."""
+    shoulder = ReachModel.shoulder_in_base()
+    arm_to_face = BASE.length / 2 + front_gap(standoff, config) - shoulder[0]
+    return float(arm_to_face - standoff - config.reach.tool_offset)
 
 
 def _visit_order(
@@ -507,6 +587,7 @@ def plan_room(
         walls: Walls to use instead of extracting them (tests, or a cached extraction).
     """
     cfg = config or StationConfig()
+    heights, band = scan_heights(spec, cfg)
     all_walls = walls if walls is not None else extract_walls(grid, (robot.x, robot.y))
     order, start_u, closed = _visit_order(all_walls, spec, robot)
     room_ranges = wall_ranges(all_walls, spec.standoff, closed=True)
@@ -514,7 +595,7 @@ def plan_room(
     layout = layout_chain(
         order,
         spacing=spec.spacing,
-        heights=spec.heights,
+        heights=heights,
         standoff=spec.standoff,
         closed=closed,
         ranges=[ranges[w.wall_id] for w in order],
@@ -536,7 +617,7 @@ def plan_room(
         else:
             columns.append([p])
     walls_by_id = {w.wall_id: w for w in all_walls}
-    half = section_half_width(spec.heights, spec.standoff, cfg)
+    half = section_half_width(heights, spec.standoff, cfg)
     base_distance = BASE.length / 2 + front_gap(spec.standoff, cfg)
     turn_radius = BASE.circumscribed_radius + cfg.turn_clearance
     # No station reaches farther along than two reach radii: bound the columns checked.
@@ -557,8 +638,8 @@ def plan_room(
         # a station should reach it too, so localisation errors cannot open a gap.
         back_u = max(col[0].u - spec.overlap, ranges[wall.wall_id][0])
         back_xy = wall.point(back_u) + spec.standoff * wall.normal
-        back = np.array([[back_xy[0], back_xy[1], h] for h in spec.heights])
-        back_into = np.tile(-wall.normal, (len(spec.heights), 1))
+        back = np.array([[back_xy[0], back_xy[1], h] for h in heights])
+        back_into = np.tile(-wall.normal, (len(heights), 1))
         candidates: list[tuple[bool, bool, int, float, SE2]] = []
         for shift in cfg.shifts:
             for setback in cfg.setbacks:
@@ -619,6 +700,8 @@ def plan_room(
         blocked=blocked,
         blocked_parts=_blocked_parts(points, blocked, spec.spacing),
         ranges=ranges,
+        heights=heights,
+        band=band,
     )
 
 

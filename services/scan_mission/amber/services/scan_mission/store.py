@@ -10,7 +10,17 @@ value on them), so "never a copied value" holds in the schema itself.
 Tables: ``missions`` (spec, plan, state), ``planned_points`` (every point of the plan,
 written once at planning), ``measurements`` (one row per point that has an outcome),
 ``base_poses`` (localised pose on arrival at each station, for the top view and the
-evaluation).
+evaluation), ``readings`` (sweep mode: every 0.1 s detector reading with the detector's
+path over its integration window, orientation and measured joints) and ``time_budget``
+(sim seconds per activity, summed over runs and resumes).
+
+A sweep's readings and the rows of the points it measured are one transaction: a crash
+mid-sweep loses that sweep (the resumed mission sweeps it again) and never leaves
+readings whose points look unmeasured, or the reverse.
+
+Back-compatibility: the tables are created if missing, so a store written before
+``readings``/``time_budget`` existed opens unchanged; a stored spec without ``mode`` (a
+mission planned before sweeps existed) reads back as ``mode = "stop"``, which is what ran.
 """
 
 from __future__ import annotations
@@ -82,6 +92,29 @@ CREATE TABLE IF NOT EXISTS measurements (
     CHECK ((status = 'measured') = (dose_rate_usv_h IS NOT NULL)),
     CHECK (status = 'measured' OR (counts IS NULL AND reason != ''))
 );
+CREATE TABLE IF NOT EXISTS readings (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    mission_id TEXT NOT NULL REFERENCES missions(mission_id),
+    station INTEGER NOT NULL,
+    wall_id INTEGER NOT NULL,
+    stamp REAL NOT NULL,
+    dwell_s REAL NOT NULL CHECK (dwell_s > 0),
+    counts INTEGER NOT NULL CHECK (counts >= 0),
+    dose_rate_usv_h REAL NOT NULL,
+    x0 REAL NOT NULL, y0 REAL NOT NULL, z0 REAL NOT NULL,
+    x1 REAL NOT NULL, y1 REAL NOT NULL, z1 REAL NOT NULL,
+    qx REAL NOT NULL, qy REAL NOT NULL, qz REAL NOT NULL, qw REAL NOT NULL,
+    joints0 TEXT NOT NULL, joints1 TEXT NOT NULL,
+    base_x REAL NOT NULL, base_y REAL NOT NULL, base_yaw REAL NOT NULL,
+    wall_time REAL NOT NULL
+);
+CREATE INDEX IF NOT EXISTS readings_by_mission ON readings (mission_id, seq);
+CREATE TABLE IF NOT EXISTS time_budget (
+    mission_id TEXT NOT NULL REFERENCES missions(mission_id),
+    category TEXT NOT NULL,
+    sim_s REAL NOT NULL DEFAULT 0,
+    PRIMARY KEY (mission_id, category)
+);
 CREATE TABLE IF NOT EXISTS base_poses (
     mission_id TEXT NOT NULL REFERENCES missions(mission_id),
     station INTEGER NOT NULL,
@@ -90,6 +123,44 @@ CREATE TABLE IF NOT EXISTS base_poses (
     true_x REAL, true_y REAL, true_yaw REAL
 );
 """
+
+
+@dataclass(frozen=True)
+class SweepReading:
+    """One detector reading taken while sweeping, with where the detector was.
+
+    Attributes:
+        station, wall_id: Station index and the wall being swept.
+        stamp: End of the integration window, sim s; it began ``dwell_s`` earlier.
+        dwell_s, counts, dose_rate_usv_h: The reading.
+        start, end: Detector centre in ``map`` at the window's start and end, m (from the
+            measured joint states and the station's corrected localised pose).
+        orientation: Detector orientation in ``map`` at mid-window, quaternion (x, y, z, w).
+        joints_start, joints_end: Measured arm joints at the window's ends, rad.
+        base: Corrected localised base pose the positions were computed with.
+    """
+
+    station: int
+    wall_id: int
+    stamp: float
+    dwell_s: float
+    counts: int
+    dose_rate_usv_h: float
+    start: tuple[float, float, float]
+    end: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]
+    joints_start: tuple[float, ...]
+    joints_end: tuple[float, ...]
+    base: SE2
+
+    @property
+    def mid(self) -> tuple[float, float, float]:
+        """Detector centre at mid-window, m."""
+        return (
+            (self.start[0] + self.end[0]) / 2,
+            (self.start[1] + self.end[1]) / 2,
+            (self.start[2] + self.end[2]) / 2,
+        )
 
 
 @dataclass(frozen=True)
@@ -237,7 +308,7 @@ class ResultsStore:
             raise UnknownMission(f"no mission {mission_id}")
         return MissionRow(
             mission_id=row["mission_id"],
-            spec=msgspec.json.decode(row["spec"], type=MissionSpec),
+            spec=decode_spec(row["spec"]),
             state=row["state"],
             detail=row["detail"],
             error_code=row["error_code"],
@@ -298,46 +369,131 @@ class ResultsStore:
             a row (nothing is written: a point is never stored twice).
         """
         with self._transaction() as db:
-            if db.execute(
-                "SELECT 1 FROM measurements WHERE mission_id = ? AND point_id = ?",
-                (record.mission_id, record.point_id),
-            ).fetchone():
-                return None
-            seq = (
-                int(
-                    db.execute(
-                        "SELECT COUNT(*) FROM measurements WHERE mission_id = ?",
-                        (record.mission_id,),
-                    ).fetchone()[0]
-                )
-                + 1
+            return self._insert_record(db, record, base)
+
+    @staticmethod
+    def _insert_record(
+        db: sqlite3.Connection, record: MeasurementRecord, base: SE2 | None
+    ) -> MeasurementRecord | None:
+        """Insert one point row inside the caller's transaction (None if it had one)."""
+        if db.execute(
+            "SELECT 1 FROM measurements WHERE mission_id = ? AND point_id = ?",
+            (record.mission_id, record.point_id),
+        ).fetchone():
+            return None
+        seq = (
+            int(
+                db.execute(
+                    "SELECT COUNT(*) FROM measurements WHERE mission_id = ?",
+                    (record.mission_id,),
+                ).fetchone()[0]
             )
-            db.execute(
-                "INSERT INTO measurements (mission_id, point_id, mission_seq, wall_id, x, y, z, u, v, dose_rate_usv_h, counts, dwell_s,"
-                " stamp, status, reason, base_x, base_y, base_yaw, wall_time) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (
-                    record.mission_id,
-                    record.point_id,
-                    seq,
-                    record.wall_id,
-                    record.x,
-                    record.y,
-                    record.z,
-                    record.u,
-                    record.v,
-                    record.dose_rate_usv_h,
-                    record.counts,
-                    record.dwell_s,
-                    record.stamp,
-                    record.status,
-                    record.reason,
-                    base.x if base else None,
-                    base.y if base else None,
-                    base.yaw if base else None,
-                    time.time(),
-                ),
-            )
+            + 1
+        )
+        db.execute(
+            "INSERT INTO measurements (mission_id, point_id, mission_seq, wall_id, x, y, z, u, v, dose_rate_usv_h, counts, dwell_s,"
+            " stamp, status, reason, base_x, base_y, base_yaw, wall_time) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                record.mission_id,
+                record.point_id,
+                seq,
+                record.wall_id,
+                record.x,
+                record.y,
+                record.z,
+                record.u,
+                record.v,
+                record.dose_rate_usv_h,
+                record.counts,
+                record.dwell_s,
+                record.stamp,
+                record.status,
+                record.reason,
+                base.x if base else None,
+                base.y if base else None,
+                base.yaw if base else None,
+                time.time(),
+            ),
+        )
         return msgspec.structs.replace(record, seq=seq)
+
+    def record_sweep(
+        self,
+        mission_id: str,
+        readings: Sequence[SweepReading],
+        records: Sequence[MeasurementRecord],
+        base: SE2 | None = None,
+    ) -> list[MeasurementRecord]:
+        """Store a sweep's readings and the rows of the points it measured, one transaction.
+
+        Returns the point rows actually written (with their ``seq``); a point that already
+        had a row is left as it was.
+        """
+        now = time.time()
+        written: list[MeasurementRecord] = []
+        with self._transaction() as db:
+            db.executemany(
+                "INSERT INTO readings (mission_id, station, wall_id, stamp, dwell_s, counts, dose_rate_usv_h,"
+                " x0, y0, z0, x1, y1, z1, qx, qy, qz, qw, joints0, joints1, base_x, base_y, base_yaw, wall_time)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                [
+                    (
+                        mission_id,
+                        r.station,
+                        r.wall_id,
+                        r.stamp,
+                        r.dwell_s,
+                        r.counts,
+                        r.dose_rate_usv_h,
+                        *r.start,
+                        *r.end,
+                        *r.orientation,
+                        json.dumps([float(v) for v in r.joints_start]),
+                        json.dumps([float(v) for v in r.joints_end]),
+                        r.base.x,
+                        r.base.y,
+                        r.base.yaw,
+                        now,
+                    )
+                    for r in readings
+                ],
+            )
+            for record in records:
+                stored = self._insert_record(db, record, base)
+                if stored is not None:
+                    written.append(stored)
+        return written
+
+    def readings(self, mission_id: str) -> list[dict[str, Any]]:
+        """The sweep readings of a mission in storage order, as dicts (joints decoded)."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT * FROM readings WHERE mission_id = ? ORDER BY seq", (mission_id,)
+            ).fetchall()
+        out = []
+        for r in rows:
+            row = dict(r)
+            row["joints0"] = json.loads(row["joints0"])
+            row["joints1"] = json.loads(row["joints1"])
+            out.append(row)
+        return out
+
+    def add_time(self, mission_id: str, seconds: dict[str, float]) -> None:
+        """Add sim seconds per activity to the mission's time budget (one transaction)."""
+        with self._transaction() as db:
+            db.executemany(
+                "INSERT INTO time_budget (mission_id, category, sim_s) VALUES (?, ?, ?)"
+                " ON CONFLICT (mission_id, category) DO UPDATE SET sim_s = sim_s + excluded.sim_s",
+                [(mission_id, k, float(v)) for k, v in seconds.items() if v],
+            )
+
+    def time_budget(self, mission_id: str) -> dict[str, float]:
+        """Sim seconds per activity recorded for a mission."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT category, sim_s FROM time_budget WHERE mission_id = ?", (mission_id,)
+            ).fetchall()
+        return {str(r[0]): float(r[1]) for r in rows}
 
     def record_base_pose(
         self, mission_id: str, station: int, stamp: float, pose: SE2, true_pose: SE2 | None = None
@@ -443,6 +599,8 @@ def plan_to_json(plan: RoomPlan) -> dict[str, Any]:
         "blocked": {str(k): v for k, v in plan.blocked.items()},
         "blocked_parts": [[b.wall_id, b.u_start, b.u_end, b.reason] for b in plan.blocked_parts],
         "ranges": {str(k): list(v) for k, v in plan.ranges.items()},
+        "heights": list(plan.heights),
+        "band": list(plan.band) if plan.band is not None else None,
     }
 
 
@@ -470,7 +628,20 @@ def plan_from_json(data: dict[str, Any]) -> RoomPlan:
             for b in data["blocked_parts"]
         ],
         ranges={int(k): (float(v[0]), float(v[1])) for k, v in data["ranges"].items()},
+        heights=[float(h) for h in data.get("heights") or []],
+        band=(float(data["band"][0]), float(data["band"][1])) if data.get("band") else None,
     )
+
+
+def decode_spec(text: str | bytes) -> MissionSpec:
+    """A stored spec; one stored before sweeps existed (no ``mode``) reads as ``stop``,
+    with the three rows that were then the default if it has no ``heights``."""
+    raw = json.loads(text)
+    if isinstance(raw, dict) and "mode" not in raw:
+        raw["mode"] = "stop"
+        if raw.get("heights") is None:
+            raw["heights"] = [0.5, 0.9, 1.3]
+    return msgspec.convert(raw, MissionSpec)
 
 
 def rows_by_point(rows: Sequence[dict[str, Any]]) -> dict[int, dict[str, Any]]:
