@@ -47,7 +47,7 @@ ScanMode = Literal["sweep", "stop"]
 
 #: Default detector speed along a sweep row, m/s (chosen by measurement:
 #: docs/scan_mission.md, "Sweep speed").
-DEFAULT_SWEEP_SPEED = 0.25
+DEFAULT_SWEEP_SPEED = 0.35
 
 
 class MissionSpec(Message, kw_only=True):

@@ -29,7 +29,7 @@ def _tool_speeds(planner: ArmPlanner, positions: np.ndarray, times: np.ndarray) 
 
 
 # (At 0.4 m/s the UR5 limits already slow the middle of this row by up to 7 %.)
-@pytest.mark.parametrize("speed", [0.1, 0.25, 0.3])
+@pytest.mark.parametrize("speed", [0.1, 0.25, 0.35])
 def test_a_row_is_swept_at_constant_tool_speed_within_the_limits(
     planner: ArmPlanner, speed: float
 ) -> None:

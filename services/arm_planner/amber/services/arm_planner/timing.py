@@ -329,7 +329,7 @@ class TimeOptimalParameterization:
         *,
         dt: float = 0.02,
         densify_step: float = 0.05,
-        grid_points: tuple[int, int] = (30, 4000),
+        grid_points: tuple[int, int] = (30, 2000),
         grid_per_knot: int = 10,
         limit_margin: float = 0.97,
         local_passes: int = 8,
@@ -401,6 +401,8 @@ class TimeOptimalParameterization:
         # lowers the speed cap only around that turn, so the rest keeps the requested
         # speed; a uniform slow-down would slow the whole sweep for one corner.
         caps = x_max.copy()
+        # Never cap to a standstill inside the path (the passes would stall): 1 % of the speed.
+        floor = 1e-4 * (max_path_speed / total) ** 2
         for _ in range(self.local_passes):
             trajectory, index, x = self._profile(spline, grid, caps, a_over, b, w)
             ratio = np.maximum(
@@ -413,7 +415,7 @@ class TimeOptimalParameterization:
             for sample in over:
                 i = int(index[sample])
                 lo, hi = max(0, i - 3), min(len(caps), i + 5)
-                caps[lo:hi] = np.minimum(caps[lo:hi], x[i] / ratio[sample] ** 2 * 0.9)
+                caps[lo:hi] = np.minimum(caps[lo:hi], max(floor, x[i] / ratio[sample] ** 2 * 0.9))
         return _within_limits(trajectory, self.velocity_limit, self.acceleration_limit)
 
     def _profile(

@@ -489,25 +489,29 @@ class MissionRunner:
         cannot get to at all is passed over (its point is left to the caller: deferred to
         the next station or stored unreachable with the reasons).
         """
-        ids = [pid for row in self._rows(pending) for pid in row]
+        path = self._sweep_path(self._rows(pending), targets)
         left = set(pending)
         reasons: dict[int, str] = {}
         i = 0
-        while i < len(ids) and not self.canceled:
-            error = self._move_arm(targets[ids[i]], False)
-            if error is not None:
-                reasons[ids[i]] = "transit to the sweep: " + error
+        while i < len(path) and not self.canceled:
+            pid, pose = path[i]
+            if pid is None:  # a U-turn pose where a cut path stopped: go on to the next row
                 i += 1
                 continue
-            if i == len(ids) - 1:
-                self._still_readings(station, ids[i:], left)
+            error = self._move_arm(pose, False)
+            if error is not None:
+                reasons[pid] = "transit to the sweep: " + error
+                i += 1
+                continue
+            if i == len(path) - 1:
+                self._still_readings(station, [pid], left)
                 break
             began = self._now()
             try:
                 timing = self._call(
                     partial(
                         self.arm.sweep,
-                        [targets[pid] for pid in ids[i + 1 :]],
+                        [p for _, p in path[i + 1 :]],
                         speed=self.spec.sweep_speed,
                     ),
                     transient=ARM_DEPENDENCY_CODES,
@@ -515,13 +519,13 @@ class MissionRunner:
             except MoveFailed as exc:
                 # Not even the first segment: measure here standing, then move on.
                 self._spend("planner_wait", began)
-                reasons[ids[i + 1]] = "sweep: " + exc.message
-                self._still_readings(station, ids[i : i + 1], left)
+                reasons.setdefault(pid, "sweep: " + exc.message)
+                self._still_readings(station, [pid], left)
                 i += 1
                 continue
             ended = self._now()
             self._arm_budget(timing, began, ended, "sweep_dwell")
-            reached = len(ids) - i - 1
+            reached = len(path) - i - 1
             if timing is not None and timing.reached is not None:
                 if timing.reached < reached:
                     log.info(
@@ -533,12 +537,30 @@ class MissionRunner:
                 reached = min(reached, timing.reached)
             start = timing.started if timing is not None and timing.started > 0 else began
             readings = self._call(partial(self.sensors.readings_between, start, ended))
-            self._store_sweep(station, ids[i : i + 1 + reached], readings, left)
+            swept = [q for q, _ in path[i : i + 1 + reached] if q is not None]
+            self._store_sweep(station, swept, readings, left)
             i += 1 + reached
-        for pid in ids:
+        for pid in pending:
             if pid in left and pid not in reasons:
                 reasons[pid] = "sweep: no reading within the point's cell"
         return [(pid, reasons[pid]) for pid in pending if pid in left]
+
+    def _sweep_path(
+        self, rows: list[list[int]], targets: dict[int, FloatArray]
+    ) -> list[tuple[int | None, FloatArray]]:
+        """The poses of a station's sweep: each row's points, and between rows a U-turn.
+
+        A row change straight up from the last point would be two right-angle corners,
+        where the joint path has kinks the time parameterisation can only pass at a
+        crawl; a half circle beyond the row's end (diameter = the row gap, tangent to both
+        rows) keeps the path smooth. Its poses have no point (``None``).
+        """
+        path: list[tuple[int | None, FloatArray]] = []
+        for k, row in enumerate(rows):
+            if k > 0 and path:
+                path.extend((None, pose) for pose in _u_turn(path, targets[row[0]]))
+            path.extend((pid, targets[pid]) for pid in row)
+        return path
 
     def _still_readings(self, station: Station, point_ids: list[int], left: set[int]) -> None:
         """Readings with the detector standing at the last pose, for its cell."""
@@ -973,6 +995,42 @@ def wall_gap_error(
         if abs(error) <= max_error and (best is None or abs(error) < abs(best)):
             best = error
     return 0.0 if best is None else best
+
+
+#: Poses on each U-turn between rows (excluding its ends).
+U_TURN_POSES = 7
+
+
+def _u_turn(path: list[tuple[int | None, FloatArray]], nxt: FloatArray) -> list[FloatArray]:
+    """Poses of a half circle from the path's last pose to ``nxt`` (4×4), bulging along the
+    direction the path was moving (so it leaves and joins the rows tangentially)."""
+    end = path[-1][1]
+    a, b = end[:3, 3], nxt[:3, 3]
+    chord = b - a
+    radius = float(np.linalg.norm(chord)) / 2
+    if radius < 1e-6:
+        return []
+    previous = next(
+        (p[:3, 3] for _, p in reversed(path[:-1]) if np.linalg.norm(a - p[:3, 3]) > 1e-6),
+        None,
+    )
+    direction = np.zeros(3) if previous is None else a - previous
+    direction -= (direction @ chord) / (chord @ chord) * chord
+    if np.linalg.norm(direction) < 1e-9:
+        return []
+    direction /= np.linalg.norm(direction)
+    centre = (a + b) / 2
+    out = []
+    for k in range(1, U_TURN_POSES + 1):
+        theta = math.pi * k / (U_TURN_POSES + 1)
+        pose = end.copy()
+        pose[:3, 3] = (
+            centre
+            - radius * math.cos(theta) * chord / (2 * radius)
+            + radius * math.sin(theta) * direction
+        )
+        out.append(pose)
+    return out
 
 
 def _arm_positions(joints: JointState) -> list[float]:
