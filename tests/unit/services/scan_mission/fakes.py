@@ -136,6 +136,8 @@ class FakeArm:
         if self.robot.arm_failures:
             code = self.robot.arm_failures.pop(0)
             raise MoveFailed(f"{code}: fake", code=code)
+        # The planner's time before the trajectory starts (the detector stands still).
+        self.robot.now += 0.3
         reached = 0
         for pose in tool_poses:
             target = se2_to_matrix3d(self.robot.pose) @ pose
@@ -152,6 +154,8 @@ class FakeArm:
             reached += 1
         if reached == 0:
             raise MoveFailed("cartesian path: no pose reached")
+        # Arrival is confirmed from joint states after the trajectory's end (settling).
+        self.robot.now += 0.3
         self.robot.placed.append(self.robot.detector_in_map())
         return MoveTiming(0.0, 0.0, 0.0, reached)
 

@@ -506,6 +506,8 @@ class MissionRunner:
             if i == len(path) - 1:
                 self._still_readings(station, [pid], left)
                 break
+            # From here the detector stands at the sweep's first pose until the sweep's
+            # trajectory starts (the planner's time): those readings are its cell's too.
             began = self._now()
             try:
                 timing = self._call(
@@ -535,8 +537,7 @@ class MissionRunner:
                         reached,
                     )
                 reached = min(reached, timing.reached)
-            start = timing.started if timing is not None and timing.started > 0 else began
-            readings = self._call(partial(self.sensors.readings_between, start, ended))
+            readings = self._call(partial(self.sensors.readings_between, began, ended))
             swept = [q for q, _ in path[i : i + 1 + reached] if q is not None]
             self._store_sweep(station, swept, readings, left)
             i += 1 + reached
