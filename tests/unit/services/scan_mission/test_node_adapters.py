@@ -110,3 +110,29 @@ def test_pose_history_at_a_stamp_just_past_the_newest_pose() -> None:
     history.add(2.0, SE2(1.0, 0.0, 0.0))
     pose = pose_at(history, 2.0 + 5e-10, wall_timeout=0.0)
     assert math.isclose(pose.x, 1.0)
+
+
+def test_joint_history_interpolates_the_arm_joints_at_a_reading_window() -> None:
+    import numpy as np
+
+    from amber.services.scan_mission.node import joint_history, joints_at
+
+    history = joint_history()
+    history.add(1.00, np.zeros(6))
+    history.add(1.02, np.full(6, 0.2))
+    at = joints_at(history, 1.005, wall_timeout=0.1)
+    assert at.stamp == 1.005 and np.allclose(at.position, 0.05)
+    with pytest.raises(DependencyUnavailable):
+        joints_at(history, 0.5, wall_timeout=0.1)  # older than the history
+    with pytest.raises(DependencyUnavailable):
+        joints_at(history, 2.0, wall_timeout=0.1)  # not arrived
+
+
+def test_radiation_between_takes_the_windows_inside_the_interval() -> None:
+    integrator = RadiationIntegrator()
+    for k in range(1, 11):
+        integrator.add(RadiationReading(dose_rate_usv_h=1.0, counts=k, dwell_s=0.1, stamp=k / 10))
+    inside = integrator.between(0.3, 0.7, wall_timeout=0.1)
+    assert [r.counts for r in inside] == [4, 5, 6, 7]
+    with pytest.raises(DependencyUnavailable):
+        integrator.between(0.3, 1.5, wall_timeout=0.1)

@@ -42,7 +42,7 @@ from amber.common.bus import (
 from amber.common.clock import SimClock
 from amber.common.errors import RemoteError, ServiceUnavailable, TimeoutExpired
 from amber.common.geometry import SE2, matrix_to_pose
-from amber.common.history import StampedHistory, interpolate_se2
+from amber.common.history import StampedHistory, interpolate_array, interpolate_se2
 from amber.common.messages.arm_planner import IkReply, IkRequest, MoveGoal, MoveResult
 from amber.common.messages.base_planner import NavigateGoal, NavigateResult
 from amber.common.messages.core import (
@@ -177,50 +177,29 @@ class RadiationIntegrator:
         )
 
 
-class JointHistory:
-    """Recent measured arm joint states by stamp, interpolated (sim s → ``JointState``)."""
+#: Joint states kept for the sweep readings' windows (50 Hz: four sim minutes).
+JOINT_HISTORY = 12_000
 
-    def __init__(self, capacity: int = 12_000) -> None:
-        # 50 Hz joint states: 12 000 samples are four sim minutes, longer than any sweep.
-        self._stamps: deque[float] = deque(maxlen=capacity)
-        self._states: deque[JointState] = deque(maxlen=capacity)
-        self._cond = threading.Condition()
 
-    def add(self, message: JointState) -> None:
-        """Append (a stamp going backwards — a sim reset — clears the history)."""
-        with self._cond:
-            if self._stamps and message.stamp < self._stamps[-1]:
-                self._stamps.clear()
-                self._states.clear()
-            self._stamps.append(message.stamp)
-            self._states.append(message)
-            self._cond.notify_all()
+def joint_history() -> StampedHistory[np.ndarray]:
+    """Recent measured UR5 joint positions (``ARM_JOINTS`` order) by stamp, interpolated."""
+    return StampedHistory(interpolate_array, capacity=JOINT_HISTORY)
 
-    def at(self, stamp: float, *, wall_timeout: float = WALL_WAIT_S) -> JointState:
-        """Joint positions at ``stamp``, linear between the two samples around it.
 
-        Raises:
-            DependencyUnavailable: if no joint state reaches ``stamp`` in ``wall_timeout``,
-                or ``stamp`` is older than the history.
-        """
-        with self._cond:
-            if not self._cond.wait_for(
-                lambda: bool(self._stamps) and self._stamps[-1] >= stamp - 1e-9, wall_timeout
-            ):
-                raise DependencyUnavailable(f"no joint state at {stamp:.2f} s")
-            stamps = list(self._stamps)
-            i = bisect.bisect_left(stamps, stamp)
-            if i == 0:
-                if stamp < stamps[0] - 0.05:
-                    raise DependencyUnavailable(f"joint states at {stamp:.2f} s are gone")
-                return self._states[0]
-            if i >= len(stamps):
-                return self._states[-1]
-            a, b = self._states[i - 1], self._states[i]
-        t0, t1 = a.stamp, b.stamp
-        w = 0.0 if t1 <= t0 else (stamp - t0) / (t1 - t0)
-        position = [pa + w * (pb - pa) for pa, pb in zip(a.position, b.position, strict=True)]
-        return JointState(stamp=stamp, frame_id=a.frame_id, name=list(a.name), position=position)
+def joints_at(
+    history: StampedHistory[np.ndarray], stamp: float, *, wall_timeout: float = WALL_WAIT_S
+) -> JointState:
+    """Measured arm joints at ``stamp``: waits for a state at or after it, then interpolates.
+
+    Raises:
+        DependencyUnavailable: if none reaches ``stamp`` in ``wall_timeout`` or ``stamp`` is
+            older than the history.
+    """
+    if history.wait_for(stamp - STAMP_TOLERANCE_S, wall_timeout):
+        q = history.at(stamp, before=0.05, after=STAMP_TOLERANCE_S)
+        if q is not None:
+            return JointState(stamp=stamp, name=list(ARM_JOINTS), position=[float(v) for v in q])
+    raise DependencyUnavailable(f"no joint state at {stamp:.2f} s")
 
 
 class BusSensors:
@@ -232,7 +211,7 @@ class BusSensors:
         self.radiation = RadiationIntegrator()
         self.scan: Latest[LaserScan] = Latest()
         self.joints: Latest[JointState] = Latest()
-        self.joint_history = JointHistory()
+        self.joint_history = joint_history()
         self.truth: Latest[Odometry] = Latest()
         self._subs = [
             subscribe(ctx.session, ctx.keys.localization_pose, PoseWithCovariance, self._on_pose),
@@ -247,7 +226,10 @@ class BusSensors:
 
     def _on_joints(self, message: JointState) -> None:
         self.joints(message)
-        self.joint_history.add(message)
+        index = {n: i for i, n in enumerate(message.name)}
+        if all(j in index for j in ARM_JOINTS):
+            q = np.array([message.position[index[j]] for j in ARM_JOINTS], dtype=np.float64)
+            self.joint_history.add(message.stamp, q)
 
     def _now(self) -> float:
         if not self.clock.started:
@@ -280,7 +262,7 @@ class BusSensors:
         return self.radiation.between(start, end, wall_timeout=WALL_WAIT_S)
 
     def joints_at(self, stamp: float) -> JointState:
-        return self.joint_history.at(stamp)
+        return joints_at(self.joint_history, stamp)
 
     def true_pose(self) -> SE2 | None:
         truth = self.truth.get()
