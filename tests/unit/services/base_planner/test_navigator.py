@@ -147,5 +147,6 @@ def test_tours_every_station_of_a_whole_room_mission(navigator: Navigator) -> No
                 break
         else:
             failed.append(station.index)
-    assert len(plan.stations) > 40
+    # A whole room: the sweep band's wider sections need fewer stations than the old three rows.
+    assert len(plan.stations) > 30
     assert failed == []
