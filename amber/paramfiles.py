@@ -19,6 +19,7 @@ from amber.common.params import default_params_path, dump_toml, load_params
 
 PARAMS_TYPES: dict[str, str] = {
     "base_planner": "amber.services.base_planner.params:BasePlannerParams",
+    "localization": "amber.services.localization.params:LocalizationParams",
 }
 """Service → ``module:Struct`` of its params (imported on use: each service's deps)."""
 

@@ -30,7 +30,6 @@ worst (max) over worlds of each error and of ``global_convergence_s``, the media
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import statistics
@@ -341,7 +340,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "filter_only_drive_rms_yaw_deg": worst("filter_only_drive_rms_yaw_deg"),
         "filter_only_station_position_error_m": worst("filter_only_station_position_error_m"),
         "filter_only_station_yaw_error_deg": worst("filter_only_station_yaw_error_deg"),
-        "beams": dataclasses.asdict(AmclConfig())["beams"],
+        "beams": AmclConfig().beams,
         "worlds": results,
         "wall_s": round(time.perf_counter() - began, 1),
     }

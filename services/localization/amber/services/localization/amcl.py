@@ -39,14 +39,16 @@ The filter (all numpy-vectorised over particles and beams):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import norm
 
 from amber.common.geometry import SE2, wrap_angle
 from amber.common.occupancy import OccupancyMap
+from amber.common.params import require
 from amber.services.localization.errors import InvalidPoseError, NotLocalizedError
 from amber.services.localization.likelihood import LikelihoodField, LikelihoodParams
 from amber.services.localization.motion import OdometryDelta, OdometryMotionModel
@@ -55,26 +57,28 @@ from amber.services.localization.refine import RefineParams, RefineResult, refin
 FloatArray = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
-class AmclConfig:
+class AmclConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Filter parameters (m, rad, counts).
 
     Attributes:
-        min_particles, max_particles: KLD-sampling bounds.
+        min_particles, max_particles: KLD-sampling bounds on the particle count.
         initial_particles: Particles drawn around an initial pose.
         global_particles: Particles drawn uniformly for global localisation.
         kld_err: KLD bound ε between the sample and true posterior.
         kld_delta: Probability 1 − δ that the bound holds (δ here).
-        bin_xy, bin_yaw: KLD histogram bin size.
-        beams: Beams per update (evenly subsampled).
+        bin_xy, bin_yaw: KLD histogram bin size (m, rad).
+        beams: Lidar beams per update (evenly subsampled).
         resample_ess_fraction: Resample when ESS < this × N.
-        alpha_slow, alpha_fast: Averaging rates of augmented MCL (0 < slow ≪ fast).
+        alpha_slow, alpha_fast: Averaging rates (per update) of augmented MCL's likelihood
+            (0 < slow ≪ fast; random particles are injected when fast falls below slow).
         anneal_spread: Cloud spread (m) above which the likelihood is tempered
             (see :meth:`Amcl._temperature`).
         mode_seeking: Particles moved to their local optimum per update while the
             cloud is spread (see :meth:`Amcl._seek_modes`); 0 disables.
         anneal_ess_fraction: Effective sample size kept by tempering, fraction of N.
         jitter_xy, jitter_yaw: Roughening std dev added on every update (m, rad).
+        likelihood: The likelihood-field sensor model.
+        motion: The odometry motion model (Thrun et al., Probabilistic Robotics, §5.4).
         refine: Gauss–Newton refinement settings; None disables it.
         refine_points: Scan points used by the refinement (evenly subsampled).
         covariance_floor_xy, covariance_floor_yaw: Std dev floor of the published
@@ -99,12 +103,36 @@ class AmclConfig:
     anneal_ess_fraction: float = 0.3
     jitter_xy: float = 0.004
     jitter_yaw: float = 0.002
-    likelihood: LikelihoodParams = field(default_factory=LikelihoodParams)
-    motion: OdometryMotionModel = field(default_factory=OdometryMotionModel)
-    refine: RefineParams | None = field(default_factory=RefineParams)
+    likelihood: LikelihoodParams = msgspec.field(default_factory=LikelihoodParams)
+    motion: OdometryMotionModel = msgspec.field(default_factory=OdometryMotionModel)
+    refine: RefineParams | None = msgspec.field(default_factory=RefineParams)
     refine_points: int = 360
     covariance_floor_xy: float = 0.005
     covariance_floor_yaw: float = 0.002
+
+    def __post_init__(self) -> None:
+        require(self.min_particles >= 1, "min_particles", "must be >= 1")
+        require(
+            self.max_particles >= self.min_particles, "max_particles", "must be >= min_particles"
+        )
+        require(self.initial_particles >= 1, "initial_particles", "must be >= 1")
+        require(self.global_particles >= 1, "global_particles", "must be >= 1")
+        require(0 < self.kld_err < 1, "kld_err", "must be in (0, 1)")
+        require(0 < self.kld_delta < 1, "kld_delta", "must be in (0, 1)")
+        require(self.bin_xy > 0 and self.bin_yaw > 0, "bin_xy", "and bin_yaw must be > 0")
+        require(self.beams >= 1, "beams", "must be >= 1")
+        require(0 < self.resample_ess_fraction <= 1, "resample_ess_fraction", "must be in (0, 1]")
+        require(
+            0 <= self.alpha_slow <= self.alpha_fast <= 1,
+            "alpha_slow",
+            "must satisfy 0 <= alpha_slow <= alpha_fast <= 1",
+        )
+        require(0 < self.anneal_ess_fraction <= 1, "anneal_ess_fraction", "must be in (0, 1]")
+        require(self.mode_seeking >= 0, "mode_seeking", "must be >= 0")
+        require(
+            self.jitter_xy >= 0 and self.jitter_yaw >= 0, "jitter_xy", "and jitter_yaw must be >= 0"
+        )
+        require(self.refine_points >= 3, "refine_points", "must be >= 3")
 
 
 @dataclass(frozen=True)

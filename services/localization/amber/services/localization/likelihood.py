@@ -16,19 +16,19 @@ scan-to-map refinement (:mod:`.refine`) minimises.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
 from amber.common.occupancy import OccupancyMap
+from amber.common.params import require
 
 FloatArray = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
-class LikelihoodParams:
+class LikelihoodParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Mixture parameters of the likelihood field.
 
     Attributes:
@@ -42,6 +42,12 @@ class LikelihoodParams:
     z_hit: float = 0.9
     z_rand: float = 0.1
     max_distance: float = 1.0
+
+    def __post_init__(self) -> None:
+        require(self.sigma_hit > 0, "sigma_hit", "must be > 0")
+        require(self.z_hit >= 0 and self.z_rand >= 0, "z_hit", "and z_rand must be >= 0")
+        require(self.z_hit + self.z_rand > 0, "z_hit", "+ z_rand must be > 0")
+        require(self.max_distance > 0, "max_distance", "must be > 0")
 
 
 class DistanceField:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
@@ -53,8 +54,7 @@ class OdometryDelta:
         return cls(rot1, trans, rot2)
 
 
-@dataclass(frozen=True)
-class OdometryMotionModel:
+class OdometryMotionModel(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Noise parameters α1–α4 (dimensionless; variances scale with the squared motion).
 
     Attributes:

@@ -32,9 +32,11 @@ from amber.common.messages.core import (
 from amber.common.messages.localization import SetPoseReply, SetPoseRequest
 from amber.common.node import NodeContext, run_node
 from amber.common.occupancy import load_map
+from amber.common.params import add_params_args, params_from_args
 from amber.common.topics import topic
 from amber.services.localization.errors import LocalizationError
 from amber.services.localization.last_pose import StoredPose, load_pose, save_pose
+from amber.services.localization.params import LocalizationParams
 from amber.services.localization.service import (
     DEFAULT_INITIAL_STD,
     LocalizationCore,
@@ -42,11 +44,6 @@ from amber.services.localization.service import (
 )
 
 SERVICE = "localization"
-PARTICLES_PERIOD_S = 1.0
-POSE_SAVE_PERIOD_S = 0.25
-"""Sim seconds between particle cloud messages."""
-ODOM_WAIT_S = 0.25
-"""Wall seconds a scan waits for the odometry at its stamp before it is dropped."""
 
 
 class ScanSlot:
@@ -96,7 +93,8 @@ def _add_args(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="start with global localisation",
     )
-    parser.add_argument("--seed", type=int, default=0, help="filter RNG seed")
+    add_params_args(parser, SERVICE)
+    parser.add_argument("--seed", type=int, help="filter RNG seed (params: seed)")
     parser.add_argument(
         "--pose-file",
         type=Path,
@@ -110,7 +108,8 @@ def _body(ctx: NodeContext) -> None:
     if not Path(args.map).is_file():
         raise ConfigError(f"map file not found: {args.map}")
     grid = load_map(args.map)
-    core = LocalizationCore(grid, seed=args.seed)
+    params = params_from_args(args, SERVICE, LocalizationParams, {"seed": args.seed})
+    core = LocalizationCore(grid, params.amcl, options=params.core, seed=params.seed)
     if args.initial_pose is not None and not all(math.isfinite(v) for v in args.initial_pose):
         raise ConfigError("--initial-pose must be finite")
 
@@ -194,7 +193,7 @@ def _body(ctx: NodeContext) -> None:
                 return core.odom_ready(stamp) or ctx.stop.is_set()
 
             with odom_arrived:
-                odom_arrived.wait_for(odom_caught_up, timeout=ODOM_WAIT_S)
+                odom_arrived.wait_for(odom_caught_up, timeout=params.odom_wait)
             try:
                 pose = core.process_scan(scan)
             except LocalizationError as exc:
@@ -220,11 +219,14 @@ def _body(ctx: NodeContext) -> None:
                         p.position.x, p.position.y, quaternion_to_yaw(p.orientation), scan.stamp
                     ),
                 )
-                next_save = scan.stamp + POSE_SAVE_PERIOD_S
+                next_save = scan.stamp + params.pose_save_period
             ctx.health.state = "ok"
-            if scan.stamp >= next_particles or scan.stamp < next_particles - 2 * PARTICLES_PERIOD_S:
+            if (
+                scan.stamp >= next_particles
+                or scan.stamp < next_particles - 2 * params.particles_period
+            ):
                 particles_pub.put(core.particles_message(scan.stamp))
-                next_particles = scan.stamp + PARTICLES_PERIOD_S
+                next_particles = scan.stamp + params.particles_period
 
     subscribers = [
         subscribe(ctx.session, keys.sim_odom, Odometry, on_odom),

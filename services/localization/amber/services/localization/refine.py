@@ -28,17 +28,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
 from amber.common.geometry import SE2, wrap_angle
+from amber.common.params import require
 from amber.services.localization.likelihood import DistanceField
 
 FloatArray = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
-class RefineParams:
+class RefineParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Gauss–Newton settings.
 
     Attributes:
@@ -62,6 +63,12 @@ class RefineParams:
     tolerance: float = 1e-4
     prior_floor_xy: float = 0.05
     prior_floor_yaw: float = 0.03
+
+    def __post_init__(self) -> None:
+        require(self.iterations >= 1, "iterations", "must be >= 1")
+        require(self.point_sigma > 0, "point_sigma", "must be > 0")
+        require(self.huber > 0, "huber", "must be > 0")
+        require(0 <= self.min_inlier_fraction <= 1, "min_inlier_fraction", "must be in [0, 1]")
 
 
 @dataclass(frozen=True)

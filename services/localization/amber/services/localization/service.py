@@ -16,8 +16,8 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 
 from amber.common.geometry import SE2, quaternion_to_yaw
@@ -56,8 +56,7 @@ def odometry_buffer(capacity: int = ODOM_BUFFER) -> StampedHistory[SE2]:
     return StampedHistory(interpolate_se2, capacity=capacity)
 
 
-@dataclass(frozen=True)
-class CoreOptions:
+class CoreOptions(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Service options beyond the filter parameters.
 
     Attributes:
