@@ -30,8 +30,13 @@ def feed(
     return steps / hz
 
 
-@settings(max_examples=40, deadline=None)
-@given(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0), st.floats(0.5, 4.0))
+# A wheel that turns less than STANDSTILL_RAD per step counts as standing still, so the
+# rates are either 0 or clearly above that resolution.
+WHEEL_RATE = st.one_of(st.just(0.0), st.floats(0.01, 3.0), st.floats(-3.0, -0.01))
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(WHEEL_RATE, WHEEL_RATE, st.floats(0.5, 4.0))
 def test_constant_wheel_rates_give_the_exact_arc(
     left: float, right: float, duration: float
 ) -> None:
