@@ -69,6 +69,9 @@ class Keys:
         self.sim_radiation = f"{r}/sim/radiation"
         self.sim_points = f"{r}/sim/points"
         self.sim_ground_truth = f"{r}/sim/ground_truth"
+        # The sim's safety controller (protective stop, true-geometry clearance):
+        # evaluation and the mission's stop recovery only, never a planner input.
+        self.sim_safety = f"{r}/sim/safety"
         self.sim_cmd_base_velocity = f"{r}/sim/cmd/base_velocity"
         self.sim_cmd_arm_trajectory = f"{r}/sim/cmd/arm_trajectory"
         self.sim_srv_control = f"{r}/sim/srv/control"

@@ -121,6 +121,22 @@ TOPICS: tuple[Topic, ...] = (
     ),
     Topic("sim/radiation", core.RadiationReading, 10.0, "json", ("sim",), doc="detector counts"),
     Topic("sim/points", core.PointCloud, 2.0, "point_cloud", ("sim",), doc="depth points"),
+    Topic(
+        "sim/points_mast",
+        core.PointCloud,
+        2.0,
+        "point_cloud",
+        ("sim",),
+        doc="depth points of the mast camera (frame depth_mast)",
+    ),
+    Topic(
+        "sim/safety",
+        core.SafetyStatus,
+        10.0,
+        "json",
+        ("sim",),
+        doc="protective stop and true-geometry arm clearance (evaluation and stop recovery)",
+    ),
     # commands, addressed to their consumer
     Topic(
         "sim/cmd/base_velocity",

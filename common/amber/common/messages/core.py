@@ -229,6 +229,40 @@ class RadiationReading(Stamped, kw_only=True):
     dwell_s: Positive
 
 
+class SafetyStatus(Stamped, kw_only=True):
+    """``<robot>/sim/safety``: the sim's safety controller, like a UR controller's safety mode.
+
+    Distances are between the robot's collision geoms and the TRUE world (walls,
+    obstacles, floor), measured by the sim: evaluation and the protective stop only, never
+    an input of a planner.
+
+    Attributes:
+        protective_stop: True while a protective stop is latched: the arm halted and every
+            new trajectory is rejected until ``unlock_protective_stop`` (``sim/srv/control``).
+        fault: What fired the latest protective stop (bodies and distance), "" if none.
+        protective_stops: Protective stops since the sim's reset.
+        arm_contacts: Contact events of the arm or detector with the world since reset
+            (a pair entering contact counts once).
+        chassis_contacts: Contact events of the chassis or pedestal with walls/obstacles.
+        arm_clearance_m: Smallest arm/detector–world distance now, m (capped at the
+            monitor's query range; negative: penetration).
+        min_arm_clearance_m: Smallest arm/detector–world distance since reset, m.
+        window_min_arm_clearance_m: Smallest one since the previous ``SafetyStatus``, m
+            (so a consumer that joins late or misses none sees every dip).
+        closest: The arm body and world body of ``arm_clearance_m``.
+    """
+
+    protective_stop: bool = False
+    fault: Text = ""
+    protective_stops: Annotated[int, Meta(ge=0)] = 0
+    arm_contacts: Annotated[int, Meta(ge=0)] = 0
+    chassis_contacts: Annotated[int, Meta(ge=0)] = 0
+    arm_clearance_m: Finite = 0.0
+    min_arm_clearance_m: Finite = 0.0
+    window_min_arm_clearance_m: Finite = 0.0
+    closest: Text = ""
+
+
 class PointField(msgspec.Struct, forbid_unknown_fields=True):
     """``sensor_msgs/PointField``; datatype 7 is FLOAT32."""
 
@@ -332,7 +366,7 @@ class ControlRequest(Message, kw_only=True):
     ``real_time_factor`` (for ``set_rtf``): 0 runs as fast as possible.
     """
 
-    command: Literal["pause", "resume", "reset", "set_rtf", "status"]
+    command: Literal["pause", "resume", "reset", "set_rtf", "status", "unlock_protective_stop"]
     real_time_factor: NonNegative | None = None
 
 
@@ -342,6 +376,7 @@ class ControlReply(Message, kw_only=True):
     stamp: Stamp
     paused: bool
     real_time_factor: NonNegative
+    protective_stop: bool = False
 
 
 class Ack(Message, kw_only=True):
@@ -402,6 +437,7 @@ __all__ = [
     "PoseWithCovarianceBody",
     "Quaternion",
     "RadiationReading",
+    "SafetyStatus",
     "Stamp",
     "Status",
     "Twist",

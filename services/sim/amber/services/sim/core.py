@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -36,6 +36,7 @@ from amber.common.messages.core import (
     PoseWithCovarianceBody,
     Quaternion,
     RadiationReading,
+    SafetyStatus,
     TwistVector,
     TwistWithCovarianceBody,
     Vector3,
@@ -48,6 +49,7 @@ from amber.common.radiation import (
     wall_slabs,
 )
 from amber.common.robot import (
+    ARM_ACCELERATION_LIMIT,
     ARM_HOME,
     ARM_JOINTS,
     ARM_VELOCITY_LIMIT,
@@ -58,6 +60,7 @@ from amber.common.world import World
 from amber.services.sim.errors import SimConfigError, TrajectoryError
 from amber.services.sim.model import FLOOR_GROUP, WHEEL_JOINTS, WORLD_GROUP, build_model
 from amber.services.sim.odometry import OdometryNoise, WheelOdometry
+from amber.services.sim.safety import ARM_LEVER_M, BASE_LEVER_M, SafetyConfig, SafetyMonitor
 from amber.services.sim.trajectory import ArmTrajectory, SetpointTable, validate_trajectory
 
 FloatArray = NDArray[np.float64]
@@ -100,6 +103,8 @@ class SimConfig:
         watchdog_timeout_s: The base stops if no velocity command for this long, sim s.
         real_time_factor: Pacing target of the node (0: as fast as possible).
         seed: Seed of every random draw (noise, counts).
+        safety_hz: Publish rate of ``sim/safety``.
+        safety: The safety controller (true-geometry clearance, protective stop).
     """
 
     timestep: float = 0.005
@@ -130,6 +135,8 @@ class SimConfig:
     watchdog_timeout_s: float = 0.5
     real_time_factor: float = 1.0
     seed: int = 0
+    safety_hz: float = 10.0
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def validate(self) -> SimConfig:
         """Return self, or raise :class:`SimConfigError` naming the bad field."""
@@ -148,6 +155,7 @@ class SimConfig:
             "radiation_hz",
             "depth_hz",
             "clock_hz",
+            "safety_hz",
         ):
             value = getattr(self, name)
             if not 0.0 < value <= 1.0 / self.timestep + 1e-9:
@@ -289,6 +297,9 @@ class Simulation:
         self.odometry_integrator = WheelOdometry(
             BASE.wheel_radius, BASE.wheel_separation, cfg.odometry_noise, self.rng
         )
+        self.safety = SafetyMonitor(self.model, cfg.safety)
+        self._arm_qvel = d.qvel[self._arm_v]
+        self._accel_reach = float(np.sum(ARM_ACCELERATION_LIMIT)) * cfg.safety.max_period_s
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -327,6 +338,8 @@ class Simulation:
         self.odometry_integrator.reset(
             x, y, yaw, stamp=0.0, angles=self.data.qpos[self._wheel_q].copy()
         )
+        self.safety.reset()
+        self._next_safety = 0.0
 
     # --------------------------------------------------------------- stepping
     def step(self) -> None:
@@ -349,6 +362,69 @@ class Simulation:
         if d.time >= self._next_odometry:
             self.odometry_integrator.update(self._wheel_qpos, float(d.time))
             self._next_odometry += self._odometry_period
+        if d.time >= self._next_safety:
+            self._check_safety()
+
+    # ----------------------------------------------------------------- safety
+    def _check_safety(self) -> None:
+        """Run the due safety checks; a fault halts the arm (protective stop)."""
+        self._ensure_kinematics()
+        d = self.data
+        v = self.index.base_dof
+        base = math.hypot(float(d.qvel[v]), float(d.qvel[v + 1])) + BASE_LEVER_M * abs(
+            float(d.qvel[v + 5])
+        )
+        joints = float(np.abs(self._arm_qvel).sum())
+        if self._trajectory is not None:
+            joints += self._accel_reach  # it may speed up before the next check
+        fault = self.safety.check(d, float(d.time), base + ARM_LEVER_M * joints, base)
+        if fault is not None:
+            self._halt_arm()
+        self._next_safety = min(g.next_check for g in self.safety.groups.values())
+
+    def _halt_arm(self) -> None:
+        """Drop the running trajectory and hold the arm where it is."""
+        self._trajectory = None
+        self._arm_hold = self.arm_positions()
+        self._arm_ctrl[:] = self._arm_hold
+
+    def _recheck_safety_now(self) -> None:
+        """Something starts moving: check at the next step whatever the schedule said."""
+        for group in self.safety.groups.values():
+            group.next_check = float(self.data.time)
+        self._next_safety = float(self.data.time)
+
+    @property
+    def protective_stop(self) -> bool:
+        """True while a protective stop is latched (new trajectories are rejected)."""
+        return self.safety.state.protective_stop
+
+    def unlock_protective_stop(self) -> None:
+        """Clear a latched protective stop (the UR dashboard's "unlock protective stop")."""
+        self.safety.unlock()
+        self._recheck_safety_now()
+
+    def safety_status(self) -> SafetyStatus:
+        """The safety controller's state now (starts a new clearance window)."""
+        state = self.safety.state
+        cap = self.safety.config.query_range_m
+
+        def capped(value: float) -> float:
+            return min(value, cap)
+
+        return SafetyStatus(
+            stamp=self.time,
+            frame_id="map",
+            protective_stop=state.protective_stop,
+            fault=state.fault[:4000],
+            protective_stops=state.protective_stops,
+            arm_contacts=state.arm_contacts,
+            chassis_contacts=state.chassis_contacts,
+            arm_clearance_m=capped(state.arm_clearance_m),
+            min_arm_clearance_m=capped(state.min_arm_clearance_m),
+            window_min_arm_clearance_m=capped(self.safety.take_window()),
+            closest=state.closest[:200],
+        )
 
     def advance(self, duration_s: float) -> None:
         """Step for ``duration_s`` sim seconds (rounded to whole steps)."""
@@ -417,6 +493,8 @@ class Simulation:
         """
         if not (math.isfinite(linear_x) and math.isfinite(angular_z)):
             raise ValueError("velocity command must be finite")
+        if linear_x != 0.0 or angular_z != 0.0:
+            self._recheck_safety_now()
         self._target_v = max(-BASE.max_linear_speed, min(BASE.max_linear_speed, linear_x))
         self._target_w = max(-BASE.max_angular_speed, min(BASE.max_angular_speed, angular_z))
         self._command_time = float(self.data.time)
@@ -436,8 +514,14 @@ class Simulation:
 
         Raises:
             TrajectoryError: (``unknown_joint``, ``joint_limit``, ``velocity_limit``,
-                ``start_mismatch``); the arm keeps doing what it did.
+                ``start_mismatch``, ``protective_stop`` while a stop is latched); the arm
+                keeps doing what it did.
         """
+        if self.safety.state.protective_stop:
+            raise TrajectoryError(
+                f"protective stop latched ({self.safety.state.fault}); unlock it first",
+                code="protective_stop",
+            )
         now = float(self.data.time)
         start = trajectory.stamp if trajectory.stamp > now else now
         plan = validate_trajectory(
@@ -451,6 +535,7 @@ class Simulation:
         plan.set_feedforward_gain(self._arm_kv_over_kp)
         self._setpoints = SetpointTable(plan, now, self._dt)
         self._trajectory = plan
+        self._recheck_safety_now()
         return plan.end_time
 
     def set_arm_configuration(self, q: FloatArray | list[float]) -> None:
@@ -473,6 +558,7 @@ class Simulation:
         self._last_rate_sample = None  # the detector jumped: no integral across it
         mujoco.mj_forward(self.model, self.data)
         self._kinematics_fresh = True
+        self._recheck_safety_now()
 
     def teleport_base(self, x: float, y: float, yaw: float) -> None:
         """Move the base to (x, y, yaw) in ``map`` at rest, stop it, reset odometry to that pose."""
@@ -490,6 +576,7 @@ class Simulation:
         self.odometry_integrator.reset(
             x, y, yaw, stamp=float(d.time), angles=d.qpos[self._wheel_q].copy()
         )
+        self._recheck_safety_now()
 
     def _compute_wheel_inertia(self) -> list[list[float]]:
         """Robot inertia seen by the two wheels, kg·m² (2×2): Jᵀ M J with J the map from

@@ -3,13 +3,14 @@
 Publishes (rates in sim time, from :class:`~amber.services.sim.core.SimConfig`):
 ``sim/clock`` (100 Hz), ``sim/scan`` (``--lidar-hz``, default 20), ``sim/odom`` (50),
 ``sim/joint_states`` (50), ``sim/ground_truth`` (50), ``sim/radiation`` (10, dwell 0.1 s:
-sum consecutive readings' counts for longer dwells), ``sim/points`` (2).
+sum consecutive readings' counts for longer dwells), ``sim/points`` (2), ``sim/safety``
+(10: protective stop and true-geometry clearance, evaluation only).
 
 Subscribes ``sim/cmd/base_velocity`` (``Twist``; the base brakes to rest if none arrives
 for 0.5 sim s) and ``sim/cmd/arm_trajectory`` (``JointTrajectory``, published: rejected
 ones are logged). ``sim/cmd/arm_trajectory`` is also a queryable that replies ``Ack`` or an
 error reply with the rejection code. ``sim/srv/control`` takes a ``ControlRequest``
-(pause, resume, reset, set_rtf, status) and replies ``ControlReply``.
+(pause, resume, reset, set_rtf, status, unlock_protective_stop) and replies ``ControlReply``.
 
 The sim thread is the node's main thread; Zenoh callbacks only store the latest command
 (:class:`~amber.services.sim.runner.CommandInbox`), query workers wait for the sim thread.
@@ -153,6 +154,10 @@ class SimNode:
             runner.reset()
             self.pacer.reanchor(self.sim.time)
             log.info("reset to t=0")
+        elif request.command == "unlock_protective_stop":
+            if self.sim.protective_stop:
+                log.info("protective stop unlocked: %s", self.sim.safety.state.fault)
+            self.sim.unlock_protective_stop()
         elif request.command == "set_rtf":
             if request.real_time_factor is None:
                 raise SimError("set_rtf needs real_time_factor", code="invalid_request")
@@ -160,7 +165,10 @@ class SimNode:
             self.pacer.set_rate(request.real_time_factor, self.sim.time)
             log.info("real-time factor set to %g", request.real_time_factor)
         return ControlReply(
-            stamp=self.sim.time, paused=runner.paused, real_time_factor=runner.real_time_factor
+            stamp=self.sim.time,
+            paused=runner.paused,
+            real_time_factor=runner.real_time_factor,
+            protective_stop=self.sim.protective_stop,
         )
 
     def _drain(self) -> None:

@@ -27,7 +27,16 @@ T = TypeVar("T")
 Emit = Callable[[str, msgspec.Struct], None]
 """Receives each produced message with its stream name (``scan``, ``odom``, ...)."""
 
-STREAMS = ("clock", "scan", "odom", "joint_states", "ground_truth", "radiation", "points")
+STREAMS = (
+    "clock",
+    "scan",
+    "odom",
+    "joint_states",
+    "ground_truth",
+    "radiation",
+    "points",
+    "safety",
+)
 """Stream names, in the order they are produced within one step."""
 
 
@@ -43,7 +52,7 @@ class SimRunner:
     """Steps a :class:`Simulation` and emits every sensor stream at its rate in sim time.
 
     Rates come from ``sim.config`` (``clock_hz``, ``lidar_hz``, ``odometry_hz``,
-    ``joint_states_hz``, ``ground_truth_hz``, ``radiation_hz``, ``depth_hz``). A stream is
+    ``joint_states_hz``, ``ground_truth_hz``, ``radiation_hz``, ``depth_hz``, ``safety_hz``). A stream is
     due every ``1/rate`` sim s; it is produced on the first physics step at or after
     that time (so stamps jitter by at most one step, the average rate is exact). The
     radiation stream integrates over its own period (``dwell = 1/radiation_hz``).
@@ -68,6 +77,7 @@ class SimRunner:
             _Stream("ground_truth", 1.0 / cfg.ground_truth_hz, sim.ground_truth),
             _Stream("radiation", dwell, lambda: sim.radiation(dwell)),
             _Stream("points", 1.0 / cfg.depth_hz, sim.points),
+            _Stream("safety", 1.0 / cfg.safety_hz, sim.safety_status),
         ]
         self.emitted = 0
         self._reschedule()
