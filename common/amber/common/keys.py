@@ -68,6 +68,7 @@ class Keys:
         self.sim_joint_states = f"{r}/sim/joint_states"
         self.sim_radiation = f"{r}/sim/radiation"
         self.sim_points = f"{r}/sim/points"
+        self.sim_points_mast = f"{r}/sim/points_mast"
         self.sim_ground_truth = f"{r}/sim/ground_truth"
         # The sim's safety controller (protective stop, true-geometry clearance):
         # evaluation and the mission's stop recovery only, never a planner input.
@@ -75,6 +76,9 @@ class Keys:
         self.sim_cmd_base_velocity = f"{r}/sim/cmd/base_velocity"
         self.sim_cmd_arm_trajectory = f"{r}/sim/cmd/arm_trajectory"
         self.sim_srv_control = f"{r}/sim/srv/control"
+        # The UR dashboard's "unlock protective stop": its own key so an ACL can give it
+        # to the mission without the rest of sim control.
+        self.sim_srv_unlock_protective_stop = f"{r}/sim/srv/unlock_protective_stop"
         # localization
         self.localization_pose = f"{r}/localization/pose"
         self.localization_particles = f"{r}/localization/particles"
@@ -98,6 +102,13 @@ class Keys:
         self.scan_mission_srv_list = f"{r}/scan_mission/srv/list"
         self.scan_mission_state = f"{r}/scan_mission/state"
         self.scan_mission_measurements = f"{r}/scan_mission/measurements"
+
+    def sim_points_of(self, frame: str) -> str:
+        """Cloud key of the depth camera whose frame is ``frame`` (``depth_sensor`` publishes on
+        ``sim/points``, ``depth_<name>`` on ``sim/points_<name>``)."""
+        if frame == "depth_sensor":
+            return self.sim_points
+        return f"{self.robot}/sim/points_{frame.removeprefix('depth_')}"
 
     def alive(self, service: str) -> str:
         """Liveliness token key of ``service``."""
@@ -125,6 +136,7 @@ class Keys:
             self.sim_cmd_base_velocity,
             self.sim_cmd_arm_trajectory,
             self.sim_srv_control,
+            self.sim_srv_unlock_protective_stop,
             self.localization_srv_set_pose,
             self.localization_srv_map,
             self.base_planner_srv_plan,

@@ -171,14 +171,54 @@ def lidar_transform() -> NDArray[np.float64]:
     return out
 
 
-def depth_sensor_transform() -> NDArray[np.float64]:
-    """4×4 pose of the ``depth_sensor`` frame in ``base_link``.
+@dataclass(frozen=True)
+class DepthMount:
+    """One depth camera on the base: frame name, position (m) and pitch/yaw (rad) in
+    ``base_link``; a positive pitch looks down (REP-103 rotation about y)."""
 
-    x along the optical axis (forward), y left, z up, pitched down by
-    ``MOUNTS.depth_pitch`` (a positive rotation about y, REP-103).
+    frame: str
+    xyz: tuple[float, float, float]
+    pitch: float
+    yaw: float = 0.0
+
+    def transform(self) -> NDArray[np.float64]:
+        """4×4 pose of the camera frame in ``base_link``: x optical axis, y left, z up."""
+        cp, sp = math.cos(self.pitch), math.sin(self.pitch)
+        cy, sy = math.cos(self.yaw), math.sin(self.yaw)
+        yaw = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        pitch = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+        out = np.eye(4)
+        out[:3, :3] = yaw @ pitch
+        out[:3, 3] = self.xyz
+        return out
+
+
+DEPTH_SENSORS: tuple[DepthMount, ...] = (
+    DepthMount("depth_sensor", MOUNTS.depth_xyz, MOUNTS.depth_pitch),
+    DepthMount("depth_mast", (-0.30, 0.0, 2.00), 0.90),
+)
+"""The depth cameras, chosen by measurement (``amber bench depth_coverage``,
+docs/BENCHMARKS.md): ``depth_sensor`` looks at the wall and floor ahead from 1.1 m;
+``depth_mast``, on a 2 m mast behind the arm, looks down 52° over the arm's workspace. With
+the front camera alone 77 % of the voxels the arm sweeps through at a station were never
+observed before it moved; with both, none (the seed robot also carried two Kinects)."""
+
+
+def depth_mount(frame: str) -> DepthMount:
+    """The depth camera whose frame is ``frame``.
+
+    Raises:
+        ConfigError: if there is none.
     """
-    c, s = math.cos(MOUNTS.depth_pitch), math.sin(MOUNTS.depth_pitch)
-    out = np.eye(4)
-    out[:3, :3] = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-    out[:3, 3] = MOUNTS.depth_xyz
-    return out
+    for mount in DEPTH_SENSORS:
+        if mount.frame == frame:
+            return mount
+    raise ConfigError(f"no depth camera has frame {frame!r}")
+
+
+def depth_sensor_transform(frame: str = "depth_sensor") -> NDArray[np.float64]:
+    """4×4 pose of a depth camera's frame (default ``depth_sensor``) in ``base_link``.
+
+    x along the optical axis (forward), y left, z up; see :class:`DepthMount`.
+    """
+    return depth_mount(frame).transform()

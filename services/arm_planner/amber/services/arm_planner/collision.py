@@ -16,8 +16,11 @@ Shapes, in ``base_link`` (m):
   frame.
 * Chassis and pedestal: boxes from :data:`amber.common.robot.BASE` and ``MOUNTS``.
 * Floor: a half-space ``z ≤ 0``.
-* Environment: an octree (coal / OctoMap) of the depth points after removing points on the
-  robot itself and on the floor; unseen space counts as free.
+* Environment: an octree (coal / OctoMap) of voxels to avoid: either the occupancy
+  octree's occupied and never-observed cells around the arm
+  (:mod:`.occupancy_world`, what the node uses), or the points of one cloud after removing
+  points on the robot itself and on the floor (:meth:`CollisionModel.set_environment`,
+  the snapshot the benchmark and some tests use; there unseen space counts as free).
 
 Pairs checked: every arm link and the detector against chassis, pedestal, floor and the
 environment, plus arm self-collision except :data:`ADJACENT_EXCLUSIONS` (links that share a
@@ -383,6 +386,30 @@ class CollisionModel:
         )
         return self.environment_stats
 
+    def set_environment_cells(
+        self, centres: FloatArray, base_from_frame: FloatArray, resolution: float
+    ) -> None:
+        """Replace the environment with voxels of size ``resolution`` centred at ``centres``
+        ((N, 3) in a frame F, cell-aligned there, e.g. the occupancy octree's ``map``) with
+        F at ``base_from_frame`` (4×4) in ``base_link``. The cells keep F's grid, so they
+        are exactly the occupancy octree's voxels."""
+        centres = np.ascontiguousarray(centres, dtype=np.float64).reshape(-1, 3)
+        placement = pin.SE3(
+            np.asarray(base_from_frame[:3, :3], dtype=np.float64),
+            np.asarray(base_from_frame[:3, 3], dtype=np.float64),
+        )
+        self._set_octree(centres, resolution, placement)
+        in_base = centres @ placement.rotation.T + placement.translation
+        self._environment_points = in_base
+        self.environment_stats = EnvironmentStats(
+            points_in=len(centres),
+            points_on_robot=0,
+            points_on_floor=0,
+            points_out_of_range=0,
+            points_kept=len(centres),
+            resolution=resolution,
+        )
+
     def clear_environment(self) -> None:
         """Remove the environment (only the robot and the floor remain)."""
         self._set_octree(np.zeros((0, 3)), 0.0)
@@ -392,14 +419,22 @@ class CollisionModel:
         """The points the current octree was built from, (N, 3) in ``base_link``."""
         return self._environment_points
 
-    def _set_octree(self, points: FloatArray, resolution: float) -> None:
+    def _set_octree(
+        self, points: FloatArray, resolution: float, placement: pin.SE3 | None = None
+    ) -> None:
         if self.geometry.existGeometryName(ENVIRONMENT):
             self.geometry.removeGeometryObject(ENVIRONMENT)
         self._environment_points = points
         if len(points):
             octree = coal.makeOctree(np.ascontiguousarray(points), resolution)
             self.geometry.addGeometryObject(
-                pin.GeometryObject(ENVIRONMENT, 0, 0, pin.SE3.Identity(), octree)
+                pin.GeometryObject(
+                    ENVIRONMENT,
+                    0,
+                    0,
+                    placement if placement is not None else pin.SE3.Identity(),
+                    octree,
+                )
             )
         self._rebuild_pairs()
 

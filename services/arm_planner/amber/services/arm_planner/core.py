@@ -20,7 +20,9 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
+from amber.common.geometry import SE2, se2_to_matrix3d
 from amber.common.robot import ARM_JOINTS
 from amber.services.arm_planner.collision import (
     CollisionModel,
@@ -29,6 +31,7 @@ from amber.services.arm_planner.collision import (
 )
 from amber.services.arm_planner.ik import IkMode, IkSolution, LevenbergMarquardtIK
 from amber.services.arm_planner.model import ArmModel, FloatArray
+from amber.services.arm_planner.occupancy_world import OccupancyConfig, OccupancyWorld
 from amber.services.arm_planner.planners import (
     AutoPlanner,
     CartesianPlanner,
@@ -70,6 +73,9 @@ class ArmPlannerConfig:
         time_parameterization: ``topp`` (own time-optimal, default), ``toppra`` (the
             package) or ``trapezoidal`` (stop at every waypoint).
         sample_dt: Trajectory sample period, s.
+        occupancy: The persistent occupancy octree (:mod:`.occupancy_world`).
+        floor_margin: Depth points lower than this are the floor's: they clear the rays
+            that reach them but are no obstacle (the floor is its own half-space), m.
     """
 
     environment_padding: float = 0.01
@@ -82,6 +88,8 @@ class ArmPlannerConfig:
     cartesian_max_distance: float = 0.25
     time_parameterization: str = "topp"
     sample_dt: float = 0.02
+    occupancy: OccupancyConfig = field(default_factory=OccupancyConfig)
+    floor_margin: float = 0.03
 
 
 @dataclass
@@ -156,6 +164,13 @@ class ArmPlanner:
         self.joint_positions: FloatArray | None = None
         self.joint_stamp = -1.0
         self.environment_stamp = -1.0
+        self.world = OccupancyWorld(c.occupancy)
+        self._body_samples = self._arm_body_samples(c.occupancy.resolution / 2.0)
+        # The shoulder (pan axis at the lift joint's height), centre of the planning region.
+        pin.forwardKinematics(self.arm.model, self.collision.data, self.arm.home)
+        self._shoulder = np.array(self.collision.data.oMi[1].translation, dtype=np.float64)
+        self._labels_key: tuple[int, float, float, float] | None = None
+        self._cells_key: tuple[int, tuple[float, ...], tuple[float, ...]] | None = None
 
     # -- inputs -----------------------------------------------------------------------
 
@@ -186,6 +201,95 @@ class ArmPlanner:
             )
             self.environment_stamp = stamp
         return stats
+
+    # -- persistent world ---------------------------------------------------------------
+
+    def add_cloud(
+        self,
+        points_sensor: FloatArray,
+        sensor_in_base: FloatArray,
+        odom_pose: SE2,
+        stamp: float,
+        q_at_capture: FloatArray | None = None,
+    ) -> int:
+        """Integrate a depth cloud ((N, 3) in the sensor frame at ``sensor_in_base``, m) taken
+        with the base at ``odom_pose`` (``odom``) into the occupancy octree. Points on the
+        robot (arm at ``q_at_capture``) are dropped; floor points clear their rays. Returns
+        the number of points integrated."""
+        points = np.asarray(points_sensor, dtype=np.float64).reshape(-1, 3)
+        points = points[np.all(np.isfinite(points), axis=1)]
+        points_base = points @ sensor_in_base[:3, :3].T + sensor_in_base[:3, 3]
+        with self.lock:
+            q = q_at_capture if q_at_capture is not None else self.current()
+            robot = self.collision.on_robot(points_base, q, self.config.robot_filter_margin)
+            kept = points_base[~robot]
+            self.world.add_cloud(kept, sensor_in_base[:3, 3].copy(), odom_pose, stamp)
+            self.environment_stamp = max(self.environment_stamp, stamp)
+        return len(kept)
+
+    def set_map_from_odom(self, map_from_odom: SE2) -> bool:
+        """The localisation's ``map → odom`` (re-anchors the octree on a correction)."""
+        with self.lock:
+            return self.world.set_map_from_odom(map_from_odom)
+
+    def refresh_world(self, odom_pose: SE2, q: FloatArray | None = None) -> None:
+        """Make the collision environment the octree's cells to avoid around the arm, with
+        the base at ``odom_pose`` and the arm at ``q`` (default: current joints).
+
+        The arm's own body at ``q`` is marked free in the octree first (nothing else can be
+        where the arm is), so the space it has occupied is never unknown again.
+        """
+        with self.lock:
+            q = self.current() if q is None else np.asarray(q, dtype=np.float64)
+            world = self.world
+            base = world.base_in_map(odom_pose)
+            body = self._body_points_map(q, base)
+            if len(body) and np.any(world.labels(body) != 0):
+                world.tree.updateNodes(np.ascontiguousarray(body), False)
+                world.version += 1
+            key = (world.version, tuple(np.round(base.as_tuple(), 4)), tuple(np.round(q, 3)))
+            if key == self._cells_key:
+                return
+            cells = world.collision_cells(
+                odom_pose,
+                self._shoulder,
+                lambda pts: self.collision.on_robot(pts, q, self.config.robot_filter_margin),
+            )
+            base_from_map = np.asarray(
+                np.linalg.inv(se2_to_matrix3d(cells.base_in_map)), dtype=np.float64
+            )
+            self.collision.set_environment_cells(cells.centres_map, base_from_map, cells.resolution)
+            self._cells_key = key
+
+    def _arm_body_samples(self, spacing: float) -> list[tuple[int, FloatArray]]:
+        """Points filling each link's bounding capsule, in its joint frame (for clearing)."""
+        out = []
+        for capsule in self.collision.capsules:
+            a, b, r = capsule.a, capsule.b, capsule.radius
+            lo = np.minimum(a, b) - r
+            hi = np.maximum(a, b) + r
+            axes = [np.arange(lo[i], hi[i] + spacing, spacing) for i in range(3)]
+            grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+            ab = b - a
+            t = np.clip((grid - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+            inside = np.linalg.norm(grid - (a + t[:, None] * ab), axis=1) <= r
+            out.append((capsule.joint, grid[inside]))
+        return out
+
+    def _body_points_map(self, q: FloatArray, base: SE2) -> FloatArray:
+        """The arm body's sample points at ``q`` in ``map`` (base at ``base``)."""
+        data = self.collision.data
+        pin.forwardKinematics(self.arm.model, data, q)
+        parts = []
+        for joint, local in self._body_samples:
+            placement = data.oMi[joint]
+            parts.append(local @ placement.rotation.T + placement.translation)
+        if not parts:
+            return np.zeros((0, 3))
+        points = np.vstack(parts)
+        c, s = np.cos(base.yaw), np.sin(base.yaw)
+        rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return np.asarray(points @ rotation.T + np.array([base.x, base.y, 0.0]))
 
     def current(self) -> FloatArray:
         """Latest joint positions (home before the first joint state), rad."""

@@ -6,9 +6,12 @@ the measured joints, sends the trajectory to ``sim/cmd/arm_trajectory`` (a query
 sim's rejection comes back as an error), and confirms arrival from joint states within the
 goal's tolerance, with deadlines in sim time.
 
-The environment octree is rebuilt from the newest depth cloud lazily, in the request that
-needs it (never in a Zenoh callback), with the joint state nearest the cloud's stamp so the
-arm is removed from the cloud where it was when the cloud was taken.
+Also subscribes ``sim/odom``, ``localization/pose`` and every depth camera's cloud
+(``sim/points``, ``sim/points_mast``). The collision world is a persistent ``map``-frame
+occupancy octree (:mod:`.occupancy_world`): each camera's newest cloud is integrated
+lazily, in the request that needs it (never in a Zenoh callback), at the base's ``odom``
+pose and with the joint state nearest the cloud's stamp (so the arm is filtered out where it
+was when the cloud was taken); ``map → odom`` from the localisation re-anchors it.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import numpy as np
 from amber.common.bus import ActionServer, GoalHandle, Latest, QueryServer, call, subscribe
 from amber.common.clock import SimClock
 from amber.common.errors import AmberError, RemoteError, ServiceUnavailable, TimeoutExpired
-from amber.common.geometry import matrix_to_pose, pose_to_matrix
+from amber.common.geometry import SE2, matrix_to_pose, pose_to_matrix
 from amber.common.history import StampedHistory
 from amber.common.messages.actions import Progress
 from amber.common.messages.arm_planner import (
@@ -39,12 +42,15 @@ from amber.common.messages.core import (
     JointState,
     JointTrajectory,
     JointTrajectoryPoint,
+    Odometry,
     PointCloud,
     Pose,
+    PoseWithCovariance,
 )
 from amber.common.node import NodeContext, run_node
-from amber.common.robot import ARM_JOINTS
+from amber.common.robot import ARM_JOINTS, DEPTH_SENSORS, depth_sensor_transform
 from amber.services.arm_planner.core import ArmPlanner, ArmPlannerConfig, PlanResult
+from amber.services.arm_planner.occupancy_world import OccupancyConfig
 from amber.services.arm_planner.planners import ArmPlannerError, InvalidRequest
 from amber.services.arm_planner.timing import TimedTrajectory
 
@@ -91,6 +97,8 @@ def _joints(values: list[float], what: str) -> np.ndarray | None:
 
 JOINT_HISTORY = 400
 """Joint states kept to find the arm's pose when a cloud was taken (8 s at 50 Hz)."""
+ODOM_HISTORY = 1000
+"""Odometry poses kept to find the base's pose when a cloud was taken (20 s at 50 Hz)."""
 
 
 class ArmPlannerNode:
@@ -100,13 +108,23 @@ class ArmPlannerNode:
         self.ctx = ctx
         self.planner = planner
         self.history: StampedHistory[np.ndarray] = StampedHistory(capacity=JOINT_HISTORY)
+        self.odom: StampedHistory[SE2] = StampedHistory(capacity=ODOM_HISTORY)
         self.joint_states: Latest[JointState] = Latest()
-        self.points: Latest[PointCloud] = Latest()
-        self._points_used = 0
+        self.clouds: dict[str, Latest[PointCloud]] = {m.frame: Latest() for m in DEPTH_SENSORS}
+        self._clouds_used = dict.fromkeys(self.clouds, 0)
+        self._map_from_odom: SE2 | None = None
+        self._map_lock = threading.Lock()
         self.clock, self._clock_sub = SimClock.attach(ctx.session, ctx.keys)
         self._subs = [
             subscribe(ctx.session, ctx.keys.sim_joint_states, JointState, self._on_joints),
-            subscribe(ctx.session, ctx.keys.sim_points, PointCloud, self._on_points),
+            subscribe(ctx.session, ctx.keys.sim_odom, Odometry, self._on_odom),
+            subscribe(
+                ctx.session, ctx.keys.localization_pose, PoseWithCovariance, self._on_localised
+            ),
+            *(
+                subscribe(ctx.session, ctx.keys.sim_points_of(frame), PointCloud, self._on_points)
+                for frame in self.clouds
+            ),
         ]
 
     def _on_joints(self, message: JointState) -> None:
@@ -120,20 +138,44 @@ class ArmPlannerNode:
         self.joint_states(message)
 
     def _on_points(self, message: PointCloud) -> None:
+        latest = self.clouds.get(message.frame_id)
+        if latest is None:
+            return
         self.ctx.health.meter("points").tick()
-        self.points(message)
+        latest(message)
+
+    def _on_odom(self, message: Odometry) -> None:
+        self.odom.add(message.stamp, SE2.from_pose(message.pose.pose))
+
+    def _on_localised(self, message: PoseWithCovariance) -> None:
+        # map → odom = (map → base) ∘ (odom → base)⁻¹ at the localisation's stamp.
+        odom = self.odom.nearest(message.stamp)
+        if odom is not None:
+            with self._map_lock:
+                self._map_from_odom = SE2.from_pose(message.pose.pose) * odom.inverse()
 
     def refresh_environment(self) -> None:
-        """Rebuild the octree if a new depth cloud arrived since the last build."""
-        count = self.points.count
-        cloud = self.points.get()
-        if cloud is None or count == self._points_used:
-            return
-        xyz = np.frombuffer(cloud.data, dtype="<f4").reshape(-1, 3).astype(np.float64)
-        q = self.history.nearest(cloud.stamp)
-        stats = self.planner.update_environment(xyz, cloud.stamp, q)
-        self._points_used = count
-        self.ctx.log.debug("environment: %s", stats)
+        """Integrate each camera's newest cloud (if new) and rebuild the collision cells."""
+        with self._map_lock:
+            correction = self._map_from_odom
+        if correction is not None and self.planner.set_map_from_odom(correction):
+            self.ctx.log.debug("occupancy octree re-anchored to %s", correction)
+        for frame, latest in self.clouds.items():
+            count = latest.count
+            cloud = latest.get()
+            if cloud is None or count == self._clouds_used[frame]:
+                continue
+            odom = self.odom.nearest(cloud.stamp)
+            if odom is None:
+                continue
+            xyz = np.frombuffer(cloud.data, dtype="<f4").reshape(-1, 3).astype(np.float64)
+            q = self.history.nearest(cloud.stamp)
+            self.planner.add_cloud(xyz, depth_sensor_transform(frame), odom, cloud.stamp, q)
+            self._clouds_used[frame] = count
+        newest = self.odom.newest()
+        if newest is not None:
+            self.planner.refresh_world(newest[1])
+            self.ctx.log.debug("occupancy: %s", self.planner.world.stats)
 
     # -- services ---------------------------------------------------------------------
 
@@ -326,6 +368,12 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--rrt-time-limit", type=float, default=1.0, help="RRT-Connect budget per attempt, wall s"
     )
+    parser.add_argument(
+        "--unknown-space",
+        choices=("occupied", "free"),
+        default="occupied",
+        help="never-observed space near the arm: an obstacle (default) or free",
+    )
 
 
 def body(ctx: NodeContext) -> None:
@@ -334,6 +382,10 @@ def body(ctx: NodeContext) -> None:
         voxel_size=ctx.args.voxel_size,
         time_parameterization=ctx.args.time_parameterization,
         rrt_time_limit_s=ctx.args.rrt_time_limit,
+        occupancy=OccupancyConfig(
+            resolution=ctx.args.voxel_size,
+            unknown_is_occupied=ctx.args.unknown_space == "occupied",
+        ),
     )
     planner = ArmPlanner(config)
     if planner.smooth is not None:  # pay the imports now, not in the first request

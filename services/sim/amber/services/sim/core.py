@@ -54,7 +54,9 @@ from amber.common.robot import (
     ARM_JOINTS,
     ARM_VELOCITY_LIMIT,
     BASE,
+    DEPTH_SENSORS,
     MOUNTS,
+    DepthMount,
 )
 from amber.common.world import World
 from amber.services.sim.errors import SimConfigError, TrajectoryError
@@ -821,23 +823,29 @@ class Simulation:
         rays = np.stack([np.ones(uu.size), uu.ravel(), vv.ravel()], axis=1)
         return np.asarray(rays / np.linalg.norm(rays, axis=1, keepdims=True), dtype=np.float64)
 
-    def points(self) -> PointCloud:
-        """Depth-sensor point cloud now (frame ``depth_sensor``, float32 x, y, z, m).
+    def points(self, mount: DepthMount | None = None) -> PointCloud:
+        """A depth camera's point cloud now (frame ``mount.frame``, default ``depth_sensor``;
+        float32 x, y, z, m). ``mount`` may be any :class:`DepthMount` on the base (the
+        coverage benchmark tries candidates).
 
         Robot geoms are not seen (self-filtered); the floor, walls and obstacles are.
         Points outside ``[depth_range_min, depth_range_max]`` along the optical axis are
         dropped.
         """
         cfg = self.config
+        mount = mount or DEPTH_SENSORS[0]
         self._ensure_kinematics()
         d = self.data
-        site = self.index.depth_site
-        rotation = d.site_xmat[site].reshape(3, 3)
+        body = self.index.base_body
+        base_rotation = d.xmat[body].reshape(3, 3)
+        local = mount.transform()
+        rotation = base_rotation @ local[:3, :3]
+        origin = d.xpos[body] + base_rotation @ local[:3, 3]
         directions = self._depth_dirs @ rotation.T
         mujoco.mj_multiRay(
             self.model,
             d,
-            d.site_xpos[site],
+            origin,
             directions.reshape(-1),
             self._depth_groups,
             1,
@@ -862,7 +870,7 @@ class Simulation:
         points = (dirs[keep] * dist[keep, None]).astype("<f4")
         return PointCloud(
             stamp=self.time,
-            frame_id="depth_sensor",
+            frame_id=mount.frame,
             height=1,
             width=len(points),
             row_step=12 * len(points),

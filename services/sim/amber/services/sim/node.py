@@ -3,7 +3,8 @@
 Publishes (rates in sim time, from :class:`~amber.services.sim.core.SimConfig`):
 ``sim/clock`` (100 Hz), ``sim/scan`` (``--lidar-hz``, default 20), ``sim/odom`` (50),
 ``sim/joint_states`` (50), ``sim/ground_truth`` (50), ``sim/radiation`` (10, dwell 0.1 s:
-sum consecutive readings' counts for longer dwells), ``sim/points`` (2), ``sim/safety``
+sum consecutive readings' counts for longer dwells), ``sim/points`` and ``sim/points_mast``
+(2, one per depth camera of ``amber.common.robot.DEPTH_SENSORS``), ``sim/safety``
 (10: protective stop and true-geometry clearance, evaluation only).
 
 Subscribes ``sim/cmd/base_velocity`` (``Twist``; the base brakes to rest if none arrives
@@ -123,6 +124,7 @@ class SimNode:
                 session, keys.sim_cmd_arm_trajectory, JointTrajectory, self.on_trajectory_query
             ),
             QueryServer(session, keys.sim_srv_control, ControlRequest, self.on_control),
+            QueryServer(session, keys.sim_srv_unlock_protective_stop, None, self.on_unlock),
         ]
 
     # ------------------------------------------------------------ publishing
@@ -142,6 +144,12 @@ class SimNode:
     def on_control(self, request: ControlRequest) -> ControlReply:
         """Query worker: apply a control request on the sim thread."""
         return self.inbox.call(lambda: self._control(request))
+
+    def on_unlock(self, _request: None) -> ControlReply:
+        """Query worker: ``sim/srv/unlock_protective_stop``."""
+        return self.inbox.call(
+            lambda: self._control(ControlRequest(command="unlock_protective_stop"))
+        )
 
     def _control(self, request: ControlRequest) -> ControlReply:
         runner = self.runner

@@ -15,17 +15,26 @@ from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, TypeVar
 
 import msgspec
 
 from amber.common.messages.core import Clock, JointTrajectory, Twist
+from amber.common.robot import DEPTH_SENSORS
 from amber.services.sim.core import Simulation
 
 T = TypeVar("T")
 
 Emit = Callable[[str, msgspec.Struct], None]
 """Receives each produced message with its stream name (``scan``, ``odom``, ...)."""
+
+
+def points_stream(frame: str) -> str:
+    """Stream name of a depth camera's clouds: ``points`` for ``depth_sensor``, else
+    ``points_<name>`` for ``depth_<name>`` (the key's last part, see ``Keys.sim_points_of``)."""
+    return "points" if frame == "depth_sensor" else "points_" + frame.removeprefix("depth_")
+
 
 STREAMS = (
     "clock",
@@ -34,7 +43,7 @@ STREAMS = (
     "joint_states",
     "ground_truth",
     "radiation",
-    "points",
+    *(points_stream(m.frame) for m in DEPTH_SENSORS),
     "safety",
 )
 """Stream names, in the order they are produced within one step."""
@@ -76,7 +85,10 @@ class SimRunner:
             _Stream("joint_states", 1.0 / cfg.joint_states_hz, sim.joint_states),
             _Stream("ground_truth", 1.0 / cfg.ground_truth_hz, sim.ground_truth),
             _Stream("radiation", dwell, lambda: sim.radiation(dwell)),
-            _Stream("points", 1.0 / cfg.depth_hz, sim.points),
+            *(
+                _Stream(points_stream(m.frame), 1.0 / cfg.depth_hz, partial(sim.points, m))
+                for m in DEPTH_SENSORS
+            ),
             _Stream("safety", 1.0 / cfg.safety_hz, sim.safety_status),
         ]
         self.emitted = 0

@@ -216,14 +216,12 @@ class SafetyMonitor:
             state.arm_clearance_m = clearance
             state.min_arm_clearance_m = min(state.min_arm_clearance_m, clearance)
             state.window_min_arm_clearance_m = min(state.window_min_arm_clearance_m, clearance)
-            state.closest = (
-                f"{self.geom_name(int(group.first[best]))}/{self.geom_name(int(group.second[best]))}"
-            )
+            state.closest = f"{self.geom_name(int(group.first[best]))}/{self.geom_name(int(group.second[best]))}"
         if not contact.any():
             state.tolerated = {}
             return None
-        firing = []
-        for k in np.flatnonzero(contact):
+        firing: list[int] = []
+        for k in (int(i) for i in np.flatnonzero(contact)):
             pair = (int(group.first[k]), int(group.second[k]))
             allowed = state.tolerated.get(pair)
             if allowed is not None and distances[k] > allowed - cfg.rearm_depth_m:
@@ -232,14 +230,8 @@ class SafetyMonitor:
             state.tolerated.pop(pair, None)
             firing.append(k)
         # Pairs that left contact are no longer tolerated.
-        state.tolerated = {
-            p: d
-            for p, d in state.tolerated.items()
-            if any(
-                contact[k] and (int(group.first[k]), int(group.second[k])) == p
-                for k in range(len(contact))
-            )
-        }
+        touching = {(int(group.first[k]), int(group.second[k])) for k in np.flatnonzero(contact)}
+        state.tolerated = {p: d for p, d in state.tolerated.items() if p in touching}
         if firing and cfg.stop_enabled and not state.protective_stop:
             k = min(firing, key=lambda i: distances[i])
             fault = (

@@ -1,0 +1,77 @@
+"""The occupancy octree: rays clear, hits stay, re-anchoring and the keyframe bound."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from amber.common.geometry import SE2
+from amber.services.arm_planner.occupancy_world import OccupancyConfig, OccupancyWorld
+
+ORIGIN = np.array([0.0, 0.0, 1.0])
+
+
+def wall(x: float, y0: float = -0.5, y1: float = 0.5) -> np.ndarray:
+    """A patch of wall points at ``x`` (base_link), 2 cm grid, 0.6–1.4 m high."""
+    ys, zs = np.meshgrid(np.arange(y0, y1, 0.02), np.arange(0.6, 1.4, 0.02))
+    return np.stack([np.full(ys.size, x), ys.ravel(), zs.ravel()], axis=1)
+
+
+def test_hits_are_occupied_the_rays_free_and_the_rest_unknown() -> None:
+    world = OccupancyWorld()
+    world.add_cloud(wall(1.5), ORIGIN, SE2(0.0, 0.0, 0.0), 0.0)
+    labels = world.labels(
+        np.array([[1.5, 0.0, 1.0], [0.8, 0.0, 1.0], [1.5, 2.0, 1.0], [2.5, 0, 1]])
+    )
+    assert labels.tolist() == [1, 0, -1, -1]  # behind the wall is unseen
+
+
+def test_an_object_that_left_is_cleared_by_later_rays() -> None:
+    world = OccupancyWorld()
+    box = wall(1.0, -0.1, 0.1)
+    world.add_cloud(box, ORIGIN, SE2(0.0, 0.0, 0.0), 0.0)
+    assert world.labels(np.array([[1.0, 0.0, 1.0]]))[0] == 1
+    for k in range(4):  # the wall behind it, seen through where the box was
+        world.add_cloud(wall(2.0), ORIGIN, SE2(0.0, 0.0, 0.0), 1.0 + k)
+    assert world.labels(np.array([[1.0, 0.0, 1.0]]))[0] == 0
+
+
+def test_a_localisation_correction_re_anchors_what_was_seen() -> None:
+    world = OccupancyWorld()
+    world.add_cloud(wall(1.5), ORIGIN, SE2(0.0, 0.0, 0.0), 0.0)
+    # The localisation now says odom is 0.2 m further along map x: the wall moves with it.
+    assert world.set_map_from_odom(SE2(0.2, 0.0, 0.0))
+    assert world.stats.reanchors == 1
+    labels = world.labels(np.array([[1.7, 0.0, 1.0], [1.5, 0.0, 1.0]]))
+    assert labels.tolist() == [1, 0]
+    assert not world.set_map_from_odom(SE2(0.2005, 0.0, 0.0))  # noise: no rebuild
+
+
+def test_keyframes_are_bounded_and_a_still_view_replaces_its_keyframe() -> None:
+    world = OccupancyWorld(OccupancyConfig(max_keyframes=3))
+    for k in range(3):
+        world.add_cloud(wall(1.5), ORIGIN, SE2(0.0, 0.0, 0.0), float(k))
+    assert len(world.keyframes) == 1
+    for k in range(6):
+        world.add_cloud(wall(1.5), ORIGIN, SE2(0.5 * (k + 1), 0.0, 0.0), 10.0 + k)
+    assert len(world.keyframes) == 3
+    assert world.stats.dropped_keyframes == 4
+    # What only the dropped keyframes saw is forgotten (bounded memory).
+    assert world.labels(np.array([[1.5, 0.0, 1.0]]))[0] == -1
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    x=st.floats(-3.0, 3.0),
+    y=st.floats(-3.0, 3.0),
+    yaw=st.floats(-3.1, 3.1),
+)
+def test_a_wall_lands_where_the_base_pose_puts_it(x: float, y: float, yaw: float) -> None:
+    world = OccupancyWorld()
+    pose = SE2(x, y, yaw)
+    world.add_cloud(wall(1.5), ORIGIN, pose, 0.0)
+    hit = pose.apply(np.array([[1.5, 0.0]]))[0]
+    near = pose.apply(np.array([[0.8, 0.0]]))[0]
+    labels = world.labels(np.array([[hit[0], hit[1], 1.0], [near[0], near[1], 1.0]]))
+    assert labels.tolist() == [1, 0]

@@ -1,0 +1,150 @@
+"""The arm planner's collision world remembers what the depth cameras saw, and refuses
+unseen space; plans are replayed in the sim against the TRUE world."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from amber.common.geometry import SE2
+from amber.common.robot import DEPTH_SENSORS, DepthMount
+from amber.common.world import parse_world
+from amber.services.arm_planner.core import ArmPlanner, ArmPlannerConfig
+from amber.services.arm_planner.node import trajectory_message
+from amber.services.arm_planner.occupancy_world import OccupancyConfig
+from amber.services.arm_planner.planners import ArmPlannerError
+from amber.services.sim.core import SimConfig, Simulation
+
+BOX = {"shape": "box", "center": [3.7, 2.7], "size": [0.3, 0.3, 0.7], "yaw": 0.0}
+"""Top at 0.7 m, 0.7 m ahead of station A, 0.7 m on the right of station B."""
+FRONT = DEPTH_SENSORS[0]
+"""The front camera: it sees the box from A, not from B (the mast camera sees all around
+the arm at both, by design, so the memory tests use the front camera alone)."""
+STATION_A = SE2(3.0, 2.5, 0.0)
+STATION_B = SE2(3.0, 2.5, math.pi / 2)
+
+
+def room(obstacles: list[dict[str, object]]) -> Simulation:
+    world = parse_world(
+        {
+            "name": "box_room",
+            "room": {
+                "outline": [[0.0, 0.0], [6.0, 0.0], [6.0, 5.0], [0.0, 5.0]],
+                "attenuation_per_m": 15.0,
+            },
+            "robot": {"start": [3.0, 2.5, 0.0]},
+            "obstacles": obstacles,
+        }
+    )
+    return Simulation(world, SimConfig(seed=2).noiseless())
+
+
+def look(
+    sim: Simulation, planner: ArmPlanner, pose: SE2, mounts: tuple[DepthMount, ...] = DEPTH_SENSORS
+) -> None:
+    """Park at ``pose`` with the arm stowed; the cameras' clouds into the planner."""
+    sim.teleport_base(pose.x, pose.y, pose.yaw)
+    sim.set_arm_configuration(planner.arm.home)
+    for mount in mounts:
+        cloud = sim.points(mount)
+        xyz = np.frombuffer(cloud.data, dtype="<f4").reshape(-1, 3).astype(np.float64)
+        planner.add_cloud(xyz, mount.transform(), pose, sim.time, planner.arm.home)
+    planner.refresh_world(pose, planner.arm.home)
+
+
+def box_in_base(pose: SE2) -> np.ndarray:
+    """The box centre in ``base_link`` at ``pose`` (x, y)."""
+    return pose.inverse().apply(np.array([BOX["center"]], dtype=np.float64))[0]
+
+
+def down_at(x: float, y: float, z: float) -> np.ndarray:
+    """Detector pose at (x, y, z) in base_link pointing straight down."""
+    pose = np.eye(4)
+    pose[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    pose[:3, 3] = (x, y, z)
+    return pose
+
+
+def replay(sim: Simulation, planner: ArmPlanner, trajectory: object) -> None:
+    """Execute a planned trajectory in the sim (true world) to its end."""
+    message = trajectory_message(trajectory)  # type: ignore[arg-type]
+    end = sim.execute_trajectory(message)
+    while sim.time < end + 0.2 and not sim.protective_stop:
+        sim.advance(0.05)
+
+
+@pytest.fixture(scope="module")
+def remembered() -> tuple[Simulation, ArmPlanner]:
+    sim = room([BOX])
+    # Unknown space free here: these tests are about what was seen staying seen.
+    planner = ArmPlanner(
+        ArmPlannerConfig(occupancy=OccupancyConfig(unknown_is_occupied=False)), seed=4
+    )
+    look(sim, planner, STATION_A, (FRONT,))
+    look(sim, planner, STATION_B, (FRONT,))
+    return sim, planner
+
+
+def test_a_box_seen_only_from_an_earlier_station_stays_in_the_collision_world(
+    remembered: tuple[Simulation, ArmPlanner],
+) -> None:
+    sim, planner = remembered
+    # Station B's camera looks along map +y: the box (on the base's right) is out of view.
+    cloud = sim.points(FRONT)
+    xyz = np.frombuffer(cloud.data, dtype="<f4").reshape(-1, 3).astype(np.float64)
+    in_base = xyz @ FRONT.transform()[:3, :3].T + FRONT.transform()[:3, 3]
+    in_map = STATION_B.apply(in_base[:, :2])
+    assert not np.any(np.hypot(in_map[:, 0] - 3.7, in_map[:, 1] - 2.7) < 0.25)
+    top = np.array([[3.7, 2.7, 0.68], [3.65, 2.65, 0.68]])
+    assert np.all(planner.world.labels(top) == 1)
+    # The planner's environment at B holds the box top: a detector goal inside it is refused.
+    bx, by = box_in_base(STATION_B)
+    with pytest.raises(ArmPlannerError):
+        planner.plan(goal_pose=down_at(bx, by, 0.55), start=planner.arm.home)
+
+
+def test_the_plan_next_to_the_remembered_box_clears_it_in_the_true_world(
+    remembered: tuple[Simulation, ArmPlanner],
+) -> None:
+    sim, planner = remembered
+    bx, by = box_in_base(STATION_B)
+    result = planner.plan(goal_pose=down_at(bx, by, 0.86), start=planner.arm.home)
+    sim.safety.reset()
+    replay(sim, planner, result.trajectory)
+    status = sim.safety_status()
+    assert not status.protective_stop and status.arm_contacts == 0
+    assert status.min_arm_clearance_m >= 0.02
+
+
+def test_without_the_memory_the_same_goal_inside_the_box_is_accepted() -> None:
+    """The control: a world that forgets (only station B's clouds, unknown counted free)
+    plans straight into the box, and the sim's protective stop catches it."""
+    sim = room([BOX])
+    planner = ArmPlanner(
+        ArmPlannerConfig(occupancy=OccupancyConfig(unknown_is_occupied=False)), seed=4
+    )
+    look(sim, planner, STATION_B, (FRONT,))
+    bx, by = box_in_base(STATION_B)
+    result = planner.plan(goal_pose=down_at(bx, by, 0.55), start=planner.arm.home)
+    replay(sim, planner, result.trajectory)
+    assert sim.protective_stop and sim.safety_status().arm_contacts >= 1
+
+
+def test_a_plan_into_unseen_space_is_refused_until_the_cameras_have_seen_it() -> None:
+    sim = room([])
+    planner = ArmPlanner(seed=5)
+    goal = down_at(0.75, 0.0, 0.8)  # in front of the chassis
+    planner.refresh_world(STATION_A, planner.arm.home)  # nothing seen yet
+    assert planner.world.stats.last_cells_unknown > 10_000
+    with pytest.raises(ArmPlannerError):
+        planner.plan(goal_pose=goal, start=planner.arm.home)
+    look(sim, planner, STATION_A)
+    result = planner.plan(goal_pose=goal, start=planner.arm.home)
+    # Every state it will execute lies in seen space: the whole sweep is known.
+    body = np.vstack(
+        [planner._body_points_map(q, STATION_A) for q in result.trajectory.positions[::3]]
+    )
+    body = body[body[:, 2] > planner.world.config.floor_margin + 0.02]
+    assert np.count_nonzero(planner.world.labels(body) == -1) == 0
