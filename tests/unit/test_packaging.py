@@ -21,6 +21,7 @@ IMPORT_TO_DISTRIBUTION = {
     "zenoh": "eclipse-zenoh",
     "pinocchio": "pin",
     "example_robot_data": "example-robot-data",
+    "octomap": "octomap-python",
 }
 """Import names whose distribution is named differently (the rest are the same)."""
 

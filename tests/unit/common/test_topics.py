@@ -52,6 +52,8 @@ def test_sim_rates_are_the_sim_defaults() -> None:
         "ground_truth": config.ground_truth_hz,
         "radiation": config.radiation_hz,
         "points": config.depth_hz,
+        "points_mast": config.depth_hz,
+        "safety": config.safety_hz,
     }
     assert {t.short: t.rate_hz for t in published_by("sim")} == expected
 
