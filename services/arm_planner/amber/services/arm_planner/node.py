@@ -17,6 +17,7 @@ was when the cloud was taken); ``map → odom`` from the localisation re-anchors
 from __future__ import annotations
 
 import argparse
+import threading
 from collections.abc import Callable
 
 import msgspec

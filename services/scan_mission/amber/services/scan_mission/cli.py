@@ -33,6 +33,16 @@ from amber.services.scan_mission.spec import load_spec, spec_from_mapping
 END_STATES = ("completed", "canceled", "failed")
 
 
+SAFETY_KEYS = (
+    "arm_contacts",
+    "protective_stops",
+    "chassis_contacts",
+    "min_arm_clearance_m",
+    "safety_statuses",
+)
+"""Evaluation keys from the sim's safety controller that a re-written report keeps."""
+
+
 def _spec_from_args(args: argparse.Namespace) -> MissionSpec:
     data: dict[str, Any] = {}
     if args.spec:
@@ -299,6 +309,13 @@ def _report(args: argparse.Namespace) -> int:
         estimate = estimator.estimate(readings, plan.walls) if len(readings.counts) else None
         evaluation = evaluate_sources(estimate, args.world) if args.world else None
         folder = Path(args.out) if args.out else Path(args.results_dir) / mission_id
+        # Keep the true-geometry safety figures the service wrote (only the sim had them).
+        previous = folder / "summary.json"
+        if previous.is_file():
+            kept = json.loads(previous.read_text()).get("evaluation") or {}
+            safety = {k: kept[k] for k in SAFETY_KEYS if k in kept}
+            if safety:
+                evaluation = {**(evaluation or {}), **safety}
         files = write_report(store, mission_id, folder, estimate=estimate, evaluation=evaluation)
     print(files.summary.parent)
     return 0

@@ -52,6 +52,7 @@ from amber.common.messages.core import (
     Odometry,
     PoseWithCovariance,
     RadiationReading,
+    SafetyStatus,
 )
 from amber.common.messages.mission import (
     ListRequest,
@@ -202,6 +203,52 @@ def joints_at(
     raise DependencyUnavailable(f"no joint state at {stamp:.2f} s")
 
 
+class SafetyTracker:
+    """The sim's ``sim/safety`` over one mission, for the report's evaluation block only
+    (true-geometry figures: the pipeline never reads them).
+
+    :meth:`begin` takes the counters as a baseline when a mission (or its resume) starts;
+    :meth:`evaluation` gives the contacts and stops since then and the smallest arm
+    clearance of every ``SafetyStatus`` window since then.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._latest: SafetyStatus | None = None
+        self._baseline: SafetyStatus | None = None
+        self._min_clearance = math.inf
+        self._seen = 0
+
+    def __call__(self, status: SafetyStatus) -> None:
+        with self._lock:
+            self._latest = status
+            if self._baseline is not None:
+                self._min_clearance = min(self._min_clearance, status.window_min_arm_clearance_m)
+                self._seen += 1
+
+    def begin(self) -> None:
+        """Start tracking a mission from now."""
+        with self._lock:
+            self._baseline = self._latest or SafetyStatus()
+            self._min_clearance = math.inf
+            self._seen = 0
+
+    def evaluation(self) -> dict[str, object] | None:
+        """``arm_contacts``, ``protective_stops``, ``chassis_contacts`` since :meth:`begin`
+        and ``min_arm_clearance_m``; None if the sim published no safety status."""
+        with self._lock:
+            if self._baseline is None or self._latest is None or self._seen == 0:
+                return None
+            base, now = self._baseline, self._latest
+            return {
+                "arm_contacts": now.arm_contacts - base.arm_contacts,
+                "protective_stops": now.protective_stops - base.protective_stops,
+                "chassis_contacts": now.chassis_contacts - base.chassis_contacts,
+                "min_arm_clearance_m": self._min_clearance,
+                "safety_statuses": self._seen,
+            }
+
+
 class BusSensors:
     """:class:`~amber.services.scan_mission.runner.Sensors` over the bus."""
 
@@ -213,12 +260,14 @@ class BusSensors:
         self.joints: Latest[JointState] = Latest()
         self.joint_history = joint_history()
         self.truth: Latest[Odometry] = Latest()
+        self.safety = SafetyTracker()
         self._subs = [
             subscribe(ctx.session, ctx.keys.localization_pose, PoseWithCovariance, self._on_pose),
             subscribe(ctx.session, ctx.keys.sim_scan, LaserScan, self.scan),
             subscribe(ctx.session, ctx.keys.sim_joint_states, JointState, self._on_joints),
             subscribe(ctx.session, ctx.keys.sim_radiation, RadiationReading, self.radiation.add),
             subscribe(ctx.session, ctx.keys.sim_ground_truth, Odometry, self.truth),
+            subscribe(ctx.session, ctx.keys.sim_safety, SafetyStatus, self.safety),
         ]
 
     def _on_pose(self, message: PoseWithCovariance) -> None:
@@ -451,6 +500,7 @@ def body(ctx: NodeContext) -> None:
         state_pub.put(progress)
 
     def make_runner(store: ResultsStore, mission_id: str) -> MissionRunner:
+        sensors.safety.begin()
         return MissionRunner(
             store,
             mission_id,
@@ -467,7 +517,11 @@ def body(ctx: NodeContext) -> None:
 
     estimator = PoissonMLEstimator(EstimatorConfig(attenuation_per_m=args.wall_attenuation))
     service = MissionService(
-        ServiceConfig(results_dir=Path(args.results_dir), estimator=estimator),
+        ServiceConfig(
+            results_dir=Path(args.results_dir),
+            estimator=estimator,
+            evaluation=lambda _store, _mission, _estimate: sensors.safety.evaluation(),
+        ),
         get_map=get_map,
         get_pose=get_pose,
         make_runner=make_runner,
