@@ -23,6 +23,12 @@ timed trajectory whose end pose is within 1 mm and 0.01 rad of the goal.
 
 ``collisions`` re-validates every returned path and every timed trajectory with an
 independent collision model at 0.005 rad joint resolution (half the planner's).
+
+``true_collisions``: every trajectory is also EXECUTED in the sim (MuJoCo, the servo
+tracking included) with the base parked so that the sim's room wall stands where the
+benchmark's wall cloud is, and the sim's safety controller measures the arm against the
+true geometry (walls and floor, convex hulls of the collision meshes): a trajectory with
+any arm contact counts; ``min_true_clearance_m`` is the smallest arm–world distance seen.
 """
 
 from __future__ import annotations
@@ -43,11 +49,14 @@ from typing import Any
 import numpy as np
 
 from amber.common.robot import MOUNTS
+from amber.common.world import parse_world
 from amber.services.arm_planner.collision import CollisionModel
 from amber.services.arm_planner.core import ArmPlanner
 from amber.services.arm_planner.ik import LevenbergMarquardtIK, pose_error
+from amber.services.arm_planner.node import trajectory_message
 from amber.services.arm_planner.planners import ArmPlannerError, path_length
-from amber.services.arm_planner.timing import limit_ratio
+from amber.services.arm_planner.timing import TimedTrajectory, limit_ratio
+from amber.services.sim.core import SimConfig, Simulation
 
 STANDOFF = 0.10
 """Distance from the scan plane (detector goals) to the wall surface, m."""
@@ -100,6 +109,43 @@ def raster(d: float, rng: np.random.Generator) -> list[tuple[float, float, float
         ordered = columns if r % 2 == 0 else columns[::-1]
         out += [(x, y, float(z)) for y in ordered]
     return out
+
+
+TRUE_ROOM_FACE_X = 6.0
+"""Map x of the sim room's east wall face (the outline; the wall box lies behind it)."""
+
+
+class TrueWorld:
+    """The sim's true world for replaying trajectories: a 6 × 5 m room whose east wall face
+    is the benchmark's wall (the base parked facing it at the wall's distance)."""
+
+    def __init__(self, seed: int) -> None:
+        world = parse_world(
+            {
+                "name": "arm_bench",
+                "room": {
+                    "outline": [[0.0, 0.0], [6.0, 0.0], [6.0, 5.0], [0.0, 5.0]],
+                    "attenuation_per_m": 15.0,
+                },
+                "robot": {"start": [3.0, 2.5, 0.0]},
+            }
+        )
+        self.sim = Simulation(world, SimConfig(seed=seed).noiseless())
+
+    def replay(
+        self, x_wall: float, start: np.ndarray, trajectory: TimedTrajectory
+    ) -> tuple[bool, float]:
+        """Execute ``trajectory`` from ``start`` with the wall face ``x_wall`` ahead of
+        ``base_link``; returns (any arm contact, smallest arm–world distance, m)."""
+        sim = self.sim
+        sim.teleport_base(TRUE_ROOM_FACE_X - x_wall, 2.5, 0.0)
+        sim.set_arm_configuration(start)
+        sim.safety.reset()
+        end = sim.execute_trajectory(trajectory_message(trajectory))
+        while sim.time < end + 0.1 and not sim.protective_stop:
+            sim.advance(0.05)
+        state = sim.safety.state
+        return state.arm_contacts > 0 or state.protective_stop, state.min_arm_clearance_m
 
 
 def percentile(values: Sequence[float], q: float) -> float:
@@ -180,9 +226,14 @@ def pyroboplan_rrt(
     }
 
 
-def run(goal_count: int, pyroboplan_problems: int, seed: int) -> dict[str, Any]:
+def run(
+    goal_count: int, pyroboplan_problems: int, seed: int, true_geometry: bool = True
+) -> dict[str, Any]:
     """Run the workload; returns the result dictionary (see module docstring)."""
     rng = np.random.default_rng(seed)
+    true_world = TrueWorld(seed) if true_geometry else None
+    true_collisions = 0
+    true_clearances: list[float] = []
     planner = ArmPlanner(seed=seed)
     checker = CollisionModel(
         planner.arm,
@@ -271,6 +322,10 @@ def run(goal_count: int, pyroboplan_problems: int, seed: int) -> dict[str, Any]:
                 or checker.first_invalid(result.trajectory.positions, 0.005) is not None
             ):
                 collisions += 1
+            if true_world is not None:
+                hit, clearance = true_world.replay(x_wall, q, result.trajectory)
+                true_collisions += int(hit)
+                true_clearances.append(clearance)
             if (
                 limit_ratio(
                     result.trajectory, planner.arm.velocity_limit, planner.arm.acceleration_limit
@@ -348,6 +403,10 @@ def run(goal_count: int, pyroboplan_problems: int, seed: int) -> dict[str, Any]:
         "path_length_ratio_max_tree_moves": max(rrt_tree_ratios, default=float("nan")),
         "path_length_ratio_median_all_moves": median(all_ratios),
         "collisions": collisions,
+        "true_collisions": true_collisions if true_world is not None else None,
+        "true_replays": len(true_clearances),
+        "min_true_clearance_m": min(true_clearances, default=float("nan")),
+        "true_clearance_m_p5": percentile(true_clearances, 5),
         "limit_violations": limit_violations,
         "failures": failures,
         "pyroboplan_rrt_plan_ms_median": peer.get("sample_plan_ms_median", float("nan")),
@@ -383,14 +442,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--goals", type=int, default=1000)
     parser.add_argument("--pyroboplan-problems", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--no-true-geometry",
+        action="store_true",
+        help="skip replaying each trajectory in the sim against the true world",
+    )
     args = parser.parse_args(argv)
-    result = run(args.goals, args.pyroboplan_problems, args.seed)
+    result = run(args.goals, args.pyroboplan_problems, args.seed, not args.no_true_geometry)
     if args.json:
         print(json.dumps(_strict(result), allow_nan=False))
     else:
         for key, value in result.items():
             print(f"{key:40s} {value}")
-    return 0 if result["collisions"] == 0 else 1
+    return 0 if result["collisions"] == 0 and not result["true_collisions"] else 1
 
 
 if __name__ == "__main__":

@@ -34,7 +34,10 @@ MAX_VIA_POSES = 4096
 ViaPoses = Annotated[list[Pose], Meta(max_length=MAX_VIA_POSES)]
 ToolSpeed = Annotated[float, Meta(ge=0.0, le=2.0)]
 """Detector cruise speed, m/s (0: time optimal)."""
-PlannerName = Literal["auto", "cartesian", "rrt_connect"]
+PlannerName = Literal["auto", "cartesian", "rrt_connect", "retreat"]
+"""``retreat`` (move goals only, no goal): back along the path of the last trajectory the
+planner executed, from where the arm stands to that path's start — the way out after a
+protective stop (those states were just traversed in the real world)."""
 
 
 class IkRequest(Message, kw_only=True):

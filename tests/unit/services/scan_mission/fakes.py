@@ -162,6 +162,29 @@ class FakeArm:
     def stow(self) -> None:
         self.robot.set_tool(np.eye(4))
 
+    def retreat(self) -> None:
+        self.robot.moves.append(("retreat", 0))
+        self.robot.set_tool(np.eye(4))
+
+
+class FakeSafety:
+    """A protective stop latched by each failed move listed in ``stops`` (its fault text)."""
+
+    def __init__(self, robot: FakeRobot, stops: list[str]) -> None:
+        self.robot = robot
+        self.stops = list(stops)
+        self.latched: str | None = None
+        self.unlocks = 0
+
+    def protective_stop(self) -> str | None:
+        if self.latched is None and self.stops and self.robot.moves[-1][0] != "retreat":
+            self.latched = self.stops.pop(0)
+        return self.latched
+
+    def unlock(self) -> None:
+        self.latched = None
+        self.unlocks += 1
+
 
 class FakeSensors:
     def __init__(self, robot: FakeRobot) -> None:

@@ -13,7 +13,7 @@ from amber.services.scan_mission.runner import MissionRunner, RunnerConfig
 from amber.services.scan_mission.stations import footprint_free, plan_room
 from amber.services.scan_mission.store import ResultsStore
 
-from .fakes import FakeRobot, fakes
+from .fakes import FakeRobot, FakeSafety, fakes
 from .synthetic import rasterise
 
 ROOM = [(0.0, 0.0), (3.0, 0.0), (3.0, 2.4), (0.0, 2.4)]
@@ -374,3 +374,38 @@ def test_repark_ignores_lines_that_cannot_be_the_wall() -> None:
     assert abs(wall_gap_error(wall, planned, [real], here) - 0.02) < 1e-9
     assert abs(wall_gap_error(wall, planned, [clutter, close_box, real], here) - 0.02) < 1e-9
     assert wall_gap_error(wall, planned, [clutter, close_box], here) == 0.0
+
+
+def test_a_protective_stop_is_recorded_backed_off_and_re_planned(tmp_path: Path) -> None:
+    store, mid = _mission(tmp_path)
+    progress: list[MissionProgress] = []
+    # The first move runs into something the planner did not know: the arm stops.
+    robot = _robot(arm_failures=["execution_failed"])
+    safety = FakeSafety(robot, ["protective stop at t=3.2 s: ur5_wrist3 touched wall_1"])
+    runner = MissionRunner(  # type: ignore[arg-type]
+        store, mid, **fakes(robot), safety=safety, on_progress=progress.append
+    )
+    assert runner.run() == "completed"
+    assert safety.unlocks == 1 and runner.protective_stops == [
+        "protective stop at t=3.2 s: ur5_wrist3 touched wall_1"
+    ]
+    assert [p.error_code for p in progress].count("protective_stop") == 1
+    # Unlock, back off along the path, then the next attempt (a re-plan) for that point.
+    i = robot.moves.index(("retreat", 0))
+    assert robot.moves[i - 1] == ("rrt_connect", 0) and robot.moves[i + 1] == ("rrt_connect", 1)
+    counts = store.counts(mid)
+    assert counts.measured == counts.planned  # the mission went on
+
+
+def test_a_point_that_stops_the_arm_every_time_is_marked_with_the_fault(tmp_path: Path) -> None:
+    store, mid = _mission(tmp_path)
+    robot = _robot(arm_failures=["execution_failed"] * 3)
+    fault = "protective stop at t=3.2 s: detector_probe touched obstacle_0"
+    safety = FakeSafety(robot, [fault] * 3)
+    runner = MissionRunner(store, mid, **fakes(robot), safety=safety)  # type: ignore[arg-type]
+    assert runner.run() == "completed"
+    assert safety.unlocks == 3
+    first = store.rows(mid)
+    marked = [r for r in first if r["reason"] and fault in r["reason"]]
+    assert marked and all(r["status"] == "unreachable" for r in marked)
+    assert store.counts(mid).measured == store.counts(mid).planned - len(marked)

@@ -12,8 +12,8 @@ Shapes, in ``base_link`` (m):
   configuration is ~18× faster than with the mesh BVHs (``docs/BENCHMARKS.md``). The UR5
   links are nearly convex (cylindrical joint housings and tubes): on 1000 random
   configurations the hulls reported 39 contacts the meshes did not, and missed none.
-* Detector: a cylinder (``MOUNTS.detector_radius``) from ``tool0`` to the ``detector``
-  frame.
+* Detector: a cylinder (``MOUNTS.detector_radius``) from ``tool0`` to
+  ``detector_radius`` beyond the ``detector`` frame (the probe the sim builds).
 * Chassis and pedestal: boxes from :data:`amber.common.robot.BASE` and ``MOUNTS``.
 * Floor: a half-space ``z ≤ 0``.
 * Environment: an octree (coal / OctoMap) of voxels to avoid: either the occupancy
@@ -231,7 +231,9 @@ class CollisionModel:
                 )
             )
         tool0 = self.arm.model.frames[self.arm.tool0_frame_id]
-        length = MOUNTS.detector_offset
+        # The probe as the sim builds it: from the flange to the detector centre plus its
+        # radius (the front half of the sensitive volume is solid too).
+        length = MOUNTS.detector_offset + MOUNTS.detector_radius
         detector_placement = tool0.placement * pin.SE3(
             np.eye(3), np.array([0.0, 0.0, length / 2.0])
         )
@@ -291,7 +293,7 @@ class CollisionModel:
             if isinstance(shape, coal.ConvexBase):
                 local = np.asarray(shape.points(), dtype=np.float64)
             else:  # the detector cylinder: its axis and radius
-                half = MOUNTS.detector_offset / 2.0
+                half = (MOUNTS.detector_offset + MOUNTS.detector_radius) / 2.0
                 local = np.array(
                     [
                         [r * math.cos(a), r * math.sin(a), z]

@@ -111,6 +111,7 @@ class ArmPlannerNode:
         self.history: StampedHistory[np.ndarray] = StampedHistory(capacity=JOINT_HISTORY)
         self.odom: StampedHistory[SE2] = StampedHistory(capacity=ODOM_HISTORY)
         self.joint_states: Latest[JointState] = Latest()
+        self._last_sent: TimedTrajectory | None = None
         self.clouds: dict[str, Latest[PointCloud]] = {m.frame: Latest() for m in DEPTH_SENSORS}
         self._clouds_used = dict.fromkeys(self.clouds, 0)
         self._map_from_odom: SE2 | None = None
@@ -236,6 +237,10 @@ class ArmPlannerNode:
 
     def validate_move(self, goal: MoveGoal) -> None:
         """Reject malformed goals at once (before a goal id is handed out)."""
+        if goal.planner == "retreat":
+            if goal.goal_joints or goal.goal_pose is not None:
+                raise InvalidRequest("a retreat takes no goal: it goes back along the last path")
+            return
         if (not goal.goal_joints) == (goal.goal_pose is None):
             raise InvalidRequest("give exactly one of goal_joints or goal_pose")
         _joints(goal.goal_joints, "goal_joints")
@@ -256,21 +261,28 @@ class ArmPlannerNode:
         assert latest is not None
         index = {n: i for i, n in enumerate(latest.name)}
         start = np.array([latest.position[index[j]] for j in ARM_JOINTS])
-        result = self._plan(goal, start)
-        target = result.goal_q
+        result: PlanResult | None = None
+        if goal.planner == "retreat":
+            trajectory = self._retreat(start)
+            planner_name = "retreat"
+        else:
+            result = self._plan(goal, start)
+            trajectory = result.trajectory
+            planner_name = result.path.planner
+        target = trajectory.positions[-1]
         feedback(
             Progress(
                 goal_id=handle.goal_id,
                 stamp=max(0.0, self.clock.now()),
                 fraction=0.0,
-                detail=f"planned ({result.path.planner})",
+                detail=f"planned ({planner_name})",
             )
         )
         try:
             ack = call(
                 self.ctx.session,
                 self.ctx.keys.sim_cmd_arm_trajectory,
-                trajectory_message(result.trajectory),
+                trajectory_message(trajectory),
                 Ack,
                 timeout=5.0,
             )
@@ -282,8 +294,10 @@ class ArmPlannerNode:
             raise ExecutionFailed("sim did not answer the trajectory command") from exc
         if not ack.ok:
             raise ExecutionFailed(f"sim refused the trajectory: {ack.detail}")
+        if result is not None:
+            self._last_sent = trajectory
         sent_at = self.clock.now()
-        duration = result.trajectory.duration
+        duration = trajectory.duration
         state: dict[str, float] = {"error": float("inf"), "stamp": 0.0}
 
         def arrived() -> bool:
@@ -326,13 +340,39 @@ class ArmPlannerNode:
             positions=[float(x) for x in q],
             joint_error=state["error"],
             stamp=message.stamp,
-            planner=result.path.planner,
+            planner=planner_name,
             duration_s=duration,
             detector_pose=matrix_to_pose(self.planner.arm.frame_pose(q)),
             started=max(0.0, sent_at),
-            poses_reached=result.poses_reached,
-            stop_reason=result.path.stop_reason[:4000] if result.path.details.get("cut") else "",
+            poses_reached=result.poses_reached if result is not None else 0,
+            stop_reason=(
+                result.path.stop_reason[:4000]
+                if result is not None and result.path.details.get("cut")
+                else ""
+            ),
         )
+
+    def _retreat(self, q_now: np.ndarray) -> TimedTrajectory:
+        """Back along the last executed trajectory from where it got to, to its start.
+
+        Not checked against the collision world: after a protective stop the arm stands
+        where that world was wrong, and every state of this path was just traversed in the
+        real world (to within the stop's few millimetres).
+        """
+        last = self._last_sent
+        if last is None:
+            raise ExecutionFailed("nothing to retreat along: no trajectory was executed yet")
+        positions = np.asarray(last.positions, dtype=np.float64)
+        reached = int(np.argmin(np.max(np.abs(positions - q_now), axis=1)))
+        back = positions[reached::-1]
+        stride = max(1, len(back) // 20)
+        waypoints = np.vstack([q_now, back[stride::stride], back[-1]])
+        keep = np.r_[True, np.max(np.abs(np.diff(waypoints, axis=0)), axis=1) > 1e-6]
+        waypoints = waypoints[keep]
+        if len(waypoints) < 2:
+            waypoints = np.vstack([q_now, q_now + 1e-4])
+        self._last_sent = None
+        return self.planner.trapezoidal.parameterize(waypoints)
 
     def _hold(self) -> None:
         """Stop the arm where it is (a one-point trajectory at the measured joints)."""

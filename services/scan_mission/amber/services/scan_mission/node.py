@@ -46,6 +46,7 @@ from amber.common.history import StampedHistory, interpolate_array, interpolate_
 from amber.common.messages.arm_planner import IkReply, IkRequest, MoveGoal, MoveResult
 from amber.common.messages.base_planner import NavigateGoal, NavigateResult
 from amber.common.messages.core import (
+    ControlReply,
     JointState,
     LaserScan,
     OccupancyGrid,
@@ -225,6 +226,12 @@ class SafetyTracker:
             if self._baseline is not None:
                 self._min_clearance = min(self._min_clearance, status.window_min_arm_clearance_m)
                 self._seen += 1
+
+    @property
+    def latest(self) -> SafetyStatus | None:
+        """The newest status."""
+        with self._lock:
+            return self._latest
 
     def begin(self) -> None:
         """Start tracking a mission from now."""
@@ -441,6 +448,44 @@ class BusArm:
     def stow(self) -> MoveTiming:
         return self._move(MoveGoal(goal_joints=[float(v) for v in ARM_HOME], planner="rrt_connect"))
 
+    def retreat(self) -> MoveTiming:
+        return self._move(MoveGoal(planner="retreat"))
+
+
+class BusSafety:
+    """:class:`~amber.services.scan_mission.runner.ArmSafety` over ``sim/safety`` and
+    ``sim/srv/unlock_protective_stop`` (the UR dashboard's "unlock protective stop")."""
+
+    def __init__(self, ctx: NodeContext, tracker: SafetyTracker) -> None:
+        self.ctx = ctx
+        self.tracker = tracker
+        self._handled = -1
+
+    def protective_stop(self) -> str | None:
+        status = self.tracker.latest
+        if status is None or not status.protective_stop:
+            return None
+        if status.protective_stops <= self._handled:
+            return None  # this stop was unlocked already; the status is older than that
+        return status.fault or "protective stop"
+
+    def unlock(self) -> None:
+        status = self.tracker.latest
+        try:
+            call(
+                self.ctx.session,
+                self.ctx.keys.sim_srv_unlock_protective_stop,
+                None,
+                ControlReply,
+                timeout=5.0,
+            )
+        except ServiceUnavailable as exc:
+            raise DependencyUnavailable(f"sim unlock: {exc.message}") from exc
+        except RemoteError as exc:
+            raise MoveFailed(f"unlock: {exc.code}: {exc.message}", code=exc.code) from exc
+        if status is not None:
+            self._handled = status.protective_stops
+
 
 def add_args(parser: argparse.ArgumentParser) -> None:
     """The node's own flags."""
@@ -513,6 +558,7 @@ def body(ctx: NodeContext) -> None:
             on_progress=on_progress,
             on_measurement=measurement_pub.put,
             true_pose=sensors.true_pose,
+            safety=BusSafety(ctx, sensors.safety),
         )
 
     estimator = PoissonMLEstimator(EstimatorConfig(attenuation_per_m=args.wall_attenuation))

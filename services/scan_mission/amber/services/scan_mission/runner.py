@@ -134,6 +134,10 @@ class ArmMover(Protocol):
         """Move to the stowed configuration (before the base drives)."""
         ...
 
+    def retreat(self) -> MoveTiming | None:
+        """Move back along the last executed path to its start (after a protective stop)."""
+        ...
+
 
 class Sensors(Protocol):
     """Sensor access; raises ``DependencyUnavailable`` when a stream is absent or stale."""
@@ -169,6 +173,18 @@ class Kinematics(Protocol):
 
     def detector_in_base(self, joint_state: JointState) -> FloatArray:
         """4×4 pose of the ``detector`` frame in ``base_link`` for measured joints."""
+        ...
+
+
+class ArmSafety(Protocol):
+    """The arm controller's safety state (a UR controller's protective stop)."""
+
+    def protective_stop(self) -> str | None:
+        """The fault of a protective stop latched since the last :meth:`unlock`, else None."""
+        ...
+
+    def unlock(self) -> None:
+        """Unlock the protective stop so the arm may move again."""
         ...
 
 
@@ -239,6 +255,9 @@ class MissionRunner:
         on_progress: Called with each progress update (e.g. publish ``state``).
         on_measurement: Called with each stored row (e.g. publish ``measurements``).
         true_pose: Optional ground-truth base pose (evaluation only; stored, never used).
+        safety: Optional protective-stop state: after a failed arm move with a stop
+            latched, the runner records the fault, unlocks, backs the arm off along its
+            last path and goes on with the next attempt (a re-plan).
     """
 
     def __init__(
@@ -255,8 +274,11 @@ class MissionRunner:
         on_progress: Callable[[MissionProgress], None] | None = None,
         on_measurement: Callable[[MeasurementRecord], None] | None = None,
         true_pose: Callable[[], SE2 | None] | None = None,
+        safety: ArmSafety | None = None,
     ) -> None:
         self.store = store
+        self.safety = safety
+        self.protective_stops: list[str] = []
         self.mission_id = mission_id
         self.base = base
         self.arm = arm
@@ -521,6 +543,11 @@ class MissionRunner:
             except MoveFailed as exc:
                 # Not even the first segment: measure here standing, then move on.
                 self._spend("planner_wait", began)
+                fault = self._recover_from_stop()
+                if fault is not None:
+                    reasons.setdefault(pid, f"sweep: protective stop: {fault}")
+                    i += 1
+                    continue
                 reasons.setdefault(pid, "sweep: " + exc.message)
                 self._still_readings(station, [pid], left)
                 i += 1
@@ -743,7 +770,29 @@ class MissionRunner:
             except MoveFailed as exc:
                 self._spend("planner_wait", began)
                 reasons.append(f"{planner}#{seed}: {exc.message}")
+                fault = self._recover_from_stop()
+                if fault is not None:
+                    reasons.append(f"protective stop: {fault}")
         return "; ".join(reasons)
+
+    def _recover_from_stop(self) -> str | None:
+        """After a failed arm move: if a protective stop is latched, record it, unlock and
+        back the arm off along its last path (then stow if that fails). Returns the fault."""
+        if self.safety is None:
+            return None
+        fault = self._call(self.safety.protective_stop)
+        if fault is None:
+            return None
+        self.protective_stops.append(fault)
+        log.warning("station %d: %s; backing off and re-planning", self._station, fault)
+        self._progress(f"protective stop: {fault}; backing off", "protective_stop")
+        self._call(self.safety.unlock)
+        try:
+            self._call(self.arm.retreat, transient=ARM_DEPENDENCY_CODES)
+        except MoveFailed as exc:
+            log.warning("back-off failed (%s); stowing", exc.message)
+            self._stow()
+        return fault
 
     def _measure(self, point: ScanPoint) -> None:
         dwell = self.spec.dwell
