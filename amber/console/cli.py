@@ -19,6 +19,7 @@ import signal
 from typing import Any
 
 from amber.common.errors import ConfigError
+from amber.common.params import add_params_args, params_from_args
 from amber.common.session import SessionOptions, add_session_args, build_config, open_session
 
 log = logging.getLogger("amber.console")
@@ -42,13 +43,14 @@ def main(argv: list[str] | None = None) -> int:
 
     from amber.common.node import setup_logging
     from amber.console.app import create_app
-    from amber.console.hub import ConsoleHub
+    from amber.console.hub import ConsoleConfig, ConsoleHub
 
     parser = argparse.ArgumentParser(
         prog="amber console", description="Operator web console for the scan mission."
     )
-    parser.add_argument("--port", type=int, default=8080, help="HTTP port")
-    parser.add_argument("--host", default="127.0.0.1", help="address to bind")
+    defaults = ConsoleConfig()
+    parser.add_argument("--port", type=int, help=f"HTTP port (default {defaults.port})")
+    parser.add_argument("--host", help=f"address to bind (default {defaults.host})")
     parser.add_argument(
         "--login",
         action="store_true",
@@ -57,20 +59,24 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--ssl-certfile", help="serve HTTPS with this PEM certificate")
     parser.add_argument("--ssl-keyfile", help="private key of --ssl-certfile")
+    add_params_args(parser, "console")
     add_session_args(parser)
     args = parser.parse_args(argv)
+    config = params_from_args(
+        args, "console", ConsoleConfig, {"port": args.port, "host": args.host}
+    )
     setup_logging("console")
     options = SessionOptions.from_args(args)
     require_login = args.login or session_has_user(options)
     with open_session(options) as session:
-        hub = ConsoleHub(session, options, require_login=require_login)
+        hub = ConsoleHub(session, options, require_login=require_login, config=config)
         try:
             app = create_app(hub)
             server = uvicorn.Server(
                 uvicorn.Config(
                     app,
-                    host=args.host,
-                    port=args.port,
+                    host=config.host,
+                    port=config.port,
                     log_level="warning",
                     ssl_certfile=args.ssl_certfile,
                     ssl_keyfile=args.ssl_keyfile,
@@ -87,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(signal.SIGTERM, on_signal)
             scheme = "https" if args.ssl_certfile else "http"
             print(
-                f"amber console: {scheme}://{args.host}:{args.port}/ "
+                f"amber console: {scheme}://{config.host}:{config.port}/ "
                 f"({'operator login required' if require_login else 'no login'})",
                 flush=True,
             )

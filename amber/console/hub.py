@@ -46,6 +46,7 @@ from amber.common.messages.mission import (
     MissionSpec,
     StartRequest,
 )
+from amber.common.params import require
 from amber.common.robot import lidar_transform
 from amber.common.session import SessionOptions, build_config
 
@@ -79,20 +80,25 @@ class Unavailable(ConsoleError):
     status = 503
 
 
-class ConsoleConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
-    """Console tunables.
+class ConsoleConfig(msgspec.Struct, kw_only=True, frozen=True, forbid_unknown_fields=True):
+    """Console tunables (``config/console.toml``; ``--port``/``--host`` override).
 
     Attributes:
+        host: Address the web server binds to (``0.0.0.0`` for other hosts; then serve
+            HTTPS, logins are HTTP Basic).
+        port: HTTP port.
         scan_period_s: Wall seconds between scan-point events sent to the page (the lidar
-            runs at 20 Hz; the page needs a few frames a second).
+            runs at 20 Hz; the page needs a few frames a second), s.
         scan_max_points: Most scan points per event (every n-th beam kept).
-        command_timeout_s: Wall seconds to wait for a start/cancel/resume reply.
-        query_timeout_s: Wall seconds to wait for a list/status/map reply.
-        map_retry_s: Wall seconds between map queries until the map has been received.
+        command_timeout_s: Wall seconds to wait for a start/cancel/resume reply, s.
+        query_timeout_s: Wall seconds to wait for a list/status/map reply, s.
+        map_retry_s: Wall seconds between map queries until the map has been received, s.
         max_rows: Most measurement rows kept per mission for the page.
-        login_ttl_s: Wall seconds an idle operator login (its Zenoh session) is kept.
+        login_ttl_s: Wall seconds an idle operator login (its Zenoh session) is kept, s.
     """
 
+    host: str = "127.0.0.1"
+    port: int = 8080
     scan_period_s: float = 0.25
     scan_max_points: int = 360
     command_timeout_s: float = 15.0
@@ -100,6 +106,14 @@ class ConsoleConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     map_retry_s: float = 2.0
     max_rows: int = 100_000
     login_ttl_s: float = 1800.0
+
+    def __post_init__(self) -> None:
+        require(0 <= self.port <= 65535, "port", "must be 0-65535")
+        for name in ("scan_period_s", "command_timeout_s", "query_timeout_s", "map_retry_s"):
+            require(getattr(self, name) > 0, name, "must be > 0")
+        require(self.scan_max_points >= 1, "scan_max_points", "must be >= 1")
+        require(self.max_rows >= 1, "max_rows", "must be >= 1")
+        require(self.login_ttl_s > 0, "login_ttl_s", "must be > 0")
 
 
 @dataclass

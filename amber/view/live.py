@@ -46,6 +46,7 @@ import msgspec
 from foxglove.websocket import ServerListener
 
 from amber.common.keys import Keys
+from amber.common.params import add_params_args, params_from_args, require
 from amber.common.session import SessionOptions, add_session_args, open_session
 from amber.record import Bridge, fg_timestamp, fg_transform, sim_ns
 from amber.view.heatmap import wall_heatmap_png
@@ -56,14 +57,15 @@ log = logging.getLogger("amber.view")
 ROBOT_DESCRIPTION_TOPIC = "/robot_description"
 
 
-class ViewConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
-    """``amber view`` tunables.
+class ViewConfig(msgspec.Struct, kw_only=True, frozen=True, forbid_unknown_fields=True):
+    """``amber view`` tunables (``config/view.toml``; ``--port``/``--host`` override).
 
     Attributes:
         host: Address the WebSocket server binds to (``0.0.0.0`` for other hosts).
         port: WebSocket port (Foxglove's default is 8765; 0 picks a free one).
-        latch_period_s: Wall seconds between re-sends of the URDF and fixed transforms.
-        heatmap_period_s: Least wall seconds between two heatmap renders.
+        latch_period_s: Wall seconds between re-sends of the fixed transforms (the map and
+            the URDF are re-sent when a client subscribes), s.
+        heatmap_period_s: Least wall seconds between two heatmap renders, s.
         message_backlog: Messages buffered per client before the oldest are dropped.
     """
 
@@ -72,6 +74,12 @@ class ViewConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     latch_period_s: float = 1.0
     heatmap_period_s: float = 2.0
     message_backlog: int = 4096
+
+    def __post_init__(self) -> None:
+        require(0 <= self.port <= 65535, "port", "must be 0-65535")
+        require(self.latch_period_s > 0, "latch_period_s", "must be > 0")
+        require(self.heatmap_period_s > 0, "heatmap_period_s", "must be > 0")
+        require(self.message_backlog >= 1, "message_backlog", "must be >= 1")
 
 
 def _string_schema() -> dict[str, Any]:
@@ -185,6 +193,10 @@ class LiveView(Bridge):
             fg_transform(t.parent, t.child, t.matrix, stamp) for t in self.robot.fixed_transforms()
         ]
         self._log("tf", self._fg().FrameTransforms(transforms=transforms), stamp)
+
+    def _log_description(self) -> None:
+        """The URDF (12 kB): sent when a client subscribes, not periodically."""
+        stamp = self.sim_time
         self._log("robot_description", msgspec.json.encode({"data": self.robot.urdf}), stamp)
 
     def _on_map(self, message: Any, stamp: float) -> None:
@@ -234,11 +246,12 @@ class LiveView(Bridge):
             topics, self._resend = self._resend, set()
         now = time.monotonic()
         if self.clock_seen.is_set() and (
-            now - self._last_latch >= self.config.latch_period_s
-            or topics & {"/tf", ROBOT_DESCRIPTION_TOPIC}
+            now - self._last_latch >= self.config.latch_period_s or "/tf" in topics
         ):
             self._last_latch = now
             self._log_latched()
+        if ROBOT_DESCRIPTION_TOPIC in topics:
+            self._log_description()
         map_topic = self.channels["map"].topic()
         if self._map_message is not None and map_topic in topics:
             self._log("map", self._map_message, self._map_stamp)
@@ -260,8 +273,8 @@ def main(argv: list[str] | None = None) -> int:
         description="Serve the robot's bus live to Foxglove (WebSocket, foxglove-sdk).",
     )
     defaults = ViewConfig()
-    parser.add_argument("--port", type=int, default=defaults.port, help="WebSocket port")
-    parser.add_argument("--host", default=defaults.host, help="address to bind")
+    parser.add_argument("--port", type=int, help=f"WebSocket port (default {defaults.port})")
+    parser.add_argument("--host", help=f"address to bind (default {defaults.host})")
     parser.add_argument("--no-map", action="store_true", help="do not query localization/srv/map")
     parser.add_argument(
         "--write-layout",
@@ -269,6 +282,7 @@ def main(argv: list[str] | None = None) -> int:
         help="write the Foxglove layout for --robot to FILE (e.g. deploy/foxglove/amber.json) "
         "and exit",
     )
+    add_params_args(parser, "view")
     add_session_args(parser)
     args = parser.parse_args(argv)
     if args.write_layout:
@@ -280,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     setup_logging("view")
     options = SessionOptions.from_args(args)
-    config = msgspec.structs.replace(defaults, port=args.port, host=args.host)
+    config = params_from_args(args, "view", ViewConfig, {"port": args.port, "host": args.host})
     stop = threading.Event()
 
     def on_signal(_signum: int, _frame: Any) -> None:
