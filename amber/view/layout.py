@@ -6,7 +6,8 @@ shipped file equals :func:`build_layout` and names only served topics). Regenera
 ``amber view --write-layout deploy/foxglove/amber.json``.
 
 Panels: the 3D view (robot from the URDF, map, scan, pose, AMCL particles, path,
-measurement markers), a top-down map, the current wall's heatmap and the mission state.
+measurement markers), a top-down map, the current wall's heatmap and the mission state
+(an indicator coloured by state, the latest progress and the latest measurement).
 """
 
 from __future__ import annotations
@@ -104,6 +105,27 @@ def build_layout(keys: Keys | None = None) -> str:
         title="Mission state",
         config=fl.RawMessagesConfig(topic_path=topics["state"], default_expanded=True),
     )
+    colours = {
+        "planning": "#2f6fd0",
+        "running": "#17a035",
+        "paused": "#e0a020",
+        "canceled": "#808080",
+        "completed": "#17702e",
+        "failed": "#c02020",
+    }
+    indicator = fl.IndicatorPanel(
+        title="Mission",
+        config=fl.IndicatorConfig(
+            path=f"{topics['state']}.state",
+            style="background",
+            rules=[
+                fl.IndicatorRule(raw_value=name, operator="=", color=colour, label=name)
+                for name, colour in colours.items()
+            ],
+            fallback_label="no mission",
+            fallback_color="#404040",
+        ),
+    )
     measurements = fl.RawMessagesPanel(
         title="Latest measurement",
         config=fl.RawMessagesConfig(topic_path=topics["measurements"]),
@@ -120,6 +142,7 @@ def build_layout(keys: Keys | None = None) -> str:
                         items=[
                             fl.SplitItem(proportion=3, content=top_view),
                             fl.SplitItem(proportion=2, content=heatmap),
+                            fl.SplitItem(proportion=1, content=indicator),
                             fl.SplitItem(
                                 proportion=2,
                                 content=fl.SplitContainer(
