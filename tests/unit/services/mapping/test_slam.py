@@ -1,0 +1,115 @@
+"""SLAM core: pose graph loop closure, tracking on synthetic rooms, grid rebuild and
+alignment."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from amber.common.geometry import SE2
+from amber.services.mapping.config import LoopConfig, MappingConfig
+from amber.services.mapping.posegraph import PoseGraph
+from amber.services.mapping.slam import Scan, Slam, lidar_mount
+
+from .synthetic import ANGLE_INC, ANGLE_MIN, raycast, room_segments
+
+
+def test_a_loop_closure_removes_injected_odometry_drift() -> None:
+    # a 4 m square driven once; every edge carries a 1° yaw and 2 % length error
+    truth = [SE2()]
+    for k in range(16):
+        step = SE2(1.0, 0.0, math.pi / 2 if k % 4 == 3 else 0.0)
+        truth.append(truth[-1] * step)
+    cov = np.diag([0.02**2, 0.02**2, math.radians(1.0) ** 2])
+    graph = PoseGraph(truth[0], (1e-3, 1e-3, 1e-3))
+    estimate = truth[0]
+    for k in range(1, len(truth)):
+        true_rel = truth[k - 1].inverse() * truth[k]
+        drifted = SE2(true_rel.x * 1.02, true_rel.y, true_rel.yaw + math.radians(1.0))
+        estimate = estimate * drifted
+        graph.add_node(estimate, drifted, cov)
+    graph.optimize()
+    before = graph.poses[-1].distance(truth[-1])
+    # the last pose is back at the start: the scan match against the first submap says so
+    loop_cov = np.diag([0.005**2, 0.005**2, math.radians(0.2) ** 2])
+    graph.add_loop(0, len(truth) - 1, truth[0].inverse() * truth[-1], loop_cov, 1.345)
+    graph.optimize(extra_iterations=2)
+    after = graph.poses[-1].distance(truth[-1])
+    assert before > 0.5
+    assert after < 0.01
+    errors = [p.distance(t) for p, t in zip(graph.poses, truth, strict=True)]
+    assert max(errors) < 0.5 * before
+
+
+HALL = room_segments(
+    [(0.0, 0.0), (8.0, 0.0), (8.0, 3.0), (0.0, 3.0)],
+    [(x, 0.8, x + 0.3, 1.1) for x in np.arange(2.0, 7.0, 2.5)]
+    + [(x, 1.9, x + 0.2, 2.2) for x in np.arange(3.1, 7.0, 3.0)],
+)
+
+
+def _drive_hall(loops: bool, seed: int = 3) -> tuple[Slam, float, float]:
+    """Out along an 8 m hall and back with a short-range lidar and drifting odometry;
+    returns (slam, final position error, odometry-only final error)."""
+    rng = np.random.default_rng(seed)
+    start = SE2(1.0, 1.5, 0.0)
+    loop = LoopConfig() if loops else LoopConfig(min_separation_keyframes=10**6)
+    slam = Slam(start, MappingConfig(loop=loop))
+    lidar = lidar_mount()
+    true, odom, dt = start, SE2(), 0.1
+
+    def scan(t: float) -> Scan:
+        ranges = raycast(HALL, true * lidar, 0.01, rng, range_max=3.5)
+        return Scan(t, ranges, ANGLE_MIN, ANGLE_INC, 0.1, 3.5)
+
+    slam.process(scan(0.0), odom)
+    t = 0.0
+    for lin, ang, dur in [(0.3, 0.0, 6.0 / 0.3), (0.0, 0.5, math.pi / 0.5), (0.3, 0.0, 6.0 / 0.3)]:
+        for _ in range(int(dur / dt)):
+            true = true * SE2(lin * dt, 0.0, ang * dt)
+            noise = rng.normal(0.0, 0.001)
+            odom = odom * SE2(lin * dt * 1.01, 0.0, ang * dt * 1.01 + 0.01 * lin * dt + noise)
+            t += dt
+            slam.process(scan(t), odom)
+    return slam, slam.pose.distance(true), (start * odom).distance(true)
+
+
+def test_tracking_and_loop_closure_in_a_hall() -> None:
+    with_loops, err_loops, err_odom = _drive_hall(True)
+    _, err_front, _ = _drive_hall(False)
+    assert err_odom > 0.3  # the odometry alone is far off
+    assert with_loops.stats.loop_closures > 0
+    assert err_loops < 0.015
+    assert err_loops <= err_front + 0.002
+
+
+def test_grid_is_aligned_to_the_start_pose_and_walls_land_in_their_cells() -> None:
+    rng = np.random.default_rng(0)
+    segments = room_segments([(0.0, 0.0), (5.0, 0.0), (5.0, 4.0), (0.0, 4.0)])
+    start = SE2(2.013, 1.987, 0.0)
+    slam = Slam(start)
+    lidar = lidar_mount()
+    odom = SE2()
+    pose = start
+    for k in range(80):
+        ranges = raycast(segments, pose * lidar, 0.01, rng)
+        slam.process(Scan(0.05 * k, ranges, ANGLE_MIN, ANGLE_INC, 0.1, 30.0), odom)
+        step = SE2(0.0, 0.0, 0.08)
+        pose, odom = pose * step, odom * step
+    grid = slam.occupancy_map()
+    res = grid.resolution
+    # cell centres on a lattice through the start position
+    centre = grid.grid_to_world(np.array([[0.5, 0.5]]))[0]
+    offs = (centre - np.array([start.x, start.y])) / res
+    assert np.allclose(offs, np.round(offs), atol=1e-6)
+    occ = grid.cell_centers(grid.occupied())
+    d = np.min(
+        np.abs(np.column_stack([occ[:, 0], occ[:, 0] - 5.0, occ[:, 1], occ[:, 1] - 4.0])), axis=1
+    )
+    assert len(occ) > 250
+    assert np.percentile(d, 95) <= 0.5 * res + 0.015
+    # the robot's own floor and the room's middle are free
+    assert grid.free()[
+        tuple(np.floor(grid.world_to_grid(np.array([[2.5, 2.0]]))[0][::-1]).astype(int))
+    ]
