@@ -49,7 +49,7 @@ def ensure_map(world_path: Path, world_name: str) -> Path:
         map_cli = importlib.import_module("amber.mapbuild.cli")
     except ModuleNotFoundError:
         return map_path
-    print(f"no map for {world_name} yet: building {map_path} from simulated lidar", file=sys.stderr)
+    print(f"no map for {world_name} yet: exploring it to build {map_path} (SLAM)", file=sys.stderr)
     map_path.parent.mkdir(parents=True, exist_ok=True)
     code = map_cli.main(["build", "--world", str(world_path), "--out", str(map_path)])
     if code != 0:
@@ -519,7 +519,7 @@ commands:
   up        all services under supervision, in the foreground
   service   run one service (amber service NAME --help)
   mission   start|status|cancel|resume|list|report a mission over Zenoh
-  map       build a map from simulated lidar (amber map build --world W --out maps/N.yaml)
+  map       explore a world and save its SLAM map (amber map build --world W [--out maps/N.yaml])
   status    services alive, rates, last errors
   bench     benchmarks (amber bench NAME [--json])
   router    a Zenoh router (Python session in router mode; --config deploy/secure/router.json5)

@@ -56,7 +56,8 @@ class ProcessSpec:
             return False
 
 
-def _sim_args(ctx: LaunchContext) -> list[str]:
+def sim_args(ctx: LaunchContext) -> list[str]:
+    """Arguments of the sim: the world, the real-time factor and the seed."""
     return [
         "--world",
         str(ctx.world_path),
@@ -75,6 +76,13 @@ def _localization_args(ctx: LaunchContext) -> list[str]:
     if "pose_file" in ctx.extra:
         args += ["--pose-file", ctx.extra["pose_file"]]
     return args
+
+
+def mapping_args(ctx: LaunchContext) -> list[str]:
+    """Arguments of the mapping service: the operator's start pose, which defines ``map``
+    (the world file itself is never passed: only the sim reads it)."""
+    x, y, yaw = ctx.world.start
+    return ["--initial-pose", f"{x:g}", f"{y:g}", f"{yaw:g}"]
 
 
 def _map_args(ctx: LaunchContext) -> list[str]:
@@ -97,7 +105,7 @@ def _no_args(_ctx: LaunchContext) -> list[str]:
 
 
 PROCESSES: tuple[ProcessSpec, ...] = (
-    ProcessSpec("sim", _sim_args),
+    ProcessSpec("sim", sim_args),
     ProcessSpec("localization", _localization_args, needs=("sim",)),
     ProcessSpec("base_planner", _map_args, needs=("localization",)),
     ProcessSpec("arm_planner", _no_args, needs=("sim",)),

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from amber.common.errors import ConfigError
 
-SERVICES = ("sim", "localization", "base_planner", "arm_planner", "scan_mission")
+SERVICES = ("sim", "mapping", "localization", "base_planner", "arm_planner", "scan_mission")
 """Every service name, in start order."""
 
 _PREFIX_RE = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
@@ -86,6 +86,12 @@ class Keys:
         self.localization_map_to_odom = f"{r}/localization/map_to_odom"
         self.localization_srv_set_pose = f"{r}/localization/srv/set_pose"
         self.localization_srv_map = f"{r}/localization/srv/map"
+        # mapping
+        self.mapping_pose = f"{r}/mapping/pose"
+        self.mapping_map = f"{r}/mapping/map"
+        self.mapping_srv_map = f"{r}/mapping/srv/map"
+        self.mapping_srv_save = f"{r}/mapping/srv/save"
+        self.mapping_srv_state = f"{r}/mapping/srv/state"
         # base planner
         self.base_planner_srv_plan = f"{r}/base_planner/srv/plan"
         self.base_planner_navigate = ActionKeys.under(f"{r}/base_planner/srv/navigate")
@@ -139,6 +145,9 @@ class Keys:
             self.sim_srv_unlock_protective_stop,
             self.localization_srv_set_pose,
             self.localization_srv_map,
+            self.mapping_srv_map,
+            self.mapping_srv_save,
+            self.mapping_srv_state,
             self.base_planner_srv_plan,
             self.arm_planner_srv_ik,
             self.arm_planner_srv_plan,

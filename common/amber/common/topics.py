@@ -172,6 +172,16 @@ TOPICS: tuple[Topic, ...] = (
         doc="map → odom correction (REP-105), with each pose",
     ),
     Topic("localization/particles", core.PoseArray, 1.0, "poses", ("localization",), doc="AMCL"),
+    # mapping: the SLAM pose per processed scan, the growing map about 1 Hz
+    Topic(
+        "mapping/pose",
+        core.PoseWithCovariance,
+        20.0,
+        "pose",
+        ("mapping",),
+        doc="SLAM map pose of base_link with covariance",
+    ),
+    Topic("mapping/map", core.OccupancyGrid, 1.0, "grid", ("mapping",), doc="SLAM occupancy grid"),
     # base planner
     Topic("base_planner/path", core.Path, None, "poses", ("base_planner",), doc="global plan"),
     # scan mission: progress at 1 Hz and on every change, a record per stored point

@@ -230,6 +230,10 @@ class LocalCostmap:
         """Cell size, m."""
         return self.config.resolution
 
+    def set_static(self, static_map: Costmap) -> None:
+        """Use a new static map (same cell lattice: a grown SLAM map) from now on."""
+        self.static_map = static_map if self.config.use_static else None
+
     def _index(self, x: float, y: float) -> tuple[int, int]:
         res = self.config.resolution
         return math.floor((x - self.anchor_x) / res), math.floor((y - self.anchor_y) / res)

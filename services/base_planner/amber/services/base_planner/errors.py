@@ -47,6 +47,12 @@ class NoPose(BasePlannerError):
     code = "localization_stale"
 
 
+class NoMap(BasePlannerError):
+    """Live-map mode and no SLAM map has arrived yet."""
+
+    code = "no_map"
+
+
 class Stuck(BasePlannerError):
     """No progress after every recovery was tried."""
 

@@ -243,6 +243,15 @@ class Navigator:
         self._local_costmap: Costmap | None = None
         self._reset_goal_state(0.0)
 
+    def set_map(self, grid: GridMap) -> None:
+        """Replace the static map (a SLAM map that grows while exploring): the global
+        costmap follows; the local costmap keeps its lidar obstacles. The planner's
+        per-map tables are rebuilt on the next plan."""
+        self.grid = grid
+        self.costmap = build_global_costmap(grid, self.config.inflation)
+        self.local.set_static(self.costmap)
+        self._local_costmap = None
+
     # ------------------------------------------------------------------ planning
     def plan(self, start: Pose2, goal: Pose2) -> PlannedPath:
         """Global plan from ``start`` to ``goal`` (map, m/rad), smoothed and resampled.

@@ -1,7 +1,8 @@
 """``amber service base_planner``: the base planner node (wiring only).
 
 Subscribes ``localization/pose`` (the localised base pose in ``map``), ``sim/scan``
-(local costmap) and ``sim/clock``; serves ``base_planner/srv/plan`` and the
+(local costmap) and ``sim/clock``; with ``--live-map`` it plans on the growing SLAM map
+``mapping/map`` and follows ``mapping/pose`` instead (exploration); serves ``base_planner/srv/plan`` and the
 ``base_planner/srv/navigate`` action; publishes ``base_planner/path`` and, while a goal
 runs, ``sim/cmd/base_velocity`` at ``--rate`` Hz of sim time. Every goal ends — success,
 abort, cancel or preemption — with a zero velocity command.
@@ -34,12 +35,20 @@ from amber.common.messages.base_planner import (
     NavigateResult,
     PlanRequest,
 )
-from amber.common.messages.core import LaserScan, Odometry, Path, Pose, PoseWithCovariance, Twist
+from amber.common.messages.core import (
+    LaserScan,
+    OccupancyGrid,
+    Odometry,
+    Path,
+    Pose,
+    PoseWithCovariance,
+    Twist,
+)
 from amber.common.node import NodeContext, run_node, wait_for_stop
 from amber.common.params import add_params_args, params_from_args
 from amber.common.topics import topic
-from amber.services.base_planner.errors import BasePlannerError, Canceled, NoPose
-from amber.services.base_planner.grid import load_map_yaml
+from amber.services.base_planner.errors import BasePlannerError, Canceled, NoMap, NoPose
+from amber.services.base_planner.grid import GridMap, load_map_yaml
 from amber.services.base_planner.navigator import (
     GLOBAL_PLANNERS,
     LOCAL_CONTROLLERS,
@@ -56,6 +65,11 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     """Node options."""
     parser.add_argument(
         "--map", default="maps/default_room.yaml", help="map_server YAML of the static map"
+    )
+    parser.add_argument(
+        "--live-map",
+        action="store_true",
+        help="plan on mapping/map (replaced as it grows) and follow mapping/pose; --map unused",
     )
     add_params_args(parser, SERVICE)
     parser.add_argument("--rate", type=float, help="control rate, Hz of sim time (params: rate)")
@@ -122,19 +136,28 @@ class BasePlannerNode:
     def __init__(self, ctx: NodeContext) -> None:
         args = ctx.args
         map_path = FsPath(args.map)
-        if not map_path.is_file():
+        self.live_map = bool(args.live_map)
+        if not self.live_map and not map_path.is_file():
             raise ConfigError(f"map file {map_path} not found")
         params = load_params(args)
         self.ctx = ctx
         self.params = params
-        self.navigator = Navigator(load_map_yaml(map_path), params.navigator)
+        self._navigator: Navigator | None = (
+            None if self.live_map else Navigator(load_map_yaml(map_path), params.navigator)
+        )
         self.lock = threading.Lock()
         keys = ctx.keys
         self.clock, self._clock_sub = SimClock.attach(ctx.session, keys)
         self.pose: Latest[PoseWithCovariance] = Latest()
-        self._pose_sub = subscribe(
-            ctx.session, keys.localization_pose, PoseWithCovariance, self.pose
+        pose_key = keys.mapping_pose if self.live_map else keys.localization_pose
+        self._pose_sub = subscribe(ctx.session, pose_key, PoseWithCovariance, self.pose)
+        self.live: Latest[OccupancyGrid] = Latest()
+        self._map_sub = (
+            subscribe(ctx.session, keys.mapping_map, OccupancyGrid, self.live)
+            if self.live_map
+            else None
         )
+        self._map_applied = 0
         self.odometry = odometry_history()
         self._odom_sub = subscribe(ctx.session, keys.sim_odom, Odometry, self._on_odometry)
         self.scan: Latest[LaserScan] = Latest()
@@ -157,6 +180,27 @@ class BasePlannerNode:
         )
         self._scans_used = 0
 
+    @property
+    def navigator(self) -> Navigator:
+        """The navigator; in live-map mode brought up to the latest SLAM map first.
+
+        Raises:
+            NoMap: live-map mode and no map has arrived yet.
+        """
+        if self.live_map and self.live.count != self._map_applied:
+            message = self.live.get()
+            if message is not None:
+                grid = GridMap.from_message(message)
+                with self.lock:
+                    if self._navigator is None:
+                        self._navigator = Navigator(grid, self.params.navigator)
+                    else:
+                        self._navigator.set_map(grid)
+                    self._map_applied = self.live.count
+        if self._navigator is None:
+            raise NoMap("no SLAM map received yet on mapping/map")
+        return self._navigator
+
     def _on_odometry(self, message: Odometry) -> None:
         self.odometry.add(message.stamp, SE2.from_pose(message.pose.pose))
 
@@ -178,7 +222,7 @@ class BasePlannerNode:
         pose, stamp = self.control_pose()
         if pose is None:
             raise NoPose("no localised pose received yet")
-        if self.clock.started and self.clock.now() - stamp > self.navigator.config.pose_timeout:
+        if self.clock.started and self.clock.now() - stamp > self.params.navigator.pose_timeout:
             raise NoPose(f"localised pose is {self.clock.now() - stamp:.2f} sim s old")
         return pose
 
@@ -239,6 +283,7 @@ class BasePlannerNode:
                 except TimeoutExpired:
                     now = self.clock.now()  # sim stalled: the stale-pose rule stops the base
                 pose, stamp = self.control_pose()
+                nav = self.navigator  # a grown SLAM map is applied between steps
                 with self.lock:
                     if self.scan.count != last_scan and pose is not None:
                         scan = self.scan.get()
@@ -298,7 +343,8 @@ class BasePlannerNode:
 def body(ctx: NodeContext) -> None:
     """Wire the node and wait for the stop signal."""
     node = BasePlannerNode(ctx)
-    ctx.log.info("base planner ready: map %s, %.0f Hz", ctx.args.map, node.rate_hz)
+    source = "mapping/map (live)" if node.live_map else ctx.args.map
+    ctx.log.info("base planner ready: map %s, %.0f Hz", source, node.rate_hz)
     ctx.health.state = "ok"
     wait_for_stop(ctx.stop)
     ctx.health.state = "stopping"

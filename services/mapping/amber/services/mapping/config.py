@@ -130,6 +130,9 @@ class GridConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
         occupied_logodds, free_logodds: Classification thresholds of the published map.
         crop_margin_m: Border kept around the observed area when cropping, m.
         max_range_m: Returns beyond this range are not integrated, m.
+        weak_hit_ratio: An occupied cell with fewer hits than this share of the most
+            hit cell among its 8 neighbours is dropped (the noise tail behind a wall
+            face; 0 keeps every cell).
     """
 
     resolution_m: float = 0.05
@@ -141,6 +144,7 @@ class GridConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     free_logodds: float = -0.62
     crop_margin_m: float = 0.5
     max_range_m: float = 12.0
+    weak_hit_ratio: float = 0.2
 
 
 class ExploreConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -159,6 +163,9 @@ class ExploreConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         settle_s: After a goal, wait this long (sim s) so the map reflects the new view.
         size_weight_m: Cost bonus per metre of frontier length, m/m (prefers large
             frontiers among similarly near ones).
+        max_sight_checks: Candidate goals per frontier checked for a line of sight to
+            it, cheapest first.
+        planner_wait_s: Wall seconds to wait for the base planner to come up.
     """
 
     min_frontier_m: float = 0.30
@@ -172,6 +179,8 @@ class ExploreConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     yaw_tolerance_rad: float = 0.3
     settle_s: float = 1.0
     size_weight_m: float = 0.3
+    max_sight_checks: int = 200
+    planner_wait_s: float = 120.0
 
 
 class MappingConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

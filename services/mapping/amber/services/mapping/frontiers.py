@@ -184,7 +184,10 @@ class Explorer:
             if not ok.any():
                 continue
             cost = np.where(ok, lengths + to_frontier, np.inf)
-            r, c = np.unravel_index(int(np.argmin(cost)), cost.shape)
+            cell = self._visible_best(grid, cost, frontier)
+            if cell is None:
+                continue
+            r, c = cell
             total = float(cost[r, c]) - cfg.size_weight_m * frontier.length_m
             if total < best_cost:
                 x, y = grid.grid_to_world(np.array([[c + 0.5, r + 0.5]]))[0]
@@ -192,6 +195,26 @@ class Explorer:
                 best_cost = total
                 best = ExploreGoal(SE2(float(x), float(y), yaw), frontier, float(lengths[r, c]))
         return best
+
+    def _visible_best(
+        self, grid: OccupancyMap, cost: FloatArray, frontier: Frontier
+    ) -> tuple[int, int] | None:
+        """The cheapest cell (row, col) with a line of sight over free cells to some
+        frontier cell (a goal behind an obstacle would not see the frontier); among the
+        ``max_sight_checks`` cheapest."""
+        flat = np.argsort(cost, axis=None)[: self.config.max_sight_checks]
+        free = grid.free()
+        fc = frontier.cells
+        for k in flat:
+            if not np.isfinite(cost.flat[k]):
+                break
+            r, c = np.unravel_index(int(k), cost.shape)
+            d = np.hypot(fc[:, 0] - c, fc[:, 1] - r)
+            # the nearest few frontier cells: one visible is enough
+            for j in np.argsort(d)[:5]:
+                if _line_free(free, (int(c), int(r)), (int(fc[j, 0]), int(fc[j, 1]))):
+                    return int(r), int(c)
+        return None
 
     def report(self, goal: ExploreGoal, succeeded: bool) -> None:
         """Record a goal's outcome."""
@@ -216,6 +239,15 @@ class Explorer:
         centres = grid.grid_to_world(np.column_stack([cols.ravel() + 0.5, rows.ravel() + 0.5]))
         d = np.hypot(centres[:, 0] - x, centres[:, 1] - y).reshape(grid.data.shape)
         return np.asarray(d <= radius, dtype=bool)
+
+
+def _line_free(free: BoolArray, a: tuple[int, int], b: tuple[int, int]) -> bool:
+    """True if every cell on the segment a → b (col, row), sampled every half cell, is
+    free."""
+    n = max(2, int(2 * math.hypot(b[0] - a[0], b[1] - a[1])) + 1)
+    cols = np.round(np.linspace(a[0], b[0], n)).astype(np.int64)
+    rows = np.round(np.linspace(a[1], b[1], n)).astype(np.int64)
+    return bool(free[rows, cols].all())
 
 
 def explored_area_m2(grid: OccupancyMap) -> float:

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 
 from amber.common.geometry import SE2
 from amber.common.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyMap
@@ -33,11 +34,13 @@ class LogOddsGrid:
         size = 2 * half + 1
         self.logodds = np.zeros((size, size), dtype=np.float32)
         self.observed = np.zeros((size, size), dtype=bool)
+        self.hits = np.zeros((size, size), dtype=np.float32)
 
     def clear(self) -> None:
         """Forget every observation (before a rebuild)."""
         self.logodds[:] = 0.0
         self.observed[:] = False
+        self.hits[:] = 0.0
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -94,6 +97,7 @@ class LogOddsGrid:
         win += (cfg.l_free * free_hits + cfg.l_occ * occ_hits).astype(np.float32)
         np.clip(win, -cfg.l_clamp, cfg.l_clamp, out=win)
         self.observed[r0:r1, c0:c1] |= (free_hits > 0) | (occ_hits > 0)
+        self.hits[r0:r1, c0:c1] += occ_hits.astype(np.float32)
 
     def clear_footprint(self, base: SE2, half_length: float, half_width: float) -> None:
         """Free evidence under the chassis at ``base``: the robot stands there, and the
@@ -118,14 +122,22 @@ class LogOddsGrid:
         cfg = self.config
         data = np.full(self.shape, UNKNOWN, dtype=np.int8)
         data[self.observed & (self.logodds < cfg.free_logodds)] = FREE
-        data[self.observed & (self.logodds > cfg.occupied_logodds)] = OCCUPIED
+        occupied = self.observed & (self.logodds > cfg.occupied_logodds)
+        if cfg.weak_hit_ratio > 0:
+            # A cell just behind a wall face collects the noise tail of its returns and
+            # never a pass-through (no beam reaches it), so a handful of hits makes it
+            # occupied and the wall one cell thick too many. Keep only cells with a
+            # fair share of their strongest neighbour's hits.
+            strongest = ndimage.maximum_filter(self.hits, size=3, mode="constant")
+            occupied &= self.hits >= cfg.weak_hit_ratio * strongest
+        data[occupied] = OCCUPIED
         rows = np.nonzero(self.observed.any(axis=1))[0]
         cols = np.nonzero(self.observed.any(axis=0))[0]
         res = cfg.resolution_m
         if len(rows) == 0:
             return OccupancyMap(data=data[:1, :1].copy(), resolution=res, origin=self.origin)
         m = math.ceil(cfg.crop_margin_m / res)
-        r0, r1 = max(0, rows[0] - m), min(self.shape[0], rows[-1] + m + 1)
-        c0, c1 = max(0, cols[0] - m), min(self.shape[1], cols[-1] + m + 1)
-        origin = SE2(self.origin.x + c0 * res, self.origin.y + r0 * res, 0.0)
+        r0, r1 = max(0, int(rows[0]) - m), min(self.shape[0], int(rows[-1]) + m + 1)
+        c0, c1 = max(0, int(cols[0]) - m), min(self.shape[1], int(cols[-1]) + m + 1)
+        origin = SE2(float(self.origin.x + c0 * res), float(self.origin.y + r0 * res), 0.0)
         return OccupancyMap(data=data[r0:r1, c0:c1].copy(), resolution=res, origin=origin)
