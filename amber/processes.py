@@ -37,11 +37,15 @@ class ProcessSpec:
         name: Service name (also its liveliness token ``<robot>/<name>/alive``).
         args: Builds the service's own arguments (after the common Zenoh flags).
         needs: Services that must be alive before this one starts.
+        command: ``service`` (``amber service NAME`` with the common Zenoh flags) or
+            ``router`` (``amber router`` with only its own flags: a Zenoh router run as a
+            supervised process, so the services can outlive it and reconnect).
     """
 
     name: str
     args: Callable[[LaunchContext], list[str]]
     needs: tuple[str, ...] = ()
+    command: str = "service"
 
     @property
     def module(self) -> str:
@@ -50,6 +54,8 @@ class ProcessSpec:
 
     def available(self) -> bool:
         """True if this service's node exists in this installation."""
+        if self.command == "router":
+            return True
         try:
             return importlib.util.find_spec(self.module) is not None
         except ModuleNotFoundError:

@@ -110,6 +110,15 @@ class Supervisor:
 
     def command(self, spec: ProcessSpec) -> list[str]:
         """The command line that starts ``spec``."""
+        if spec.command == "router":
+            return [
+                self.python,
+                "-m",
+                "amber.cli",
+                "router",
+                *self.options.service_args.get(spec.name, []),
+                *spec.args(self.context),
+            ]
         return [
             self.python,
             "-m",
@@ -210,9 +219,18 @@ class Supervisor:
         if self.options.hang_timeout_s <= 0:
             return
         now = time.monotonic() if now is None else now
+        # While a supervised router is away every token vanishes with it: the services are
+        # waiting to reconnect, not hung (the router itself is judged by its own liveness).
+        router_down = any(
+            p.spec.command == "router" and not self.is_alive(p.spec.name)
+            for p in self.processes.values()
+        )
         for proc in self.processes.values():
             if proc.popen is None or proc.popen.poll() is not None:
                 proc.was_alive, proc.lost_since = False, None
+                continue
+            if router_down and proc.spec.command != "router":
+                proc.lost_since = None
                 continue
             if self.is_alive(proc.spec.name):
                 proc.was_alive, proc.lost_since = True, None

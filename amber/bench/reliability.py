@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import itertools
 import json
 import math
@@ -241,6 +242,26 @@ class RunningStack:
         return False
 
 
+def router_connected(session: zenoh.Session) -> bool:
+    """True while a client ``session`` is connected to a router."""
+    return bool(list(session.info.routers_zid()))
+
+
+def wait_port_open(endpoint: str, timeout_s: float) -> bool:
+    """Wait (wall clock) until ``tcp/HOST:PORT`` accepts a TCP connection."""
+    host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with contextlib.suppress(OSError), socket.create_connection((host, int(port)), 0.5):
+            return True
+        time.sleep(0.1)  # retry period
+    return False
+
+
+ROUTER = "router"
+"""Name of the supervised router process (``separate_router``)."""
+
+
 @contextlib.contextmanager
 def running_stack(
     services: Sequence[str],
@@ -250,18 +271,29 @@ def running_stack(
     secure: bool = False,
     rtf: float = 1.0,
     extra: dict[str, str] | None = None,
+    separate_router: bool = False,
 ) -> Iterator[RunningStack]:
-    """Start ``services`` under the supervisor against a router in this process."""
+    """Start ``services`` under the supervisor against a router in this process.
+
+    With ``separate_router`` the router is instead a supervised process of its own
+    (``amber router``, restarted like any service), every service and this process's
+    session are its clients, and the router counts as alive while this session is
+    connected to it.
+    """
     from amber.cli import LivelinessView, map_path_for, open_router_session, read_credentials
     from amber.common.world import load_world
-    from amber.processes import LaunchContext, available_processes
+    from amber.processes import LaunchContext, ProcessSpec, available_processes
     from amber.supervisor import Supervisor, SupervisorOptions
 
     world_path = ROOT / "worlds" / "default_room.toml"
     world = load_world(world_path)
     specs = [spec for spec in available_processes() if spec.name in services]
     specs = [
-        type(spec)(spec.name, spec.args, tuple(n for n in spec.needs if n in services))
+        dataclasses.replace(
+            spec,
+            needs=tuple(n for n in spec.needs if n in services)
+            + ((ROUTER,) if separate_router else ()),
+        )
         for spec in specs
     ]
     context = LaunchContext(
@@ -285,25 +317,48 @@ def running_stack(
         for spec in specs:
             service_args[spec.name] = ["--user", spec.name]
             service_env[spec.name]["AMBER_PASSWORD"] = credentials[spec.name]
-    with open_router_session(options) as session:
-        view = LivelinessView(session, robot)
-        supervisor = Supervisor(
-            specs,
-            context,
-            SupervisorOptions(
-                log_dir=log_dir,
-                common_args=child_args,
-                service_args=service_args,
-                service_env=service_env,
-                stop_deadline_s=10.0,
-            ),
-            view.is_alive,
-        )
-        stack = RunningStack(session, Keys(robot), endpoint, supervisor, view, marker)
-        try:
-            yield stack
-        finally:
-            supervisor.stop()
+    if separate_router:
+        assert not secure, "the separate router runs the open configuration"
+        child_args += ["--mode", "client"]
+        specs.insert(0, ProcessSpec(ROUTER, lambda _ctx: ["--listen", endpoint], command=ROUTER))
+        service_env[ROUTER] = {"AMBER_BENCH_MARKER": marker}
+    holder: list[Callable[[str], bool]] = [lambda _name: False]
+    supervisor = Supervisor(
+        specs,
+        context,
+        SupervisorOptions(
+            log_dir=log_dir,
+            common_args=child_args,
+            service_args=service_args,
+            service_env=service_env,
+            stop_deadline_s=10.0,
+        ),
+        lambda name: holder[0](name),
+    )
+    try:
+        if separate_router:
+            supervisor.poll()  # the router has no needs: it starts now
+            if not wait_port_open(endpoint, 60.0):
+                raise RuntimeError(f"the supervised router did not listen on {endpoint}")
+            session_cm: Any = open_session(
+                SessionOptions(mode="client", connect=[endpoint], robot=robot)
+            )
+        else:
+            session_cm = open_router_session(options)
+        with session_cm as session:
+            view = LivelinessView(session, robot)
+            if separate_router:
+                holder[0] = lambda name: (
+                    router_connected(session) if name == ROUTER else view.is_alive(name)
+                )
+            else:
+                holder[0] = view.is_alive
+            try:
+                yield RunningStack(session, Keys(robot), endpoint, supervisor, view, marker)
+            finally:
+                supervisor.stop()  # while this session (or router) is still open
+    finally:
+        supervisor.stop()
 
 
 # ----------------------------------------------------------------------- fuzz
@@ -749,8 +804,6 @@ def kills(log_dir: Path, seed: int, timeout_s: float = 1800.0) -> dict[str, Any]
     and count against the plan what the store holds."""
     from amber.common.bus import call
     from amber.processes import launch_pose_file
-    from amber.services.scan_mission.service import STORE_NAME
-    from amber.services.scan_mission.store import ResultsStore
 
     rng = random.Random(seed)
     results_dir = log_dir / "results"
@@ -843,6 +896,26 @@ def kills(log_dir: Path, seed: int, timeout_s: float = 1800.0) -> dict[str, Any]
         out["kill_mission_state"] = latest[0].state if latest[0] is not None else "unknown"
         out["kill_mission_finished"] = finished
         out["kill_restarts"] = {n: p.restarts for n, p in stack.supervisor.processes.items()}
+    out.update(
+        kills=len(events),
+        kill_events=events,
+        kill_states_seen=states,
+        **store_figures(results_dir, mission_id, "kill"),
+        kill_wall_s=round(time.monotonic() - started, 1),
+    )
+    return out
+
+
+def store_figures(results_dir: Path, mission_id: str, prefix: str) -> dict[str, Any]:
+    """The mission's stored rows against its plan.
+
+    ``lost_measurements`` = planned points without a row, ``duplicated_measurements`` =
+    extra rows for a point plus rows for unplanned points; ``<prefix>_fault_rows`` counts
+    rows whose reason blames a dependency (a fault must pause, never be stored).
+    """
+    from amber.services.scan_mission.service import STORE_NAME
+    from amber.services.scan_mission.store import ResultsStore
+
     with ResultsStore(results_dir / STORE_NAME) as store:
         plan = store.plan(mission_id)
         rows = store.rows(mission_id)
@@ -854,20 +927,152 @@ def kills(log_dir: Path, seed: int, timeout_s: float = 1800.0) -> dict[str, Any]
         if r["status"] != "measured" and any(w in r["reason"].lower() for w in FAULT_WORDS)
     ]
     stamps = [float(r["stamp"]) for r in rows if r["status"] == "measured"]
+    return {
+        f"{prefix}_points_planned": len(planned_ids),
+        f"{prefix}_points_measured": sum(r["status"] == "measured" for r in rows),
+        f"{prefix}_points_unreachable": sum(r["status"] == "unreachable" for r in rows),
+        f"{prefix}_points_skipped": sum(r["status"] == "skipped" for r in rows),
+        "lost_measurements": len(planned_ids - set(ids)),
+        "duplicated_measurements": len(ids)
+        - len(set(ids))
+        + sum(i not in planned_ids for i in ids),
+        f"{prefix}_fault_rows": len(fault_rows),
+        f"{prefix}_fault_reasons": sorted({r["reason"][:120] for r in fault_rows}),
+        f"{prefix}_stamps_increasing": all(b > a for a, b in itertools.pairwise(stamps)),
+    }
+
+
+# ---------------------------------------------------------------------- router
+MISSION_STATES = ("planning", "running", "paused", "completed", "canceled", "failed")
+
+
+def mission_log_states(log_path: Path, mission_id: str) -> list[str]:
+    """The state changes the mission node logged for ``mission_id``, in order.
+
+    The node logs ``mission ID STATE: detail`` on each change (its log outlives the
+    outages a subscriber in this process misses).
+    """
+    if not log_path.exists():
+        return []
+    prefix = f"mission {mission_id} "
+    states = []
+    for line in log_path.read_text(errors="replace").splitlines():
+        _, found, rest = line.partition(prefix)
+        state = rest.split(":", 1)[0]
+        if found and state in MISSION_STATES:
+            states.append(state)
+    return states
+
+
+def router_failure(
+    log_dir: Path,
+    seed: int,
+    router_kills: int = 2,
+    timeout_s: float = 1800.0,
+    spec: mission.MissionSpec = KILL_SPEC,
+) -> dict[str, Any]:
+    """kill -9 the supervised Zenoh router ``router_kills`` times during a short mission.
+
+    Every service and this process are clients of the router (as on several hosts,
+    ``deploy/MULTI_HOST.md``), so its death cuts every link: the supervisor restarts it,
+    every service must reconnect by itself (none is restarted), the mission pauses while
+    its dependencies are unreachable and resumes on its own. Counted against the plan
+    like the kills.
+    """
+    from amber.common.bus import call
+    from amber.processes import launch_pose_file
+
+    rng = random.Random(seed)
+    results_dir = log_dir / "results"
+    started = time.monotonic()
+    mission_id = f"router-{uuid.uuid4().hex[:8]}"
+    events: list[dict[str, Any]] = []
+    states: list[str] = []
+    out: dict[str, Any] = {"router_mission_id": mission_id}
+    end_states = ("completed", "canceled", "failed")
+    extra = {"results_dir": str(results_dir), "pose_file": launch_pose_file(log_dir)}
+    with running_stack(
+        KILL_SERVICES, log_dir, robot="relrouter", rtf=4.0, extra=extra, separate_router=True
+    ) as stack:
+        if not stack.wait_all_alive(180.0):
+            return {**out, "router_error": "stack did not come alive"}
+        latest: list[mission.MissionProgress | None] = [None]
+
+        def on_state(progress: mission.MissionProgress) -> None:
+            if progress.mission_id == mission_id and (not states or states[-1] != progress.state):
+                states.append(progress.state)
+
+        _sub = subscribe(
+            stack.session, stack.keys.scan_mission_state, mission.MissionProgress, on_state
+        )
+        call(
+            stack.session,
+            stack.keys.scan_mission_srv_start,
+            mission.StartRequest(spec=spec, mission_id=mission_id),
+            mission.MissionProgress,
+            timeout=30.0,
+        )
+
+        def poll(predicate: Callable[[mission.MissionProgress], bool]) -> bool:
+            status = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
+            latest[0] = status or latest[0]
+            return latest[0] is not None and predicate(latest[0])
+
+        if not _supervise_until(
+            stack, lambda: poll(lambda p: p.points.planned > 0 or p.state in end_states), 600.0
+        ):
+            return {**out, "router_error": "the mission was not planned"}
+        assert latest[0] is not None
+        planned = latest[0].points.planned
+        router = stack.supervisor.processes[ROUTER]
+        services = [n for n in stack.supervisor.processes if n != ROUTER]
+        restarts_before = {n: stack.supervisor.processes[n].restarts for n in services}
+        for index in range(router_kills):
+            target = max(1, round(planned * (index + 1) / (router_kills + 1)))
+
+            def reached(t: int = target) -> bool:
+                return poll(lambda p: p.points.done >= t or p.state in end_states)
+
+            if not _supervise_until(stack, reached, timeout_s):
+                return {**out, "router_error": f"no progress before router kill {index + 1}"}
+            if latest[0] is not None and latest[0].state in end_states:
+                break
+            delay = rng.uniform(0.0, 4.0)
+            _supervise_until(stack, lambda: False, delay)
+            if router.popen is None:
+                continue
+            done_before = latest[0].points.done if latest[0] is not None else -1
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(router.popen.pid, signal.SIGKILL)
+            killed_at = time.monotonic()
+            event: dict[str, Any] = {"points_done_before": done_before, "delay_s": round(delay, 2)}
+            _supervise_until(stack, lambda: not router_connected(stack.session), 30.0)
+            event["router_back"] = _supervise_until(
+                stack, lambda: router_connected(stack.session), 120.0
+            )
+            event["router_back_after_s"] = round(time.monotonic() - killed_at, 1)
+            event["services_reconnected"] = _supervise_until(
+                stack, stack.supervisor.all_alive, 120.0
+            )
+            event["services_back_after_s"] = round(time.monotonic() - killed_at, 1)
+            events.append(event)
+        finished = _supervise_until(stack, lambda: poll(lambda p: p.state in end_states), timeout_s)
+        out["router_mission_state"] = latest[0].state if latest[0] is not None else "unknown"
+        out["router_mission_finished"] = finished
+        out["router_restarts"] = router.restarts
+        # Reconnected by themselves: no service was restarted (hang watchdog, crash).
+        out["router_service_restarts"] = {
+            n: stack.supervisor.processes[n].restarts - restarts_before[n] for n in services
+        }
+    logged = mission_log_states(log_dir / "scan_mission.log", mission_id)
     out.update(
-        kills=len(events),
-        kill_events=events,
-        kill_states_seen=states,
-        kill_points_planned=len(planned_ids),
-        kill_points_measured=sum(r["status"] == "measured" for r in rows),
-        kill_points_unreachable=sum(r["status"] == "unreachable" for r in rows),
-        kill_points_skipped=sum(r["status"] == "skipped" for r in rows),
-        lost_measurements=len(planned_ids - set(ids)),
-        duplicated_measurements=len(ids) - len(set(ids)) + sum(i not in planned_ids for i in ids),
-        kill_fault_rows=len(fault_rows),
-        kill_fault_reasons=sorted({r["reason"][:120] for r in fault_rows}),
-        kill_stamps_increasing=all(b > a for a, b in itertools.pairwise(stamps)),
-        kill_wall_s=round(time.monotonic() - started, 1),
+        router_kills=len(events),
+        router_events=events,
+        router_states_seen=states,
+        router_logged_states=logged,
+        router_pauses=logged.count("paused"),
+        **store_figures(results_dir, mission_id, "router"),
+        router_wall_s=round(time.monotonic() - started, 1),
     )
     return out
 
@@ -893,7 +1098,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--log-dir", type=Path, default=Path("logs/bench_reliability"))
     parser.add_argument(
-        "--skip", default="", help="comma list of kills,fuzz,security,cycles to skip"
+        "--skip", default="", help="comma list of kills,router,fuzz,security,cycles to skip"
     )
     args = parser.parse_args(list(argv) if argv is not None else None)
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
@@ -906,8 +1111,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     started = time.monotonic()
     report: dict[str, Any] = {}
+    totals = {"lost_measurements": 0, "duplicated_measurements": 0}
+
+    def add_mission_phase(prefix: str, figures: dict[str, Any]) -> None:
+        """Phase figures, with its lost/duplicated counts prefixed and added to the totals."""
+        for name in totals:
+            if name in figures:
+                count = figures.pop(name)
+                report[f"{prefix}_{name}"] = count
+                totals[name] += count
+        report.update(figures)
+
     if "kills" not in skip:
-        report.update(kills(args.log_dir / "kills", args.seed))
+        add_mission_phase("kill", kills(args.log_dir / "kills", args.seed))
+    if "router" not in skip:
+        add_mission_phase("router", router_failure(args.log_dir / "router", args.seed))
     if "fuzz" not in skip:
         with running_stack(services, args.log_dir / "fuzz", robot="relfuzz") as stack:
             if not stack.wait_all_alive(120.0):
@@ -938,6 +1156,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         report.update(security(args.log_dir / "security"))
     if "cycles" not in skip:
         report.update(stack_cycles(cycle_services, args.cycles, args.log_dir / "cycles"))
+    # Over every mission phase of the bench that ran.
+    report.update(totals)
     report["wall_s"] = round(time.monotonic() - started, 1)
     if args.json:
         print(json.dumps(report))

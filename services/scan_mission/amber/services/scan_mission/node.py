@@ -540,9 +540,16 @@ def body(ctx: NodeContext) -> None:
         except (DependencyUnavailable, TimeoutExpired) as exc:
             raise MissionError(f"no localised pose: {exc}", code="dependency_unavailable") from exc
 
+    logged_state: dict[str, str] = {}
+
     def on_progress(progress: MissionProgress) -> None:
         service.note_progress(progress)
         state_pub.put(progress)
+        # Each state change in the log too: the bus loses what is published while a
+        # router or link is down, the log does not.
+        if logged_state.get(progress.mission_id) != progress.state:
+            logged_state[progress.mission_id] = progress.state
+            ctx.log.info("mission %s %s: %s", progress.mission_id, progress.state, progress.detail)
 
     def make_runner(store: ResultsStore, mission_id: str) -> MissionRunner:
         sensors.safety.begin()
