@@ -26,7 +26,8 @@ class LaunchContext:
     seed: int
     extra: dict[str, str] = field(default_factory=dict)
     """Per-launch settings: ``results_dir`` (the mission's store and reports) and
-    ``pose_file`` (localisation's last pose, unique to this launch)."""
+    ``pose_file`` (localisation's last pose, unique to this launch), ``require_operator``
+    (any non-empty value: the mission moves only while an operator console is connected)."""
 
 
 @dataclass(frozen=True)
@@ -103,7 +104,10 @@ def launch_pose_file(log_dir: Path) -> str:
 
 
 def _mission_args(ctx: LaunchContext) -> list[str]:
-    return ["--results-dir", ctx.extra.get("results_dir", "results")]
+    args = ["--results-dir", ctx.extra.get("results_dir", "results")]
+    if ctx.extra.get("require_operator"):
+        args.append("--require-operator")
+    return args
 
 
 def _no_args(_ctx: LaunchContext) -> list[str]:

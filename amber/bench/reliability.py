@@ -53,8 +53,10 @@ import json
 import math
 import os
 import random
+import shutil
 import signal
 import socket
+import subprocess
 import sys
 import time
 import uuid
@@ -272,13 +274,15 @@ def running_stack(
     rtf: float = 1.0,
     extra: dict[str, str] | None = None,
     separate_router: bool = False,
+    listen_extra: Sequence[str] = (),
 ) -> Iterator[RunningStack]:
     """Start ``services`` under the supervisor against a router in this process.
 
     With ``separate_router`` the router is instead a supervised process of its own
     (``amber router``, restarted like any service), every service and this process's
     session are its clients, and the router counts as alive while this session is
-    connected to it.
+    connected to it. ``listen_extra``: more endpoints the in-process router listens on
+    (another host's side of a link).
     """
     from amber.cli import LivelinessView, map_path_for, open_router_session, read_credentials
     from amber.common.world import load_world
@@ -306,7 +310,7 @@ def running_stack(
     )
     endpoint = free_endpoint()
     marker = uuid.uuid4().hex
-    options = SessionOptions(mode="router", listen=[endpoint], robot=robot)
+    options = SessionOptions(mode="router", listen=[endpoint, *listen_extra], robot=robot)
     child_args = ["--connect", endpoint, "--robot", robot]
     service_args: dict[str, list[str]] = {}
     service_env = {spec.name: {"AMBER_BENCH_MARKER": marker} for spec in specs}
@@ -1077,6 +1081,329 @@ def router_failure(
     return out
 
 
+# --------------------------------------------------------------------- network
+#: The link between the robot and the operator host: one-way delay, jitter, loss (each
+#: direction; ``tc netem`` on both ends of the veth pair).
+NETEM = ("delay", "50ms", "10ms", "loss", "2%")
+#: Wall seconds the link stays down in the partition.
+PARTITION_S = 20.0
+#: Wall seconds after the cut by which the robot must have stopped: the Zenoh lease
+#: (3 s) for the console token to vanish, one operator poll, the base's braking.
+STOP_GRACE_S = 6.0
+#: Displacement (m) and joint motion (rad) below which the robot counts as standing still.
+STILL_M = 0.01
+STILL_RAD = 0.01
+
+
+def _ip(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30)
+
+
+@dataclass
+class OperatorHost:
+    """A network namespace joined to this one by a veth pair (the operator's host)."""
+
+    namespace: str
+    robot_if: str
+    operator_if: str
+    robot_ip: str
+    operator_ip: str
+    netem: bool = False
+    netem_error: str = ""
+
+    def run(self, argv: Sequence[str], **kwargs: Any) -> subprocess.Popen[bytes]:
+        """Start ``argv`` inside the operator's namespace."""
+        return subprocess.Popen(["ip", "netns", "exec", self.namespace, *argv], **kwargs)
+
+    def link(self, up: bool) -> None:
+        """Bring the robot's end of the link up or down (a cut the operator cannot see
+        coming: its end stays up)."""
+        result = _ip("link", "set", self.robot_if, "up" if up else "down")
+        if result.returncode != 0:
+            raise RuntimeError(f"ip link set {self.robot_if}: {result.stderr.strip()}")
+
+
+def namespaces_unavailable() -> str:
+    """Why network namespaces cannot be made here ("" if they can)."""
+    if os.geteuid() != 0:
+        return "network namespaces need root (CI runs as root)"
+    if shutil.which("ip") is None:
+        return "iproute2 (ip) is not installed"
+    return ""
+
+
+@contextlib.contextmanager
+def operator_host(rng: random.Random, netem: Sequence[str] = NETEM) -> Iterator[OperatorHost]:
+    """Make the operator's namespace and the veth link; remove both on exit."""
+    tag = f"{rng.randrange(16**6):06x}"
+    subnet = f"10.{rng.randrange(100, 250)}.{rng.randrange(256)}"
+    host = OperatorHost(f"amber-op-{tag}", f"amr{tag}", f"amo{tag}", f"{subnet}.1", f"{subnet}.2")
+    ns = ["netns", "exec", host.namespace, "ip"]
+    steps = [
+        ["netns", "add", host.namespace],
+        ["link", "add", host.robot_if, "type", "veth", "peer", "name", host.operator_if],
+        ["link", "set", host.operator_if, "netns", host.namespace],
+        ["addr", "add", f"{host.robot_ip}/24", "dev", host.robot_if],
+        ["link", "set", host.robot_if, "up"],
+        [*ns, "addr", "add", f"{host.operator_ip}/24", "dev", host.operator_if],
+        [*ns, "link", "set", host.operator_if, "up"],
+        [*ns, "link", "set", "lo", "up"],
+    ]
+    try:
+        for step in steps:
+            result = _ip(*step)
+            if result.returncode != 0:
+                raise RuntimeError(f"ip {' '.join(step)}: {result.stderr.strip()}")
+        errors = []
+        for prefix, dev in (
+            ([], host.robot_if),
+            (["ip", "netns", "exec", host.namespace], host.operator_if),
+        ):
+            result = subprocess.run(
+                [*prefix, "tc", "qdisc", "add", "dev", dev, "root", "netem", *netem],
+                capture_output=True,
+                text=True,
+                timeout=30,
+            )
+            if result.returncode != 0:
+                errors.append(f"tc netem on {dev}: {result.stderr.strip()}")
+        host.netem = not errors
+        host.netem_error = "; ".join(errors)
+        yield host
+    finally:
+        _ip("link", "del", host.robot_if)  # removes its peer too
+        _ip("netns", "del", host.namespace)
+
+
+def _still(
+    samples: Sequence[tuple[float, float, float, tuple[float, ...]]], start: float, end: float
+) -> tuple[float, float]:
+    """Largest base displacement (m) and joint change (rad) between samples in [start, end]."""
+    window = [s for s in samples if start <= s[0] <= end]
+    if len(window) < 2:
+        return math.inf, math.inf
+    x0, y0, joints0 = window[0][1], window[0][2], window[0][3]
+    moved = max(math.hypot(x - x0, y - y0) for _, x, y, _ in window)
+    turned = max(
+        (abs(a - b) for _, _, _, joints in window for a, b in zip(joints, joints0, strict=False)),
+        default=0.0,
+    )
+    return moved, turned
+
+
+def network(
+    log_dir: Path,
+    seed: int,
+    timeout_s: float = 1800.0,
+    spec: mission.MissionSpec = KILL_SPEC,
+    partition_s: float = PARTITION_S,
+) -> dict[str, Any]:
+    """The robot and the operator on two hosts: this namespace and one made for the
+    operator, joined by a veth pair with ``tc netem`` (:data:`NETEM`) on both ends.
+
+    The robot's stack runs here (router in this process, also listening on the robot's
+    end of the link); the operator's console is ``amber mission start --wait`` in its
+    namespace, a Zenoh client of the robot's router (``deploy/MULTI_HOST.md``). The
+    mission service runs with ``--require-operator``.
+
+    * ``netem_mission_completed``: a mission started from the operator's side completes
+      (the console exits 0) with every planned point stored once.
+    * ``partition_recovered``: during a second mission the link is cut for
+      ``partition_s`` (robot end down). The mission must pause, the robot (sim ground
+      truth, joint states) stand still from :data:`STOP_GRACE_S` after the cut until the
+      link returns, and the mission complete after it with every point stored once.
+    """
+    from amber.processes import launch_pose_file
+
+    why = namespaces_unavailable()
+    if why:
+        return {"network_skipped": why}
+    rng = random.Random(seed)
+    results_dir = log_dir / "results"
+    started = time.monotonic()
+    out: dict[str, Any] = {}
+    extra = {
+        "results_dir": str(results_dir),
+        "pose_file": launch_pose_file(log_dir),
+        "require_operator": "1",
+    }
+    try:
+        host_cm = operator_host(rng)
+        host = host_cm.__enter__()
+    except RuntimeError as exc:
+        return {"network_skipped": f"cannot make the operator's namespace: {exc}"}
+    try:
+        port = int(free_endpoint().rsplit(":", 1)[1])
+        robot_endpoint = f"tcp/{host.robot_ip}:{port}"
+        out["netem_applied"] = host.netem
+        if not host.netem:
+            out["netem_error"] = host.netem_error
+        with running_stack(
+            KILL_SERVICES,
+            log_dir,
+            robot="relnet",
+            rtf=4.0,
+            extra=extra,
+            listen_extra=[robot_endpoint],
+        ) as stack:
+            if not stack.wait_all_alive(180.0):
+                return {**out, "network_error": "stack did not come alive"}
+            truth: Latest[core.Odometry] = Latest()
+            joints: Latest[core.JointState] = Latest()
+            samples: list[tuple[float, float, float, tuple[float, ...]]] = []
+
+            def on_truth(odom: core.Odometry) -> None:
+                truth(odom)
+                state = joints.get()
+                p = odom.pose.pose.position
+                samples.append((time.monotonic(), p.x, p.y, tuple(state.position) if state else ()))
+
+            _subs = [
+                subscribe(stack.session, stack.keys.sim_ground_truth, core.Odometry, on_truth),
+                subscribe(stack.session, stack.keys.sim_joint_states, core.JointState, joints),
+            ]
+
+            def console(mission_id: str) -> tuple[subprocess.Popen[bytes], Path]:
+                """The operator's console, started in its namespace."""
+                log_path = log_dir / f"console-{mission_id}.log"
+                with log_path.open("wb") as log_file:
+                    proc = host.run(
+                        [
+                            sys.executable,
+                            "-m",
+                            "amber.cli",
+                            "mission",
+                            "start",
+                            "--walls",
+                            *[str(w) for w in spec.walls],
+                            "--spacing",
+                            f"{spec.spacing:g}",
+                            "--heights",
+                            *[f"{h:g}" for h in spec.heights],
+                            "--id",
+                            mission_id,
+                            "--wait",
+                            "--timeout",
+                            f"{timeout_s:g}",
+                            "--mode",
+                            "client",
+                            "--connect",
+                            robot_endpoint,
+                            "--robot",
+                            stack.keys.robot,
+                        ],
+                        cwd=ROOT,
+                        stdout=log_file,
+                        stderr=subprocess.STDOUT,
+                        stdin=subprocess.DEVNULL,
+                        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                        start_new_session=True,
+                    )
+                return proc, log_path
+
+            def finish(proc: subprocess.Popen[bytes]) -> int | None:
+                ended = _supervise_until(stack, lambda: proc.poll() is not None, timeout_s)
+                if not ended:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait(10)
+                    return None
+                return proc.returncode
+
+            # --- a whole mission across the link
+            mission_id = f"netem-{uuid.uuid4().hex[:8]}"
+            proc, _log = console(mission_id)
+            code = finish(proc)
+            status = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
+            figures = store_figures(results_dir, mission_id, "netem")
+            completed = (
+                code == 0
+                and status is not None
+                and status.state == "completed"
+                and figures["lost_measurements"] == 0
+                and figures["duplicated_measurements"] == 0
+            )
+            lost = figures.pop("lost_measurements")
+            duplicated = figures.pop("duplicated_measurements")
+            out.update(
+                netem_mission_id=mission_id,
+                netem_console_exit=code,
+                netem_mission_state=status.state if status else "unknown",
+                netem_mission_completed=completed if host.netem else None,
+                veth_mission_completed=completed,
+                **figures,
+                netem_lost_measurements=lost,
+                netem_duplicated_measurements=duplicated,
+            )
+
+            # --- the same mission with the link cut for partition_s
+            mission_id = f"cut-{uuid.uuid4().hex[:8]}"
+            proc, _log = console(mission_id)
+            states: list[str] = []
+
+            def poll(predicate: Callable[[mission.MissionProgress], bool]) -> bool:
+                progress = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
+                if progress is not None and (not states or states[-1] != progress.state):
+                    states.append(progress.state)
+                return progress is not None and predicate(progress)
+
+            end_states = ("completed", "canceled", "failed")
+            if not _supervise_until(
+                stack, lambda: poll(lambda p: p.points.planned > 0 or p.state in end_states), 600.0
+            ):
+                return {**out, "network_error": "the partition mission was not planned"}
+            planned = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
+            target = max(1, (planned.points.planned if planned else 3) // 3)
+            _supervise_until(
+                stack,
+                lambda: poll(lambda p: p.points.done >= target or p.state in end_states),
+                timeout_s,
+            )
+            cut_at = time.monotonic()
+            host.link(up=False)
+            paused_during_cut = False
+            try:
+                while time.monotonic() - cut_at < partition_s:
+                    stack.supervisor.poll()
+                    paused_during_cut |= poll(lambda p: p.state == "paused")
+                    time.sleep(0.5)  # status poll period during the cut
+            finally:
+                host.link(up=True)
+            restored_at = time.monotonic()
+            moved, turned = _still(samples, cut_at + STOP_GRACE_S, restored_at)
+            code = finish(proc)
+            status = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
+            figures = store_figures(results_dir, mission_id, "partition")
+            lost = figures.pop("lost_measurements")
+            duplicated = figures.pop("duplicated_measurements")
+            still = moved <= STILL_M and turned <= STILL_RAD
+            out.update(
+                partition_mission_id=mission_id,
+                partition_s=partition_s,
+                partition_paused=paused_during_cut,
+                partition_robot_still=still,
+                partition_moved_m=round(moved, 4),
+                partition_joints_moved_rad=round(turned, 4),
+                partition_console_exit=code,
+                partition_mission_state=status.state if status else "unknown",
+                partition_states_seen=states,
+                **figures,
+                partition_lost_measurements=lost,
+                partition_duplicated_measurements=duplicated,
+                partition_recovered=paused_during_cut
+                and still
+                and code == 0
+                and status is not None
+                and status.state == "completed"
+                and lost == 0
+                and duplicated == 0,
+            )
+    finally:
+        host_cm.__exit__(None, None, None)
+    out["network_wall_s"] = round(time.monotonic() - started, 1)
+    return out
+
+
 # ----------------------------------------------------------------------- main
 def main(argv: Sequence[str] | None = None) -> int:
     """``amber bench reliability``."""
@@ -1098,7 +1425,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--log-dir", type=Path, default=Path("logs/bench_reliability"))
     parser.add_argument(
-        "--skip", default="", help="comma list of kills,router,fuzz,security,cycles to skip"
+        "--skip", default="", help="comma list of kills,router,network,fuzz,security,cycles to skip"
     )
     args = parser.parse_args(list(argv) if argv is not None else None)
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
@@ -1126,6 +1453,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         add_mission_phase("kill", kills(args.log_dir / "kills", args.seed))
     if "router" not in skip:
         add_mission_phase("router", router_failure(args.log_dir / "router", args.seed))
+    if "network" not in skip:
+        net = network(args.log_dir / "network", args.seed)
+        for name in totals:
+            for phase in ("netem", "partition"):
+                totals[name] += net.get(f"{phase}_{name}", 0)
+        report.update(net)
     if "fuzz" not in skip:
         with running_stack(services, args.log_dir / "fuzz", robot="relfuzz") as stack:
             if not stack.wait_all_alive(120.0):

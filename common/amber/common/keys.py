@@ -131,6 +131,17 @@ class Keys:
         """Wildcard selector for every liveliness token of this robot (subscribe only)."""
         return f"{self.robot}/*/alive"
 
+    def operator_console(self, console_id: str) -> str:
+        """Liveliness token key of one operator console (``amber mission ... --wait``)."""
+        if not console_id or any(c in console_id for c in "/*$?#"):
+            raise ValueError(f"invalid console id {console_id!r}")
+        return f"{self.robot}/operator/{console_id}/console"
+
+    @property
+    def operator_consoles(self) -> str:
+        """Wildcard selector for every operator console token (liveliness subscribe)."""
+        return f"{self.robot}/operator/*/console"
+
     @property
     def all_status(self) -> str:
         """Wildcard selector for every status key of this robot (subscribe only)."""

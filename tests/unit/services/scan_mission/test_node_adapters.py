@@ -9,7 +9,13 @@ import pytest
 from amber.common.geometry import SE2
 from amber.common.messages.core import RadiationReading
 from amber.services.scan_mission.errors import DependencyUnavailable
-from amber.services.scan_mission.node import RadiationIntegrator, pose_at, pose_history
+from amber.services.scan_mission.node import (
+    OperatorLink,
+    RadiationIntegrator,
+    pose_at,
+    pose_history,
+    wait_goal,
+)
 
 
 def test_pose_history_interpolates_and_wraps_yaw() -> None:
@@ -78,6 +84,7 @@ def test_base_adapter_keeps_the_planner_code_so_stale_localisation_pauses(
     status = ActionStatus(goal_id="g1", state=state, error_code=code) if state else None  # type: ignore[arg-type]
     base.client = _ScriptedClient(reject, status)  # type: ignore[assignment]
     base.wall_timeout = 1.0
+    base.operator = OperatorLink(None, required=False)
     with pytest.raises(MoveFailed) as failure:
         base.navigate(SE2(1.0, 1.0, 0.0), Tolerances())
     assert (failure.value.code in BASE_DEPENDENCY_CODES) is pauses
@@ -91,6 +98,7 @@ def test_arm_adapter_keeps_ik_failed_honest_and_unavailable_a_pause() -> None:
 
     arm = BusArm.__new__(BusArm)
     arm.wall_timeout = 1.0
+    arm.operator = OperatorLink(None, required=False)
     arm.client = _ScriptedClient(
         status=ActionStatus(goal_id="g1", state="aborted", error_code="ik_failed")
     )  # type: ignore[assignment]
@@ -136,3 +144,47 @@ def test_radiation_between_takes_the_windows_inside_the_interval() -> None:
     assert [r.counts for r in inside] == [4, 5, 6, 7]
     with pytest.raises(DependencyUnavailable):
         integrator.between(0.3, 1.5, wall_timeout=0.1)
+
+
+class _RunningGoal:
+    """An ActionClient whose goal executes until canceled (or for ``polls`` status polls)."""
+
+    def __init__(self, polls: int = 1_000_000) -> None:
+        self.polls, self.canceled = polls, False
+
+    def status(self, goal_id: str, *, wait_s: float = 0.0) -> object:
+        from amber.common.messages.actions import ActionStatus
+
+        self.polls -= 1
+        state = "canceled" if self.canceled else "succeeded" if self.polls <= 0 else "executing"
+        return ActionStatus(goal_id=goal_id, state=state)  # type: ignore[arg-type]
+
+    def cancel(self, goal_id: str) -> object:
+        self.canceled = True
+        return self.status(goal_id)
+
+
+def _required_link(present: bool) -> OperatorLink:
+    link = OperatorLink(None, required=False)
+    link.required = True  # as with --require-operator, without a bus
+    if present:
+        link._consoles.add("itest/operator/c1/console")
+    return link
+
+
+def test_a_lost_operator_console_cancels_the_move_and_pauses() -> None:
+    client = _RunningGoal()
+    link = _required_link(present=True)
+    link._consoles.clear()  # the console's token vanished while the goal runs
+    with pytest.raises(DependencyUnavailable, match="operator console lost"):
+        wait_goal(client, "g1", timeout=5.0, operator=link)  # type: ignore[arg-type]
+    assert client.canceled
+
+
+def test_with_a_console_the_move_runs_to_its_end_and_without_one_none_starts() -> None:
+    client = _RunningGoal(polls=3)
+    status = wait_goal(client, "g1", timeout=5.0, operator=_required_link(present=True))  # type: ignore[arg-type]
+    assert status.state == "succeeded" and not client.canceled
+    with pytest.raises(DependencyUnavailable, match="no operator console"):
+        _required_link(present=False).check()
+    OperatorLink(None, required=False).check()  # not required: never in the way

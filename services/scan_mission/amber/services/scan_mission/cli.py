@@ -14,6 +14,7 @@ import json
 import sys
 import threading
 import time
+import uuid
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -247,6 +248,13 @@ def _remote(args: argparse.Namespace) -> int:
     keys = Keys(options.robot)
     with open_session(options) as session:
         _wait_for_service(session, keys)
+        # A following console is an operator console: a mission service run with
+        # --require-operator moves the robot only while one holds its token.
+        console = (
+            session.liveliness().declare_token(keys.operator_console(uuid.uuid4().hex[:12]))
+            if getattr(args, "wait", False)
+            else None
+        )
         reply: MissionProgress | MissionListing
         if args.command == "start":
             reply = call(
@@ -279,6 +287,8 @@ def _remote(args: argparse.Namespace) -> int:
                 )
         else:
             print(progress_line(reply))
+        if console is not None:
+            console.undeclare()
         if isinstance(reply, MissionProgress) and getattr(args, "wait", False):
             return 0 if reply.state == "completed" else 1
     return 0

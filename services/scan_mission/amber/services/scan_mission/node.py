@@ -24,12 +24,15 @@ import faulthandler
 import math
 import signal
 import threading
+import time
 from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
+import zenoh
 
 from amber.common.bus import (
     ActionClient,
@@ -40,9 +43,10 @@ from amber.common.bus import (
     subscribe,
 )
 from amber.common.clock import SimClock
-from amber.common.errors import RemoteError, ServiceUnavailable, TimeoutExpired
+from amber.common.errors import AmberError, RemoteError, ServiceUnavailable, TimeoutExpired
 from amber.common.geometry import SE2, matrix_to_pose
 from amber.common.history import StampedHistory, interpolate_array, interpolate_se2
+from amber.common.messages.actions import ActionStatus
 from amber.common.messages.arm_planner import IkReply, IkRequest, MoveGoal, MoveResult
 from amber.common.messages.base_planner import NavigateGoal, NavigateResult
 from amber.common.messages.core import (
@@ -325,6 +329,72 @@ class BusSensors:
         return SE2.from_pose(truth.pose.pose) if truth is not None else None
 
 
+class OperatorLink:
+    """Whether an operator console is connected, from its liveliness tokens.
+
+    With ``required`` (``--require-operator``), the robot moves only while at least one
+    console (``amber mission start|resume --wait``) holds its token: a lost link (cut,
+    unplugged laptop, crashed console) shows as the token vanishing after the lease. The
+    base and arm adapters then cancel the running move (the base planner and the sim
+    stop the robot) and raise ``DependencyUnavailable``, so the runner pauses and retries
+    the move once a console is back. Without ``required`` this is inert.
+    """
+
+    def __init__(self, ctx: NodeContext | None, required: bool) -> None:
+        self.required = required and ctx is not None
+        self._consoles: set[str] = set()
+        self._lock = threading.Lock()
+        self._subscriber = (
+            ctx.session.liveliness().declare_subscriber(
+                ctx.keys.operator_consoles, self._on_token, history=True
+            )
+            if ctx is not None and required
+            else None
+        )
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._consoles.add(str(sample.key_expr))
+            else:
+                self._consoles.discard(str(sample.key_expr))
+
+    def present(self) -> bool:
+        """True if no console is required or one is connected."""
+        with self._lock:
+            return not self.required or bool(self._consoles)
+
+    def check(self) -> None:
+        """Raise ``DependencyUnavailable`` while a required console is missing."""
+        if not self.present():
+            raise DependencyUnavailable("no operator console connected: the robot waits, stopped")
+
+
+#: Wall seconds between operator-link checks while a move runs (``--require-operator``).
+OPERATOR_POLL_S = 0.5
+
+
+def wait_goal(
+    client: ActionClient[Any], goal_id: str, timeout: float, operator: OperatorLink
+) -> ActionStatus:
+    """Wait for a goal to end; cancel it and raise ``DependencyUnavailable`` if the
+    required operator console goes away meanwhile."""
+    if not operator.required:
+        return client.wait(goal_id, timeout=timeout)
+    deadline = time.monotonic() + timeout
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise ServiceUnavailable(f"goal {goal_id} did not finish within {timeout:.0f} s")
+        status = client.status(goal_id, wait_s=min(OPERATOR_POLL_S, remaining))
+        if status.state not in ("accepted", "executing"):
+            return status
+        if not operator.present():
+            with contextlib.suppress(AmberError):
+                client.cancel(goal_id)
+            raise DependencyUnavailable("operator console lost: move canceled, robot stopped")
+
+
 #: The action server's code for a goal id it does not know: the server restarted (kill -9,
 #: crash) while the goal ran. A pause and a retry of the move, never a failed point.
 GOAL_LOST = "unknown_goal"
@@ -333,17 +403,19 @@ GOAL_LOST = "unknown_goal"
 class BusBase:
     """:class:`~amber.services.scan_mission.runner.BaseMover` over the navigate action."""
 
-    def __init__(self, ctx: NodeContext, wall_timeout: float) -> None:
+    def __init__(self, ctx: NodeContext, wall_timeout: float, operator: OperatorLink) -> None:
         self.client = ActionClient(ctx.session, ctx.keys.base_planner_navigate, NavigateResult)
         self.wall_timeout = wall_timeout
+        self.operator = operator
 
     def navigate(self, pose: SE2, tolerances: Tolerances) -> None:
         goal = NavigateGoal(
             goal=pose.to_pose(), xy_tolerance=tolerances.xy, yaw_tolerance=tolerances.yaw
         )
+        self.operator.check()
         try:
             goal_id = self.client.send(goal)
-            status = self.client.wait(goal_id, timeout=self.wall_timeout)
+            status = wait_goal(self.client, goal_id, self.wall_timeout, self.operator)
         except ServiceUnavailable as exc:
             raise DependencyUnavailable(f"base planner: {exc.message}") from exc
         except RemoteError as exc:
@@ -366,15 +438,17 @@ class BusBase:
 class BusArm:
     """:class:`~amber.services.scan_mission.runner.ArmMover` over the arm planner."""
 
-    def __init__(self, ctx: NodeContext, wall_timeout: float) -> None:
+    def __init__(self, ctx: NodeContext, wall_timeout: float, operator: OperatorLink) -> None:
         self.ctx = ctx
         self.client = ActionClient(ctx.session, ctx.keys.arm_planner_move, MoveResult)
         self.wall_timeout = wall_timeout
+        self.operator = operator
 
     def _move(self, goal: MoveGoal) -> MoveTiming:
+        self.operator.check()
         try:
             goal_id = self.client.send(goal)
-            status = self.client.wait(goal_id, timeout=self.wall_timeout)
+            status = wait_goal(self.client, goal_id, self.wall_timeout, self.operator)
         except ServiceUnavailable as exc:
             raise DependencyUnavailable(f"arm planner: {exc.message}") from exc
         except RemoteError as exc:
@@ -502,6 +576,11 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         help="wall s a dependency may be away before the mission fails",
     )
     parser.add_argument(
+        "--require-operator",
+        action="store_true",
+        help="move only while an operator console (amber mission ... --wait) is connected",
+    )
+    parser.add_argument(
         "--wall-attenuation",
         type=float,
         default=None,
@@ -516,8 +595,9 @@ def body(ctx: NodeContext) -> None:
     args = ctx.args
     clock, clock_sub = SimClock.attach(ctx.session, ctx.keys)
     sensors = BusSensors(ctx, clock)
-    base = BusBase(ctx, args.move_timeout)
-    arm = BusArm(ctx, args.move_timeout)
+    operator = OperatorLink(ctx, args.require_operator)
+    base = BusBase(ctx, args.move_timeout, operator)
+    arm = BusArm(ctx, args.move_timeout, operator)
     kinematics = DetectorKinematics()
     state_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/state"))
     measurement_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/measurements"))
