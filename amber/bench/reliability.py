@@ -1404,6 +1404,125 @@ def network(
     return out
 
 
+# ------------------------------------------------------------------------ soak
+#: The soak's mission: every wall of default_room at the mission's default heights.
+SOAK_SPEC = mission.MissionSpec(walls="all", name="soak")
+#: Largest RSS growth of any service between the end of the first and the last mission.
+SOAK_RSS_GROWTH_TARGET = 0.10
+
+
+def process_resources(pid: int) -> dict[str, int]:
+    """RSS (kB), open file descriptors and threads of ``pid`` (from ``/proc``)."""
+    fields: dict[str, int] = {}
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        name, _, value = line.partition(":")
+        if name in ("VmRSS", "Threads"):
+            fields[name] = int(value.split()[0])
+    return {
+        "rss_kb": fields.get("VmRSS", 0),
+        "threads": fields.get("Threads", 0),
+        "fds": len(list(Path(f"/proc/{pid}/fd").iterdir())),
+    }
+
+
+def soak(
+    log_dir: Path,
+    missions: int = 3,
+    spec: mission.MissionSpec = SOAK_SPEC,
+    timeout_s: float = 7200.0,
+) -> dict[str, Any]:
+    """``missions`` missions back to back under one supervised stack (as ``amber up``).
+
+    After each mission ends and its report is written, every service's RSS, open fds
+    and threads are read from ``/proc``. ``soak_rss_growth_max`` is the largest per-service relative RSS growth
+    from the end of the first mission to the end of the last (target ≤ 10 %);
+    ``soak_fd_growth_max`` / ``soak_thread_growth_max`` the largest absolute growth of
+    fds and threads over the same span (target 0). A service restart during the soak
+    would reset its figures, so restarts are reported too.
+    """
+    from amber.common.bus import call
+    from amber.processes import launch_pose_file
+
+    results_dir = log_dir / "results"
+    started = time.monotonic()
+    extra = {"results_dir": str(results_dir), "pose_file": launch_pose_file(log_dir)}
+    out: dict[str, Any] = {"soak_spec": msgspec.to_builtins(spec)}
+    samples: list[dict[str, dict[str, int]]] = []
+    mission_ids: list[str] = []
+    completed = 0
+    end_states = ("completed", "canceled", "failed")
+    with running_stack(KILL_SERVICES, log_dir, robot="relsoak", rtf=4.0, extra=extra) as stack:
+        if not stack.wait_all_alive(180.0):
+            return {**out, "soak_error": "stack did not come alive"}
+        for _ in range(missions):
+            mission_id = f"soak-{uuid.uuid4().hex[:8]}"
+            mission_ids.append(mission_id)
+            call(
+                stack.session,
+                stack.keys.scan_mission_srv_start,
+                mission.StartRequest(spec=spec, mission_id=mission_id),
+                mission.MissionProgress,
+                timeout=30.0,
+            )
+            last: list[mission.MissionProgress | None] = [None]
+
+            def ended(
+                mid: str = mission_id, seen: list[mission.MissionProgress | None] = last
+            ) -> bool:
+                seen[0] = _mission_call(stack, stack.keys.scan_mission_srv_status, mid) or seen[0]
+                return seen[0] is not None and seen[0].state in end_states
+
+            if not _supervise_until(stack, ended, timeout_s):
+                out["soak_error"] = f"mission {mission_id} did not end"
+                break
+            completed += last[0] is not None and last[0].state == "completed"
+            # The end of a mission includes its report (written after the final state):
+            # sampling before it would count the report's first use of matplotlib as growth.
+            page = results_dir / mission_id / "report.html"
+            out.setdefault("soak_reports", 0)
+
+            def written(path: Path = page) -> bool:
+                return path.exists() and path.stat().st_size > 0
+
+            if _supervise_until(stack, written, 300.0):
+                out["soak_reports"] += 1
+            sample: dict[str, dict[str, int]] = {}
+            for name, proc in stack.supervisor.processes.items():
+                if proc.popen is not None:
+                    with contextlib.suppress(OSError):
+                        sample[name] = process_resources(proc.popen.pid)
+            samples.append(sample)
+        restarts = {n: p.restarts for n, p in stack.supervisor.processes.items()}
+    lost = duplicated = 0
+    for mission_id in mission_ids:
+        figures = store_figures(results_dir, mission_id, "soak")
+        lost += figures["lost_measurements"]
+        duplicated += figures["duplicated_measurements"]
+    out.update(
+        soak_missions=completed,
+        soak_missions_attempted=missions,
+        soak_samples=samples,
+        soak_restarts=restarts,
+        soak_lost_measurements=lost,
+        soak_duplicated_measurements=duplicated,
+    )
+    if len(samples) >= 2:
+        first, final = samples[0], samples[-1]
+        common_names = [n for n in first if n in final]
+        out["soak_rss_growth"] = {
+            n: round(final[n]["rss_kb"] / first[n]["rss_kb"] - 1.0, 4) for n in common_names
+        }
+        out["soak_rss_growth_max"] = max(out["soak_rss_growth"].values(), default=None)
+        out["soak_fd_growth_max"] = max(
+            (final[n]["fds"] - first[n]["fds"] for n in common_names), default=None
+        )
+        out["soak_thread_growth_max"] = max(
+            (final[n]["threads"] - first[n]["threads"] for n in common_names), default=None
+        )
+    out["soak_wall_s"] = round(time.monotonic() - started, 1)
+    return out
+
+
 # ----------------------------------------------------------------------- main
 def main(argv: Sequence[str] | None = None) -> int:
     """``amber bench reliability``."""
@@ -1424,8 +1543,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--cycle-services", help="services of the stack cycles (default: every available)"
     )
     parser.add_argument("--log-dir", type=Path, default=Path("logs/bench_reliability"))
+    parser.add_argument("--soak-missions", type=int, default=3, help="missions in the soak")
     parser.add_argument(
-        "--skip", default="", help="comma list of kills,router,network,fuzz,security,cycles to skip"
+        "--soak-spacing", type=float, default=SOAK_SPEC.spacing, help="soak missions' spacing, m"
+    )
+    parser.add_argument(
+        "--skip",
+        default="",
+        help="comma list of kills,router,network,soak,fuzz,security,cycles to skip",
     )
     args = parser.parse_args(list(argv) if argv is not None else None)
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
@@ -1459,6 +1584,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             for phase in ("netem", "partition"):
                 totals[name] += net.get(f"{phase}_{name}", 0)
         report.update(net)
+    if "soak" not in skip:
+        spec = msgspec.structs.replace(SOAK_SPEC, spacing=args.soak_spacing)
+        figures = soak(args.log_dir / "soak", args.soak_missions, spec)
+        for name in totals:
+            totals[name] += figures.get(f"soak_{name}", 0)
+        report.update(figures)
     if "fuzz" not in skip:
         with running_stack(services, args.log_dir / "fuzz", robot="relfuzz") as stack:
             if not stack.wait_all_alive(120.0):

@@ -15,6 +15,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -113,6 +114,11 @@ class MissionService:
         self._cancel_planning = threading.Event()
         # Set once the running mission has ended and only its report is left to write.
         self._reporting = threading.Event()
+        # Every report is drawn on this one thread: matplotlib caches an open font per
+        # thread (its font cache is keyed by thread id), so drawing each report on its
+        # mission's own thread left one more font file open, and its memory held, per
+        # mission (seen in the reliability soak).
+        self._report_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="report")
 
     # ------------------------------------------------------------ handlers
 
@@ -268,6 +274,7 @@ class MissionService:
         if runner is not None and self._alive():
             runner.cancel()
         self.wait(timeout)
+        self._report_thread.shutdown(wait=True)
         self.store.close()
 
     def _alive(self) -> bool:
@@ -315,7 +322,7 @@ class MissionService:
             )
         self._reporting.set()
         try:
-            self.write_report(mission_id)
+            self._report_thread.submit(self.write_report, mission_id).result()
         except Exception:
             log.exception("report of mission %s failed", mission_id)
 
