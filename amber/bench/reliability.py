@@ -1278,8 +1278,11 @@ def network(
                             *[str(w) for w in spec.walls],
                             "--spacing",
                             f"{spec.spacing:g}",
-                            "--heights",
-                            *[f"{h:g}" for h in spec.heights],
+                            *(
+                                ["--heights", *[f"{h:g}" for h in spec.heights]]
+                                if spec.heights
+                                else []
+                            ),
                             "--id",
                             mission_id,
                             "--wait",
