@@ -293,12 +293,13 @@ class Bridge:
         # One channel per shown topic of the topic table, named by its key's last part,
         # plus what record derives: the map (queried), transforms and measurement markers.
         self.topics = {t.short: t for t in shown()}
+        # Transforms all go to one /tf channel: odometry as odom → base_link, map → odom;
+        # no channel of their own (a channel made and dropped stays advertised, empty).
         self.channels: dict[str, Any] = {
-            name: self._channel_for(topic) for name, topic in self.topics.items()
+            name: self._channel_for(topic)
+            for name, topic in self.topics.items()
+            if name not in ("odom", "map_to_odom")
         }
-        # Transforms all go to one /tf channel: odometry as odom → base_link, map → odom.
-        self.channels.pop("odom", None)
-        self.channels.pop("map_to_odom", None)
         self._map_to_odom_seen = False
         self.channels["map"] = ch.GridChannel(
             f"/{keys.localization_srv_map.replace('/srv', '')}", context=ctx

@@ -133,6 +133,9 @@ def test_view_streams_the_robot_and_its_data(stack: Stack, tmp_path: Path) -> No
                 "robot": "/robot_description",
             }
             client.wait_for_topics(list(wanted.values()), timeout=30.0)
+            # Odometry and map→odom are shown as /tf only, not as empty channels too.
+            assert prefix + "sim/odom" not in client.channels
+            assert prefix + "localization/map_to_odom" not in client.channels
             # Everything the shipped layout shows is served.
             for topic in layout_topics(Keys(stack.keys.robot)).values():
                 assert topic in client.channels, topic
