@@ -42,6 +42,7 @@ import queue
 import signal
 import threading
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Self
 
@@ -274,6 +275,23 @@ def _json_bytes(raw: bytes) -> bytes | None:
         return None
 
 
+DERIVED_CHANNELS = ("map", "tf", "markers")
+"""Channel names the bridge makes itself (the queried map, transforms, markers)."""
+
+
+def channel_names(topics: Iterable[Topic]) -> dict[str, Topic]:
+    """Shown topics by channel name: the key's last part (``scan``, ``pose``), or
+    ``<service>_<last part>`` when an earlier topic or a derived channel has it already
+    (``mapping/pose`` next to ``localization/pose`` is ``mapping_pose``)."""
+    out: dict[str, Topic] = {}
+    for topic in topics:
+        name = topic.short
+        if name in out or name in DERIVED_CHANNELS:
+            name = f"{topic.service}_{topic.short}"
+        out[name] = topic
+    return out
+
+
 class Bridge:
     """Subscribes to the robot's keys and logs them to Foxglove channels of ``context``.
 
@@ -292,7 +310,7 @@ class Bridge:
         ctx = self.context
         # One channel per shown topic of the topic table, named by its key's last part,
         # plus what record derives: the map (queried), transforms and measurement markers.
-        self.topics = {t.short: t for t in shown()}
+        self.topics = channel_names(shown())
         # Transforms all go to one /tf channel: odometry as odom → base_link, map → odom;
         # no channel of their own (a channel made and dropped stays advertised, empty).
         self.channels: dict[str, Any] = {
@@ -434,8 +452,25 @@ class Bridge:
             self._log_status(message)
         elif name in ("state", "measurements"):
             self._log_mission(name, message)
-        elif self.topics.get(name) is not None and self.topics[name].show == "json":
-            self._log(name, msgspec.json.encode(message), message.stamp)
+        elif name in self.topics:
+            self._log_by_kind(name, self.topics[name], message)
+
+    def _log_by_kind(self, name: str, topic: Topic, message: Any) -> None:
+        """Any other shown topic, by its ``show`` kind (e.g. the mapping service's pose and
+        map next to localisation's)."""
+        stamp = float(getattr(message, "stamp", 0.0)) or self.sim_time
+        if topic.show == "json":
+            self._log(name, msgspec.json.encode(message), stamp)
+        elif topic.show == "pose":
+            self._log(name, pose_in_frame(stamp, message.frame_id, message.pose.pose), stamp)
+        elif topic.show == "poses":
+            self._log(name, poses_in_frame(stamp, message.frame_id, message.poses), stamp)
+        elif topic.show == "grid":
+            self._log(name, occupancy_grid(message), stamp)
+        elif topic.show == "point_cloud":
+            self._log(name, point_cloud(message), stamp)
+        elif topic.show == "laser_scan":
+            self._log(name, laser_scan(message), stamp)
 
     def _log_status(self, status: core.Status) -> None:
         import foxglove

@@ -108,3 +108,15 @@ def test_supervisor_passes_per_service_flags_and_environment(tmp_path: Path) -> 
     command = supervisor.command(supervisor.processes["sim"].spec)
     assert command[-5:] == ["--connect", "e", "--user", "sim", "--own"]
     assert "p" not in command  # the password travels in the environment, not argv
+
+
+def test_channel_names_are_unique_and_keep_localisation_as_the_pose() -> None:
+    from amber.common.topics import shown
+
+    names = record.channel_names(shown())
+    assert len(names) == len(shown())  # no topic lost to a name clash
+    assert names["pose"].name == "localization/pose"
+    assert names["scan"].name == "sim/scan"
+    for name, topic in names.items():
+        assert name in (topic.short, f"{topic.service}_{topic.short}")
+        assert name not in record.DERIVED_CHANNELS
