@@ -41,6 +41,12 @@ CANDIDATES: dict[str, tuple[DepthMount, ...]] = {
     "front+mast_1.8_down": (FRONT, DepthMount("depth_mast", (-0.20, 0.0, 1.80), 0.70)),
     "front+mast_2.0_down": (FRONT, DepthMount("depth_mast", (-0.30, 0.0, 2.00), 0.75)),
     "front+mast_2.0_steep": (FRONT, DepthMount("depth_mast", (-0.30, 0.0, 2.00), 0.90)),
+    "front+mast_2.0_0.8": (FRONT, DepthMount("depth_mast", (-0.30, 0.0, 2.00), 0.80)),
+    "front+mast_2.2_0.9": (FRONT, DepthMount("depth_mast", (-0.30, 0.0, 2.20), 0.90)),
+    "front_level+mast_2.0_steep": (
+        DepthMount("depth_sensor", MOUNTS.depth_xyz, 0.0),
+        DepthMount("depth_mast", (-0.30, 0.0, 2.00), 0.90),
+    ),
     "chosen": DEPTH_SENSORS,
 }
 HEIGHTS = (0.5, 0.9, 1.3)

@@ -119,6 +119,10 @@ def figures(results_dir: Path, mission_id: str) -> dict[str, Any]:
         "station_position_error_m": evaluation.get("station_position_error_m"),
         "station_position_error_m_median": evaluation.get("station_position_error_m_median"),
         "section_gap_m_max": summary.get("section_gap_m_max"),
+        # The arm against the TRUE world, from the sim's safety controller.
+        "arm_contacts": evaluation.get("arm_contacts"),
+        "min_arm_clearance_m": evaluation.get("min_arm_clearance_m"),
+        "protective_stops": evaluation.get("protective_stops"),
         "stations_visited": len(base_poses),
         "sim_duration_s": header.sim_elapsed,
         "time_budget_s": budget,

@@ -823,9 +823,17 @@ def kills(log_dir: Path, seed: int, timeout_s: float = 1800.0) -> dict[str, Any]
         return progress
 
     extra = {"results_dir": str(results_dir), "pose_file": launch_pose_file(log_dir)}
+    from amber.common.bus import subscribe
+    from amber.common.messages.core import SafetyStatus
+    from amber.services.scan_mission.node import SafetyTracker
+
     with running_stack(KILL_SERVICES, log_dir, robot="relkill", rtf=4.0, extra=extra) as stack:
         if not stack.wait_all_alive(180.0):
             return {**out, "kill_error": "stack did not come alive"}
+        # The arm against the TRUE world over the whole run (the sim's safety controller).
+        safety = SafetyTracker()
+        safety_sub = subscribe(stack.session, stack.keys.sim_safety, SafetyStatus, safety)
+        safety.begin()
         call(
             stack.session,
             stack.keys.scan_mission_srv_start,
@@ -900,6 +908,11 @@ def kills(log_dir: Path, seed: int, timeout_s: float = 1800.0) -> dict[str, Any]
         out["kill_mission_state"] = latest[0].state if latest[0] is not None else "unknown"
         out["kill_mission_finished"] = finished
         out["kill_restarts"] = {n: p.restarts for n, p in stack.supervisor.processes.items()}
+        true_world = safety.evaluation() or {}
+        out["arm_contacts"] = true_world.get("arm_contacts")
+        out["min_arm_clearance_m"] = true_world.get("min_arm_clearance_m")
+        out["protective_stops"] = true_world.get("protective_stops")
+        del safety_sub
     out.update(
         kills=len(events),
         kill_events=events,

@@ -195,13 +195,15 @@ class DepthMount:
 
 DEPTH_SENSORS: tuple[DepthMount, ...] = (
     DepthMount("depth_sensor", MOUNTS.depth_xyz, MOUNTS.depth_pitch),
-    DepthMount("depth_mast", (-0.30, 0.0, 2.00), 0.90),
+    DepthMount("depth_mast", (-0.30, 0.0, 2.20), 0.90),
 )
 """The depth cameras, chosen by measurement (``amber bench depth_coverage``,
 docs/BENCHMARKS.md): ``depth_sensor`` looks at the wall and floor ahead from 1.1 m;
-``depth_mast``, on a 2 m mast behind the arm, looks down 52° over the arm's workspace. With
-the front camera alone 77 % of the voxels the arm sweeps through at a station were never
-observed before it moved; with both, none (the seed robot also carried two Kinects)."""
+``depth_mast``, on a 2.2 m mast behind the arm, looks down 52° over the arm's workspace.
+With the front camera alone 77 % of the voxels the arm sweeps through at a station were
+never observed before it moved; with both, 0.1 % (the seed robot also carried two
+Kinects). A 2.2 m mast does not pass a 2.04 m door: a real robot needs it folding or
+telescopic."""
 
 
 def depth_mount(frame: str) -> DepthMount:
