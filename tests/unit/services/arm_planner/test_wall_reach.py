@@ -69,7 +69,10 @@ def test_wrist_depth_behind_flange_is_the_wrist_2_housing(planner: ArmPlanner) -
     assert 0.12 < depth < 0.16
 
 
-@pytest.mark.parametrize("standoff", [0.08, 0.12])
+# Not 0.08 m any more: the probe reaches 3.5 cm past the detector centre and the planner
+# keeps 2 cm from voxels that may stand up to one 4 cm voxel proud of the wall face, so at
+# a 0.08 m standoff the wall itself blocks some goals (the mission's standoff is 0.12 m).
+@pytest.mark.parametrize("standoff", [0.12, 0.16])
 def test_the_wall_cloud_never_blocks_a_goal_the_robot_alone_allows(
     sim: Simulation, standoff: float
 ) -> None:

@@ -191,7 +191,7 @@ class CollisionModel:
     """
 
     def __init__(
-        self, arm: ArmModel, *, environment_padding: float = 0.01, self_padding: float = 0.005
+        self, arm: ArmModel, *, environment_padding: float = 0.02, self_padding: float = 0.005
     ) -> None:
         self.arm = arm
         self.environment_padding = environment_padding

@@ -78,7 +78,7 @@ class ArmPlannerConfig:
             that reach them but are no obstacle (the floor is its own half-space), m.
     """
 
-    environment_padding: float = 0.01
+    environment_padding: float = 0.02
     self_padding: float = 0.005
     voxel_size: float = 0.04
     robot_filter_margin: float = 0.05
