@@ -295,3 +295,31 @@ def test_amber_up_secure_runs_the_stack_as_authenticated_clients(tmp_path: Path)
         up.wait(30)
     assert up.returncode == 0
     assert processes_connected_to(endpoint) == []
+
+
+def test_only_the_operator_may_hold_a_console_token(secure: SecureStack) -> None:
+    """scan_mission --require-operator trusts a console token: the viewer cannot forge one."""
+    import threading
+
+    seen: set[str] = set()
+    arrived = threading.Event()
+
+    def on_token(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            seen.add(str(sample.key_expr))
+            arrived.set()
+
+    with (
+        open_session(secure.client("scan_mission")) as mission,
+        open_session(secure.client("viewer")) as viewer,
+        open_session(secure.client("operator")) as operator,
+    ):
+        _sub = mission.liveliness().declare_subscriber(
+            "amber/operator/*/console", on_token, history=True
+        )
+        _forged = viewer.liveliness().declare_token("amber/operator/forged/console")
+        _console = operator.liveliness().declare_token("amber/operator/c1/console")
+        assert arrived.wait(10.0)
+        # the viewer's token was declared first: had the router passed it, it would be here
+        secure.wait_sim_time(secure.sim_time() + 1.0)
+        assert seen == {"amber/operator/c1/console"}
