@@ -20,6 +20,7 @@ from amber.common.params import default_params_path, dump_toml, load_params
 PARAMS_TYPES: dict[str, str] = {
     "base_planner": "amber.services.base_planner.params:BasePlannerParams",
     "localization": "amber.services.localization.params:LocalizationParams",
+    "mapping": "amber.services.mapping.config:MappingConfig",
     "view": "amber.view.live:ViewConfig",
     "console": "amber.console.hub:ConsoleConfig",
 }

@@ -1,14 +1,12 @@
 """Tunables of the mapping service, typed and documented (lengths m, angles rad, times
-sim s). Load from TOML with :func:`load_config`; every field has a default."""
+sim s). The node reads them from ``config/mapping.toml`` (``--params``, ``--set``; see
+:mod:`amber.common.params`); every field has a default."""
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import msgspec
-
-from amber.common.errors import ConfigError
 
 
 class MatcherConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -187,6 +185,11 @@ class MappingConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     """Everything the mapping service can be tuned with (``config/mapping.toml``).
 
     Attributes:
+        matcher: Scan matcher.
+        front: Front end (tracking, keyframes).
+        loop: Loop closure.
+        grid: Occupancy grid.
+        explore: Frontier exploration.
         publish_period_s: Map publication period, sim s.
     """
 
@@ -196,16 +199,3 @@ class MappingConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     grid: GridConfig = msgspec.field(default_factory=GridConfig)
     explore: ExploreConfig = msgspec.field(default_factory=ExploreConfig)
     publish_period_s: float = 1.0
-
-
-def load_config(path: str | Path | None) -> MappingConfig:
-    """The config in the TOML file ``path`` (defaults for what it leaves out)."""
-    if path is None:
-        return MappingConfig()
-    p = Path(path)
-    try:
-        return msgspec.toml.decode(p.read_bytes(), type=MappingConfig)
-    except FileNotFoundError as exc:
-        raise ConfigError(f"mapping config {p} not found") from exc
-    except msgspec.ValidationError as exc:
-        raise ConfigError(f"mapping config {p}: {exc}") from exc

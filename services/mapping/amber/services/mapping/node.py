@@ -42,8 +42,9 @@ from amber.common.messages.core import (
 from amber.common.messages.mapping import MappingState, SaveMapReply, SaveMapRequest
 from amber.common.node import NodeContext, run_node
 from amber.common.occupancy import OccupancyMap, save_map
+from amber.common.params import add_params_args, params_from_args
 from amber.common.topics import topic
-from amber.services.mapping.config import MappingConfig, load_config
+from amber.services.mapping.config import MappingConfig
 from amber.services.mapping.frontiers import ExploreGoal, Explorer, explored_area_m2
 from amber.services.mapping.odometry import OdometryBuffer
 from amber.services.mapping.slam import Scan, Slam
@@ -91,7 +92,7 @@ def _add_args(parser: argparse.ArgumentParser) -> None:
         metavar=("X", "Y", "YAW"),
         help="start pose of the base in map (m, m, rad); defines the map frame",
     )
-    parser.add_argument("--params", type=Path, help="mapping parameters (TOML, MappingConfig)")
+    add_params_args(parser, SERVICE)
     parser.add_argument(
         "--explore",
         action="store_true",
@@ -123,7 +124,7 @@ class MappingNode:
         if not all(math.isfinite(v) for v in args.initial_pose):
             raise ConfigError("--initial-pose must be finite")
         self.ctx = ctx
-        self.config: MappingConfig = load_config(args.params)
+        self.config: MappingConfig = params_from_args(args, SERVICE, MappingConfig)
         self.slam = Slam(SE2(*args.initial_pose), self.config)
         self.lock = threading.Lock()
         self.odom = OdometryBuffer()
