@@ -34,3 +34,26 @@ def test_requests_in_other_frames_or_with_wrong_joint_counts_are_invalid() -> No
     with pytest.raises(ArmPlannerError):
         _joints([0.0] * 5, "goal_joints")
     assert _joints([], "start") is None
+
+
+def test_a_retreat_goes_back_along_the_last_path_from_where_the_arm_stopped() -> None:
+    from types import SimpleNamespace
+
+    from amber.services.arm_planner.node import ArmPlannerNode, ExecutionFailed
+
+    timing = TrapezoidalParameterization(np.full(6, np.pi), np.full(6, 4.0))
+    a, b, c = np.zeros(6), np.full(6, 0.3), np.array([0.6, 0.3, 0.3, 0.3, 0.3, 0.0])
+    sent = timing.parameterize(np.array([a, b, c]))
+    node = SimpleNamespace(_last_sent=sent, planner=SimpleNamespace(trapezoidal=timing))
+    stopped = sent.positions[int(0.7 * len(sent.positions))]  # halted 70 % along
+    back = ArmPlannerNode._retreat(node, stopped)  # type: ignore[arg-type]
+    assert np.allclose(back.positions[0], stopped) and np.allclose(back.positions[-1], a)
+    # Every state of the retreat lies on the path the arm took (no shortcut across).
+    on_path = [np.min(np.max(np.abs(sent.positions - q), axis=1)) for q in back.positions]
+    assert max(on_path) < 0.03
+    # Once used it is gone; and an arm moved off its path by someone else cannot retreat.
+    with pytest.raises(ExecutionFailed):
+        ArmPlannerNode._retreat(node, stopped)  # type: ignore[arg-type]
+    node._last_sent = sent
+    with pytest.raises(ExecutionFailed):
+        ArmPlannerNode._retreat(node, stopped + 0.2)  # type: ignore[arg-type]

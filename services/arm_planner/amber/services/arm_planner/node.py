@@ -98,6 +98,9 @@ def _joints(values: list[float], what: str) -> np.ndarray | None:
 
 JOINT_HISTORY = 400
 """Joint states kept to find the arm's pose when a cloud was taken (8 s at 50 Hz)."""
+RETREAT_MAX_OFF_PATH_RAD = 0.05
+"""A retreat starts only this close (largest joint offset, rad) to the last path: the
+arm halts within a few mrad of where the stop fired."""
 ODOM_HISTORY = 1000
 """Odometry poses kept to find the base's pose when a cloud was taken (20 s at 50 Hz)."""
 
@@ -363,7 +366,14 @@ class ArmPlannerNode:
         if last is None:
             raise ExecutionFailed("nothing to retreat along: no trajectory was executed yet")
         positions = np.asarray(last.positions, dtype=np.float64)
-        reached = int(np.argmin(np.max(np.abs(positions - q_now), axis=1)))
+        offsets = np.max(np.abs(positions - q_now), axis=1)
+        reached = int(np.argmin(offsets))
+        if offsets[reached] > RETREAT_MAX_OFF_PATH_RAD:
+            # Not where the last trajectory took it (someone else moved the arm): the path
+            # says nothing about the space between here and there.
+            raise ExecutionFailed(
+                f"the arm is {offsets[reached]:.2f} rad off its last path: no retreat along it"
+            )
         back = positions[reached::-1]
         stride = max(1, len(back) // 20)
         waypoints = np.vstack([q_now, back[stride::stride], back[-1]])
