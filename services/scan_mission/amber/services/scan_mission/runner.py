@@ -516,17 +516,18 @@ class MissionRunner:
         reasons: dict[int, str] = {}
         i = 0
         while i < len(path) and not self.canceled:
-            pid, pose = path[i]
-            if pid is None:  # a U-turn pose where a cut path stopped: go on to the next row
+            pids, pose = path[i]
+            if not pids:  # inside a U-turn where a cut path stopped: go on to the next row
                 i += 1
                 continue
             error = self._move_arm(pose, False)
             if error is not None:
-                reasons[pid] = "transit to the sweep: " + error
+                for pid in pids:
+                    reasons[pid] = "transit to the sweep: " + error
                 i += 1
                 continue
             if i == len(path) - 1:
-                self._still_readings(station, [pid], left)
+                self._still_readings(station, pids, left)
                 break
             # From here the detector stands at the sweep's first pose until the sweep's
             # trajectory starts (the planner's time): those readings are its cell's too.
@@ -545,11 +546,13 @@ class MissionRunner:
                 self._spend("planner_wait", began)
                 fault = self._recover_from_stop()
                 if fault is not None:
-                    reasons.setdefault(pid, f"sweep: protective stop: {fault}")
+                    for pid in pids:
+                        reasons.setdefault(pid, f"sweep: protective stop: {fault}")
                     i += 1
                     continue
-                reasons.setdefault(pid, "sweep: " + exc.message)
-                self._still_readings(station, [pid], left)
+                for pid in pids:
+                    reasons.setdefault(pid, "sweep: " + exc.message)
+                self._still_readings(station, pids, left)
                 i += 1
                 continue
             ended = self._now()
@@ -565,7 +568,7 @@ class MissionRunner:
                     )
                 reached = min(reached, timing.reached)
             readings = self._call(partial(self.sensors.readings_between, began, ended))
-            swept = [q for q, _ in path[i : i + 1 + reached] if q is not None]
+            swept = [pid for ids, _ in path[i : i + 1 + reached] for pid in ids]
             self._store_sweep(station, swept, readings, left)
             i += 1 + reached
         for pid in pending:
@@ -575,19 +578,32 @@ class MissionRunner:
 
     def _sweep_path(
         self, rows: list[list[int]], targets: dict[int, FloatArray]
-    ) -> list[tuple[int | None, FloatArray]]:
-        """The poses of a station's sweep: each row's points, and between rows a U-turn.
+    ) -> list[tuple[list[int], FloatArray]]:
+        """The poses of a station's sweep with the points each one stands for.
 
-        A row change straight up from the last point would be two right-angle corners,
-        where the joint path has kinks the time parameterisation can only pass at a
-        crawl; a half circle beyond the row's end (diameter = the row gap, tangent to both
-        rows) keeps the path smooth. Its poses have no point (``None``).
+        A row change straight up from a row's last point would be two right-angle
+        corners, where the joint path has kinks the time parameterisation can only pass at
+        a crawl. Instead each row change is a half circle (diameter = the row gap) whose
+        apex is at the last column, entered a radius before that column and left a radius
+        after the next row's first one: the path stays smooth and never goes beyond the
+        section's columns (beyond them lies the next wall at a corner, and the detector
+        only keeps the standoff there). The last and first points' cells are measured
+        from the arc (it passes within a radius of both); their entries carry them.
         """
-        path: list[tuple[int | None, FloatArray]] = []
+        path: list[tuple[list[int], FloatArray]] = []
         for k, row in enumerate(rows):
-            if k > 0 and path:
-                path.extend((None, pose) for pose in _u_turn(path, targets[row[0]]))
-            path.extend((pid, targets[pid]) for pid in row)
+            poses = [([pid], targets[pid]) for pid in row]
+            if k > 0 and path and len(poses) > 1 and len(path) > 1:
+                end_ids, end = path.pop()
+                start_ids, start = poses.pop(0)
+                arc = _u_turn(path[-1][1], end, start, poses[0][1])
+                if arc:
+                    arc[0] = (end_ids + arc[0][0], arc[0][1])
+                    arc[-1] = (start_ids + arc[-1][0], arc[-1][1])
+                    path.extend(arc)
+                else:
+                    path.extend([(end_ids, end), (start_ids, start)])
+            path.extend(poses)
         return path
 
     def _still_readings(self, station: Station, point_ids: list[int], left: set[int]) -> None:
@@ -1047,31 +1063,33 @@ def wall_gap_error(
     return 0.0 if best is None else best
 
 
-#: Poses on each U-turn between rows (excluding its ends).
+#: Poses inside each U-turn between rows (its two ends come on top).
 U_TURN_POSES = 7
 
 
-def _u_turn(path: list[tuple[int | None, FloatArray]], nxt: FloatArray) -> list[FloatArray]:
-    """Poses of a half circle from the path's last pose to ``nxt`` (4×4), bulging along the
-    direction the path was moving (so it leaves and joins the rows tangentially)."""
-    end = path[-1][1]
-    a, b = end[:3, 3], nxt[:3, 3]
+def _u_turn(
+    before: FloatArray, end: FloatArray, start: FloatArray, after: FloatArray
+) -> list[tuple[list[int], FloatArray]]:
+    """Poses (4×4) of the half circle from row to row: ``end`` is the row's last point
+    (reached from ``before``), ``start`` the next row's first (continuing to ``after``).
+    The arc's apex lies at the last column, its ends a radius back along each row; the
+    detector keeps ``end``'s orientation. Empty if the geometry is degenerate."""
+    a, b = end[:3, 3], start[:3, 3]
     chord = b - a
     radius = float(np.linalg.norm(chord)) / 2
+    direction = a - before[:3, 3]
     if radius < 1e-6:
         return []
-    previous = next(
-        (p[:3, 3] for _, p in reversed(path[:-1]) if np.linalg.norm(a - p[:3, 3]) > 1e-6),
-        None,
-    )
-    direction = np.zeros(3) if previous is None else a - previous
-    direction -= (direction @ chord) / (chord @ chord) * chord
-    if np.linalg.norm(direction) < 1e-9:
+    direction = direction - (direction @ chord) / (chord @ chord) * chord
+    length = float(np.linalg.norm(direction))
+    # The arc needs its radius of row on both sides (rows of one point have none).
+    back = float(np.linalg.norm(after[:3, 3] - b))
+    if length < radius + 1e-6 or back < radius + 1e-6:
         return []
-    direction /= np.linalg.norm(direction)
-    centre = (a + b) / 2
-    out = []
-    for k in range(1, U_TURN_POSES + 1):
+    direction /= length
+    centre = (a + b) / 2 - radius * direction
+    out: list[tuple[list[int], FloatArray]] = []
+    for k in range(U_TURN_POSES + 2):
         theta = math.pi * k / (U_TURN_POSES + 1)
         pose = end.copy()
         pose[:3, 3] = (
@@ -1079,7 +1097,7 @@ def _u_turn(path: list[tuple[int | None, FloatArray]], nxt: FloatArray) -> list[
             - radius * math.cos(theta) * chord / (2 * radius)
             + radius * math.sin(theta) * direction
         )
-        out.append(pose)
+        out.append(([], pose))
     return out
 
 
