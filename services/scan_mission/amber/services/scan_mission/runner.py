@@ -596,7 +596,7 @@ class MissionRunner:
             if k > 0 and path and len(poses) > 1 and len(path) > 1:
                 end_ids, end = path.pop()
                 start_ids, start = poses.pop(0)
-                arc = _u_turn(path[-1][1], end, start, poses[0][1])
+                arc = _u_turn(path[-1][1], end, start, poses[0][1], 0.45 * self.spec.spacing)
                 if arc:
                     arc[0] = (end_ids + arc[0][0], arc[0][1])
                     arc[-1] = (start_ids + arc[-1][0], arc[-1][1])
@@ -1068,12 +1068,14 @@ U_TURN_POSES = 7
 
 
 def _u_turn(
-    before: FloatArray, end: FloatArray, start: FloatArray, after: FloatArray
+    before: FloatArray, end: FloatArray, start: FloatArray, after: FloatArray, reach_back: float
 ) -> list[tuple[list[int], FloatArray]]:
-    """Poses (4×4) of the half circle from row to row: ``end`` is the row's last point
+    """Poses (4×4) of the half ellipse from row to row: ``end`` is the row's last point
     (reached from ``before``), ``start`` the next row's first (continuing to ``after``).
-    The arc's apex lies at the last column, its ends a radius back along each row; the
-    detector keeps ``end``'s orientation. Empty if the geometry is degenerate."""
+    The apex lies at the last column; the ends lie ``min(radius, reach_back)`` back
+    along each row (inside the end points' cells, so a cut path that stops there still
+    measures them); across, the semi-axis is half the row gap. The detector keeps
+    ``end``'s orientation. Empty if the geometry is degenerate."""
     a, b = end[:3, 3], start[:3, 3]
     chord = b - a
     radius = float(np.linalg.norm(chord)) / 2
@@ -1084,10 +1086,11 @@ def _u_turn(
     length = float(np.linalg.norm(direction))
     # The arc needs its radius of row on both sides (rows of one point have none).
     back = float(np.linalg.norm(after[:3, 3] - b))
-    if length < radius + 1e-6 or back < radius + 1e-6:
+    if length < min(radius, reach_back) + 1e-6 or back < min(radius, reach_back) + 1e-6:
         return []
     direction /= length
-    centre = (a + b) / 2 - radius * direction
+    along = min(radius, reach_back)
+    centre = (a + b) / 2 - along * direction
     out: list[tuple[list[int], FloatArray]] = []
     for k in range(U_TURN_POSES + 2):
         theta = math.pi * k / (U_TURN_POSES + 1)
@@ -1095,7 +1098,7 @@ def _u_turn(
         pose[:3, 3] = (
             centre
             - radius * math.cos(theta) * chord / (2 * radius)
-            + radius * math.sin(theta) * direction
+            + along * math.sin(theta) * direction
         )
         out.append(([], pose))
     return out
