@@ -21,6 +21,7 @@ PARAMS_TYPES: dict[str, str] = {
     "base_planner": "amber.services.base_planner.params:BasePlannerParams",
     "localization": "amber.services.localization.params:LocalizationParams",
     "mapping": "amber.services.mapping.config:MappingConfig",
+    "sim": "amber.services.sim.core:SimConfig",
     "view": "amber.view.live:ViewConfig",
     "console": "amber.console.hub:ConsoleConfig",
 }

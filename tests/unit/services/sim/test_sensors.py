@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -89,7 +89,7 @@ def test_lidar_noise_is_gaussian_with_configured_sigma() -> None:
 
 def test_lidar_no_return_is_inf_beyond_range() -> None:
     world = room_world()
-    sim = Simulation(world, dataclasses.replace(SimConfig().noiseless(), lidar_range_max=2.0))
+    sim = Simulation(world, msgspec.structs.replace(SimConfig().noiseless(), lidar_range_max=2.0))
     sim.teleport_base(3.0, 2.5, 0.0)
     ranges = np.array(sim.scan().ranges)
     assert np.isinf(ranges).any() and np.all(ranges[np.isfinite(ranges)] <= 2.0)

@@ -17,10 +17,9 @@ Time: ``Simulation.time`` is the simulation clock in s; every message is stamped
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass, field
 
+import msgspec
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
@@ -79,31 +78,35 @@ MAX_LIDAR_HZ = 40.0
 """Fastest lidar rate (the UTM-30LX spins at 40 Hz)."""
 
 
-@dataclass(frozen=True)
-class SimConfig:
+class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Simulation parameters. Times in sim s, rates in Hz of sim time, lengths in m.
 
     Attributes:
         timestep: Physics step (semi-implicit Euler integrator), s. The default 5 ms makes
             every nominal rate (100, 50, 20, 10, 2 Hz; lidar up to 40 Hz) a whole number
             of steps, so stamps are exactly periodic.
-        lidar_hz: Scan rate (≤ 40, the UTM-30LX's maximum).
+        lidar_hz: Scan rate, Hz (≤ 40, the UTM-30LX's maximum).
         lidar_noise_std_m: Gaussian range noise, m (UTM-30LX: ±30 mm, σ ≈ 10 mm).
         lidar_beams: Beams per scan (270° at 0.25° → 1081).
         lidar_fov_rad: Field of view, centred on the lidar's +x, rad.
         lidar_range_min, lidar_range_max: Valid range, m; no return is ``+inf``.
-        encoder_noise_std, slip_std, slip_time_constant_s, wheel_radius_error_std:
-            Odometry error model (:class:`~amber.services.sim.odometry.OdometryNoise`).
-        odometry_hz: Encoder sampling and odometry integration rate.
+        encoder_noise_std: Odometry: white multiplicative noise on each wheel increment,
+            fraction of the increment (:mod:`~amber.services.sim.odometry`).
+        slip_std: Odometry: per-wheel slip (Gauss–Markov), fraction of the travel.
+        slip_time_constant_s: Odometry: correlation time of the slip, s.
+        wheel_radius_error_std: Odometry: each wheel's radius error drawn per reset,
+            fraction of the nominal radius.
+        odometry_hz: Encoder sampling and odometry integration rate, Hz.
         joint_states_hz, ground_truth_hz, radiation_hz, depth_hz, clock_hz: Publish rates
-            the node uses.
+            the node uses, Hz of sim time.
         depth_width, depth_height: Depth image size in rays (pinhole grid).
         depth_hfov, depth_vfov: Depth field of view, rad.
         depth_range_min, depth_range_max: Valid depth along the optical axis, m.
         depth_noise_std_m: Depth noise σ at 1 m, m; grows with depth² (stereo).
         detector_sensitivity_cps_per_usv_h: Counts per second per µSv/h.
         watchdog_timeout_s: The base stops if no velocity command for this long, sim s.
-        real_time_factor: Pacing target of the node (0: as fast as possible).
+        real_time_factor: Pacing target of the node, sim s per wall s (0: as fast as
+            possible).
         seed: Seed of every random draw (noise, counts).
         safety_hz: Publish rate of ``sim/safety``.
         safety: The safety controller (true-geometry clearance, protective stop).
@@ -138,13 +141,16 @@ class SimConfig:
     real_time_factor: float = 1.0
     seed: int = 0
     safety_hz: float = 10.0
-    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    safety: SafetyConfig = msgspec.field(default_factory=SafetyConfig)
+
+    def __post_init__(self) -> None:
+        self.validate()
 
     def validate(self) -> SimConfig:
         """Return self, or raise :class:`SimConfigError` naming the bad field."""
 
         def fail(name: str, problem: str) -> SimConfigError:
-            return SimConfigError(f"sim config: {name}: {problem}")
+            return SimConfigError(f"`{name}` {problem}")
 
         if not 0.0005 <= self.timestep <= 0.01:
             raise fail("timestep", f"must be in [0.0005, 0.01] s, got {self.timestep}")
@@ -193,7 +199,7 @@ class SimConfig:
 
     def noiseless(self) -> SimConfig:
         """A copy with every noise term (lidar, odometry, depth) set to 0."""
-        return dataclasses.replace(
+        return msgspec.structs.replace(
             self,
             lidar_noise_std_m=0.0,
             encoder_noise_std=0.0,

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from amber.common.errors import AmberError, ConfigError
+from amber.common.errors import AmberError
+from amber.common.params import ParamError
 
 
 class SimError(AmberError):
@@ -11,8 +12,9 @@ class SimError(AmberError):
     code = "sim_error"
 
 
-class SimConfigError(ConfigError):
-    """An invalid :class:`~amber.services.sim.core.SimConfig` value."""
+class SimConfigError(ParamError):
+    """An invalid :class:`~amber.services.sim.core.SimConfig` value (a ``ValueError`` too,
+    so a params file's error names the file and the key)."""
 
     code = "invalid_sim_config"
 

@@ -38,6 +38,7 @@ from amber.common.messages.core import (
     Twist,
 )
 from amber.common.node import NodeContext, run_node
+from amber.common.params import add_params_args, params_from_args
 from amber.common.topics import published_by
 from amber.common.world import load_world
 from amber.services.sim.core import MAX_LIDAR_HZ, SimConfig, Simulation
@@ -61,35 +62,44 @@ def resolve_world(path: Path) -> Path:
     return candidate if candidate.exists() else path
 
 
+SERVICE = "sim"
+
+
 def add_args(parser: argparse.ArgumentParser) -> None:
     """The sim's own flags."""
     parser.add_argument(
         "--world", type=Path, default=Path("worlds/default_room.toml"), help="world file"
     )
+    add_params_args(parser, SERVICE)
     parser.add_argument(
         "--rtf",
         type=float,
-        default=1.0,
-        help="real-time factor: 1, N, or 0 for as fast as possible",
+        help="real-time factor: 1, N, or 0 for as fast as possible (params: real_time_factor)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of every noise draw")
+    parser.add_argument("--seed", type=int, help="seed of every noise draw (params: seed)")
     parser.add_argument(
-        "--lidar-hz", type=float, default=20.0, help=f"scan rate, Hz (≤ {MAX_LIDAR_HZ:g})"
+        "--lidar-hz", type=float, help=f"scan rate, Hz (≤ {MAX_LIDAR_HZ:g}; params: lidar_hz)"
     )
-    parser.add_argument(
-        "--timestep", type=float, default=SimConfig.timestep, help="physics step, s"
-    )
+    parser.add_argument("--timestep", type=float, help="physics step, s (params: timestep)")
     parser.add_argument(
         "--noiseless", action="store_true", help="turn off lidar, odometry and depth noise (tests)"
     )
 
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:
-    """The :class:`SimConfig` for the parsed flags."""
-    if not (math.isfinite(args.rtf) and args.rtf >= 0.0):
+    """The :class:`SimConfig` of the params file with the flags on top."""
+    if args.rtf is not None and not (math.isfinite(args.rtf) and args.rtf >= 0.0):
         raise ConfigError(f"--rtf must be >= 0, got {args.rtf}")
-    config = SimConfig(
-        timestep=args.timestep, lidar_hz=args.lidar_hz, real_time_factor=args.rtf, seed=args.seed
+    config = params_from_args(
+        args,
+        SERVICE,
+        SimConfig,
+        {
+            "timestep": args.timestep,
+            "lidar_hz": args.lidar_hz,
+            "real_time_factor": args.rtf,
+            "seed": args.seed,
+        },
     )
     if args.noiseless:
         config = config.noiseless()
@@ -238,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         node = SimNode(ctx, sim)
         node.run()
 
-    return run_node("sim", argv, body, add_args=add_args, description=__doc__ or "")
+    return run_node(SERVICE, argv, body, add_args=add_args, description=__doc__ or "")
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import msgspec
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
@@ -45,8 +46,7 @@ BASE_LEVER_M = 1.7
 """Largest distance of any robot point (arm outstretched included) from ``base_link``, m."""
 
 
-@dataclass(frozen=True)
-class SafetyConfig:
+class SafetyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Safety-controller tunables (m, m/s, sim s).
 
     Attributes:
