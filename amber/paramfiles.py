@@ -22,6 +22,7 @@ PARAMS_TYPES: dict[str, str] = {
     "localization": "amber.services.localization.params:LocalizationParams",
     "mapping": "amber.services.mapping.config:MappingConfig",
     "sim": "amber.services.sim.core:SimConfig",
+    "arm_planner": "amber.services.arm_planner.core:ArmPlannerConfig",
     "view": "amber.view.live:ViewConfig",
     "console": "amber.console.hub:ConsoleConfig",
 }

@@ -52,9 +52,10 @@ from amber.common.robot import MOUNTS
 from amber.common.world import parse_world
 from amber.services.arm_planner.collision import CollisionModel
 from amber.services.arm_planner.core import ArmPlanner
+from amber.services.arm_planner.errors import ArmPlannerError
 from amber.services.arm_planner.ik import LevenbergMarquardtIK, pose_error
 from amber.services.arm_planner.node import trajectory_message
-from amber.services.arm_planner.planners import ArmPlannerError, path_length
+from amber.services.arm_planner.planners import path_length
 from amber.services.arm_planner.timing import TimedTrajectory, limit_ratio
 from amber.services.sim.core import SimConfig, Simulation
 

@@ -8,8 +8,8 @@ import pytest
 from amber.common.codec import decode, encode
 from amber.common.messages.core import JointTrajectory
 from amber.common.robot import ARM_JOINTS
+from amber.services.arm_planner.errors import ArmPlannerError
 from amber.services.arm_planner.node import _joints, _pose_goal, trajectory_message
-from amber.services.arm_planner.planners import ArmPlannerError
 from amber.services.arm_planner.timing import TrapezoidalParameterization
 
 

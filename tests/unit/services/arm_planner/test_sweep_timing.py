@@ -9,7 +9,7 @@ import pytest
 
 from amber.common.robot import ARM_ACCELERATION_LIMIT, ARM_VELOCITY_LIMIT
 from amber.services.arm_planner.core import ArmPlanner
-from amber.services.arm_planner.planners import PlanFailed
+from amber.services.arm_planner.errors import PlanFailed
 
 from .scene import facing_wall
 

@@ -22,7 +22,7 @@ import pytest
 from amber.common.robot import BASE
 from amber.common.world import load_world
 from amber.services.arm_planner.core import ArmPlanner
-from amber.services.arm_planner.planners import IkFailed
+from amber.services.arm_planner.errors import IkFailed
 from amber.services.sim.core import SimConfig, Simulation
 
 from .scene import facing_wall

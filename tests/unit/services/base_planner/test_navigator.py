@@ -150,3 +150,35 @@ def test_tours_every_station_of_a_whole_room_mission(navigator: Navigator) -> No
     # A whole room: the sweep band's wider sections need fewer stations than the old three rows.
     assert len(plan.stations) > 30
     assert failed == []
+
+
+class _CountingPlanner:
+    """A global planner plugin that wraps A* and records the navigator's calls."""
+
+    def __init__(self) -> None:
+        from amber.services.base_planner.astar import AStarPlanner
+
+        self.inner = AStarPlanner()
+        self.calls: list[str] = []
+
+    def prepare(self, costmap):  # type: ignore[no-untyped-def]
+        self.calls.append("prepare")
+        self.inner.prepare(costmap)
+
+    def check_endpoints(self, costmap, start, goal):  # type: ignore[no-untyped-def]
+        self.calls.append("check_endpoints")
+        self.inner.check_endpoints(costmap, start, goal)
+
+    def plan(self, costmap, start, goal):  # type: ignore[no-untyped-def]
+        self.calls.append("plan")
+        return self.inner.plan(costmap, start, goal)
+
+
+def test_any_global_planner_plugin_gets_the_same_calls_as_astar() -> None:
+    from amber.services.base_planner.navigator import GLOBAL_PLANNERS, NavigatorConfig
+
+    planner = _CountingPlanner()
+    nav = Navigator(load_map_yaml(ROOT / "maps" / "default_room.yaml"), planner=planner)
+    nav.plan((1.0, 1.0, 0.0), (4.5, 3.5, 0.0))
+    assert planner.calls == ["prepare", "check_endpoints", "plan"]
+    assert GLOBAL_PLANNERS.names()[0] == NavigatorConfig().global_planner

@@ -40,6 +40,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from amber.common.robot import BASE, MOUNTS, ur5_package_root, ur5_urdf_path
+from amber.services.arm_planner.errors import CollisionModelError
 from amber.services.arm_planner.model import ArmModel, FloatArray
 
 ARM_LINKS = (
@@ -89,10 +90,6 @@ ADJACENT_EXCLUSIONS: frozenset[frozenset[str]] = frozenset(
 """Pairs never checked, by body name."""
 
 ENVIRONMENT = "environment"
-
-
-class CollisionModelError(RuntimeError):
-    """The collision model could not be built (missing meshes, bad geometry)."""
 
 
 @dataclass(frozen=True)

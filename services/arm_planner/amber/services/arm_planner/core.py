@@ -15,19 +15,30 @@ joint-state updates take only a small lock of their own.
 
 from __future__ import annotations
 
+import importlib.util
 import threading
 import time
 from dataclasses import dataclass, field
 
+import msgspec
 import numpy as np
 import pinocchio as pin
 
 from amber.common.geometry import SE2, se2_to_matrix3d
+from amber.common.params import require
+from amber.common.registry import Registry
 from amber.common.robot import ARM_JOINTS
 from amber.services.arm_planner.collision import (
     CollisionModel,
     EnvironmentStats,
     depth_sensor_transform,
+)
+from amber.services.arm_planner.errors import (
+    CollisionError,
+    IkFailed,
+    InvalidRequest,
+    MissingExtra,
+    PlanFailed,
 )
 from amber.services.arm_planner.ik import IkMode, IkSolution, LevenbergMarquardtIK
 from amber.services.arm_planner.model import ArmModel, FloatArray
@@ -35,11 +46,7 @@ from amber.services.arm_planner.occupancy_world import OccupancyConfig, Occupanc
 from amber.services.arm_planner.planners import (
     AutoPlanner,
     CartesianPlanner,
-    CollisionError,
-    IkFailed,
-    InvalidRequest,
     PathPlanner,
-    PlanFailed,
     PlannedPath,
     PlanningProblem,
     RrtConnectPlanner,
@@ -53,12 +60,58 @@ from amber.services.arm_planner.timing import (
     limit_ratio,
 )
 
-PLANNERS = ("auto", "cartesian", "rrt_connect")
+PATH_PLANNERS: Registry[PathPlanner] = Registry("arm path planner")
+"""Path planner slot: factories ``(ArmPlanner) -> PathPlanner``, built in this order (a
+later one may compose earlier ones through ``ArmPlanner.planners``)."""
+PATH_PLANNERS.register(
+    "cartesian", lambda core: CartesianPlanner(core.arm, core.collision, core.ik)
+)
+PATH_PLANNERS.register(
+    "rrt_connect",
+    lambda core: RrtConnectPlanner(
+        core.arm,
+        core.collision,
+        core.ik,
+        time_limit_s=core.config.rrt_time_limit_s,
+        seed=core.seed + 1,
+    ),
+)
+PATH_PLANNERS.register(
+    "auto",
+    lambda core: AutoPlanner(
+        core.planners["cartesian"],
+        core.planners["rrt_connect"],
+        cartesian_max_distance=core.config.cartesian_max_distance,
+    ),
+)
+
+PLANNERS = PATH_PLANNERS.names()
 """Planner names accepted by :meth:`ArmPlanner.plan`."""
 
+TOPPRA_EXTRA = "pip install 'amber-arm-planner[toppra]'"
 
-@dataclass
-class ArmPlannerConfig:
+
+def _toppra(
+    velocity_limit: FloatArray, acceleration_limit: FloatArray, dt: float
+) -> ToppraParameterization:
+    if importlib.util.find_spec("toppra") is None:
+        raise MissingExtra(
+            "time parameterisation 'toppra' needs the optional toppra package, which is not "
+            f"installed: {TOPPRA_EXTRA} (or choose 'topp', the built-in time-optimal one)"
+        )
+    return ToppraParameterization(velocity_limit, acceleration_limit, dt=dt)
+
+
+TIME_PARAMETERIZATIONS: Registry[TimeParameterization] = Registry("time parameterisation")
+"""Time parameterisation slot: factories ``(velocity_limit, acceleration_limit, dt=)``.
+``trapezoidal`` stops at every waypoint (the profile Cartesian sweeps with a tool speed do
+not use); the others are smooth."""
+TIME_PARAMETERIZATIONS.register("topp", TimeOptimalParameterization)
+TIME_PARAMETERIZATIONS.register("toppra", _toppra, note=f"optional extra: {TOPPRA_EXTRA}")
+TIME_PARAMETERIZATIONS.register("trapezoidal", TrapezoidalParameterization)
+
+
+class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Tunables (m, rad, s).
 
     Attributes:
@@ -70,12 +123,14 @@ class ArmPlannerConfig:
         rrt_time_limit_s: Budget of one RRT-Connect solve, wall s.
         rrt_attempts: RRT-Connect solves tried before ``plan_failed``.
         cartesian_max_distance: ``auto`` tries a Cartesian line for tool goals this close, m.
-        time_parameterization: ``topp`` (own time-optimal, default), ``toppra`` (the
-            package) or ``trapezoidal`` (stop at every waypoint).
+        time_parameterization: Time parameterisation plugin (``TIME_PARAMETERIZATIONS``):
+            ``topp`` (own time-optimal, default), ``toppra`` (the package, an optional
+            extra) or ``trapezoidal`` (stop at every waypoint).
         sample_dt: Trajectory sample period, s.
         occupancy: The persistent occupancy octree (:mod:`.occupancy_world`).
         floor_margin: Depth points lower than this are the floor's: they clear the rays
             that reach them but are no obstacle (the floor is its own half-space), m.
+        seed: Seed of the IK restarts and RRT-Connect sampling.
     """
 
     environment_padding: float = 0.02
@@ -88,8 +143,21 @@ class ArmPlannerConfig:
     cartesian_max_distance: float = 0.25
     time_parameterization: str = "topp"
     sample_dt: float = 0.02
-    occupancy: OccupancyConfig = field(default_factory=OccupancyConfig)
+    occupancy: OccupancyConfig = msgspec.field(default_factory=OccupancyConfig)
     floor_margin: float = 0.03
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("environment_padding", "self_padding", "robot_filter_margin"):
+            require(getattr(self, name) >= 0, name, "must be >= 0")
+        for name in ("voxel_size", "validation_resolution", "rrt_time_limit_s", "sample_dt"):
+            require(getattr(self, name) > 0, name, "must be > 0")
+        require(self.rrt_attempts >= 1, "rrt_attempts", "must be >= 1")
+        require(
+            self.time_parameterization in TIME_PARAMETERIZATIONS.names(),
+            "time_parameterization",
+            f"must be one of {TIME_PARAMETERIZATIONS.describe()}",
+        )
 
 
 @dataclass
@@ -129,34 +197,26 @@ def _cut_at_last_pose(path: PlannedPath) -> PlannedPath:
 class ArmPlanner:
     """IK, planning and timing for the mounted UR5 (see module docstring)."""
 
-    def __init__(self, config: ArmPlannerConfig | None = None, *, seed: int = 0) -> None:
+    def __init__(self, config: ArmPlannerConfig | None = None, *, seed: int | None = None) -> None:
         self.config = config or ArmPlannerConfig()
         c = self.config
+        seed = c.seed if seed is None else seed
         self.arm = ArmModel.load()
         self.collision = CollisionModel(
             self.arm, environment_padding=c.environment_padding, self_padding=c.self_padding
         )
         self.ik = LevenbergMarquardtIK(self.arm, self.collision, seed_rng=seed)
-        self.cartesian = CartesianPlanner(self.arm, self.collision, self.ik)
-        self.rrt = RrtConnectPlanner(
-            self.arm, self.collision, self.ik, time_limit_s=c.rrt_time_limit_s, seed=seed + 1
-        )
-        self.planners: dict[str, PathPlanner] = {
-            "cartesian": self.cartesian,
-            "rrt_connect": self.rrt,
-            "auto": AutoPlanner(
-                self.cartesian, self.rrt, cartesian_max_distance=c.cartesian_max_distance
-            ),
-        }
+        self.seed = seed
+        self.planners: dict[str, PathPlanner] = {}
+        for name in PATH_PLANNERS.names():
+            self.planners[name] = PATH_PLANNERS.create(name, self)
         limits = (self.arm.velocity_limit, self.arm.acceleration_limit)
         self.trapezoidal = TrapezoidalParameterization(*limits, dt=c.sample_dt)
-        smooth: dict[str, TimeParameterization] = {
-            "topp": TimeOptimalParameterization(*limits, dt=c.sample_dt),
-            "toppra": ToppraParameterization(*limits, dt=c.sample_dt),
-        }
-        if c.time_parameterization not in (*smooth, "trapezoidal"):
-            raise InvalidRequest(f"unknown time parameterisation {c.time_parameterization!r}")
-        self.smooth: TimeParameterization | None = smooth.get(c.time_parameterization)
+        self.smooth: TimeParameterization | None = (
+            None
+            if c.time_parameterization == "trapezoidal"
+            else TIME_PARAMETERIZATIONS.create(c.time_parameterization, *limits, dt=c.sample_dt)
+        )
         self.lock = threading.RLock()
         # Joint states arrive on a Zenoh callback thread, which must never wait for a plan:
         # they take only this small lock.

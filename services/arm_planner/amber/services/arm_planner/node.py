@@ -49,19 +49,19 @@ from amber.common.messages.core import (
     PoseWithCovariance,
 )
 from amber.common.node import NodeContext, run_node
+from amber.common.params import add_params_args, params_from_args
 from amber.common.robot import ARM_JOINTS, DEPTH_SENSORS, depth_sensor_transform
-from amber.services.arm_planner.core import ArmPlanner, ArmPlannerConfig, PlanResult
-from amber.services.arm_planner.occupancy_world import OccupancyConfig
-from amber.services.arm_planner.planners import ArmPlannerError, InvalidRequest
+from amber.services.arm_planner.core import (
+    TIME_PARAMETERIZATIONS,
+    ArmPlanner,
+    ArmPlannerConfig,
+    PlanResult,
+)
+from amber.services.arm_planner.errors import ExecutionFailed, InvalidRequest
 from amber.services.arm_planner.timing import TimedTrajectory
 
+SERVICE = "arm_planner"
 ACCEPTED_FRAMES = ("", "base_link")
-
-
-class ExecutionFailed(ArmPlannerError):
-    """The sim rejected the trajectory or the arm did not arrive."""
-
-    code = "execution_failed"
 
 
 def trajectory_message(trajectory: TimedTrajectory, stamp: float = 0.0) -> JointTrajectory:
@@ -407,36 +407,46 @@ class ArmPlannerNode:
 
 def add_args(parser: argparse.ArgumentParser) -> None:
     """Planner options."""
+    add_params_args(parser, SERVICE)
     parser.add_argument(
         "--voxel-size",
         type=float,
-        default=0.04,
-        help="octree leaf size of the depth environment, m",
+        help="octree leaf size of the depth environment, m (params: voxel_size)",
     )
     parser.add_argument(
-        "--time-parameterization", choices=("topp", "toppra", "trapezoidal"), default="topp"
+        "--time-parameterization",
+        choices=TIME_PARAMETERIZATIONS.names(),
+        help=f"time parameterisation plugin: {TIME_PARAMETERIZATIONS.describe()} "
+        "(params: time_parameterization)",
     )
     parser.add_argument(
-        "--rrt-time-limit", type=float, default=1.0, help="RRT-Connect budget per attempt, wall s"
+        "--rrt-time-limit",
+        type=float,
+        help="RRT-Connect budget per attempt, wall s (params: rrt_time_limit_s)",
     )
     parser.add_argument(
         "--unknown-space",
         choices=("occupied", "free"),
-        default="occupied",
-        help="never-observed space near the arm: an obstacle (default) or free",
+        help="never-observed space near the arm: an obstacle (default) or free "
+        "(params: occupancy.unknown_is_occupied)",
     )
 
 
 def body(ctx: NodeContext) -> None:
     """Build the planner, serve until stopped."""
-    config = ArmPlannerConfig(
-        voxel_size=ctx.args.voxel_size,
-        time_parameterization=ctx.args.time_parameterization,
-        rrt_time_limit_s=ctx.args.rrt_time_limit,
-        occupancy=OccupancyConfig(
-            resolution=ctx.args.voxel_size,
-            unknown_is_occupied=ctx.args.unknown_space == "occupied",
-        ),
+    config = params_from_args(
+        ctx.args,
+        SERVICE,
+        ArmPlannerConfig,
+        {
+            "voxel_size": ctx.args.voxel_size,
+            "time_parameterization": ctx.args.time_parameterization,
+            "rrt_time_limit_s": ctx.args.rrt_time_limit,
+            "occupancy.resolution": ctx.args.voxel_size,
+            "occupancy.unknown_is_occupied": None
+            if ctx.args.unknown_space is None
+            else ctx.args.unknown_space == "occupied",
+        },
     )
     planner = ArmPlanner(config)
     if planner.smooth is not None:  # pay the imports now, not in the first request
@@ -464,4 +474,4 @@ def body(ctx: NodeContext) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``amber service arm_planner``."""
-    return run_node("arm_planner", argv, body, add_args=add_args, description=__doc__ or "")
+    return run_node(SERVICE, argv, body, add_args=add_args, description=__doc__ or "")

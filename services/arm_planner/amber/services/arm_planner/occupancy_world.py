@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import msgspec
 import numpy as np
 import octomap
 from numpy.typing import NDArray
@@ -38,8 +39,7 @@ from amber.common.geometry import SE2, se2_to_matrix3d
 FloatArray = NDArray[np.float64]
 
 
-@dataclass
-class OccupancyConfig:
+class OccupancyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Tunables of the occupancy octree (m, rad, probabilities).
 
     Attributes:

@@ -25,40 +25,16 @@ from typing import Protocol
 import numpy as np
 import pinocchio as pin
 
-from amber.common.errors import AmberError
 from amber.services.arm_planner.collision import CollisionModel
+from amber.services.arm_planner.errors import (  # noqa: F401  (re-exported)
+    ArmPlannerError,
+    CollisionError,
+    IkFailed,
+    InvalidRequest,
+    PlanFailed,
+)
 from amber.services.arm_planner.ik import IkMode, LevenbergMarquardtIK, _align_axis
 from amber.services.arm_planner.model import ArmModel, FloatArray
-
-
-class ArmPlannerError(AmberError):
-    """Base of the arm planner's errors."""
-
-    code = "arm_planner_error"
-
-
-class IkFailed(ArmPlannerError):
-    """No collision-free IK solution for the goal pose."""
-
-    code = "ik_failed"
-
-
-class PlanFailed(ArmPlannerError):
-    """No valid path was found within the planner's budget."""
-
-    code = "plan_failed"
-
-
-class CollisionError(ArmPlannerError):
-    """The start or goal configuration is in collision (or outside the joint limits)."""
-
-    code = "collision"
-
-
-class InvalidRequest(ArmPlannerError):
-    """The request is malformed (wrong joint count, unknown frame or planner)."""
-
-    code = "invalid_request"
 
 
 @dataclass
