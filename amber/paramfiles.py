@@ -23,6 +23,7 @@ PARAMS_TYPES: dict[str, str] = {
     "mapping": "amber.services.mapping.config:MappingConfig",
     "sim": "amber.services.sim.core:SimConfig",
     "arm_planner": "amber.services.arm_planner.core:ArmPlannerConfig",
+    "scan_mission": "amber.services.scan_mission.params:ScanMissionParams",
     "view": "amber.view.live:ViewConfig",
     "console": "amber.console.hub:ConsoleConfig",
 }

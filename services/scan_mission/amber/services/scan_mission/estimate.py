@@ -49,11 +49,13 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize
 
 from amber.common.radiation import DEFAULT_SENSITIVITY_CPS_PER_USV_H, mean_inverse_square
+from amber.common.registry import Registry
 from amber.common.robot import MOUNTS
 from amber.services.scan_mission.scan_points import Wall
 
@@ -227,8 +229,7 @@ class Estimate:
     bic_by_order: list[float] = field(default_factory=list)
 
 
-@dataclass(frozen=True)
-class EstimatorConfig:
+class EstimatorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Source estimator parameters.
 
     Attributes:
@@ -775,3 +776,8 @@ def readings_from_rows(rows: Sequence[Mapping[str, Any]]) -> Readings:
         path_end=end,
         live_time_s=live_time,
     )
+
+
+SOURCE_ESTIMATORS: Registry[SourceEstimator] = Registry("source estimator")
+"""Source estimator slot: factories ``(EstimatorConfig) -> SourceEstimator``."""
+SOURCE_ESTIMATORS.register("poisson_ml", PoissonMLEstimator)

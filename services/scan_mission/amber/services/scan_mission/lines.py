@@ -18,8 +18,11 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
+
+from amber.common.registry import Registry
 
 FloatArray = NDArray[np.float64]
 
@@ -170,8 +173,7 @@ class LineExtractor(Protocol):
         ...
 
 
-@dataclass(frozen=True)
-class SplitAndMerge:
+class SplitAndMerge(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Split-and-merge line extractor.
 
     Attributes:
@@ -286,3 +288,8 @@ class SplitAndMerge:
                 else:
                     i += 1
         return merged
+
+
+LINE_EXTRACTORS: Registry[LineExtractor] = Registry("line extractor")
+"""Line extractor slot: factories ``(SplitAndMerge parameters) -> LineExtractor``."""
+LINE_EXTRACTORS.register("split_and_merge", lambda params: params)

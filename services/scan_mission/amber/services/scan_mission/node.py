@@ -66,17 +66,21 @@ from amber.common.messages.mission import (
     StartRequest,
 )
 from amber.common.node import NodeContext, run_node
+from amber.common.params import add_params_args, params_from_args
 from amber.common.robot import ARM_HOME, ARM_JOINTS
 from amber.common.topics import topic
 from amber.services.scan_mission.errors import DependencyUnavailable, MissionError, MoveFailed
-from amber.services.scan_mission.estimate import EstimatorConfig, PoissonMLEstimator
+from amber.services.scan_mission.estimate import SOURCE_ESTIMATORS
 from amber.services.scan_mission.kinematics import DetectorKinematics
-from amber.services.scan_mission.runner import MissionRunner, MoveTiming, RunnerConfig, Tolerances
+from amber.services.scan_mission.params import ScanMissionParams
+from amber.services.scan_mission.runner import MissionRunner, MoveTiming, Tolerances
 from amber.services.scan_mission.service import MissionService, ServiceConfig
 from amber.services.scan_mission.stations import GridMap
 from amber.services.scan_mission.store import ResultsStore
 
 FloatArray = np.ndarray
+
+SERVICE = "scan_mission"
 
 #: Sim seconds a stream may lag the clock before it counts as unavailable.
 STALE_S = 2.0
@@ -563,17 +567,19 @@ class BusSafety:
 
 def add_args(parser: argparse.ArgumentParser) -> None:
     """The node's own flags."""
+    add_params_args(parser, SERVICE)
     parser.add_argument(
         "--results-dir", default="results", help="store and report folders (default: results)"
     )
     parser.add_argument(
-        "--move-timeout", type=float, default=900.0, help="wall s to wait for one base/arm move"
+        "--move-timeout",
+        type=float,
+        help="wall s to wait for one base/arm move (params: move_timeout)",
     )
     parser.add_argument(
         "--pause-timeout",
         type=float,
-        default=300.0,
-        help="wall s a dependency may be away before the mission fails",
+        help="s a dependency may be away before the mission fails (params: runner.pause_timeout_s)",
     )
     parser.add_argument(
         "--require-operator",
@@ -583,8 +589,13 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--wall-attenuation",
         type=float,
-        default=None,
-        help="linear attenuation of the wall material, 1/m, if known (else fitted per source)",
+        help="linear attenuation of the wall material, 1/m, if known (else fitted per source; "
+        "params: estimator.attenuation_per_m)",
+    )
+    parser.add_argument(
+        "--source-estimator",
+        choices=SOURCE_ESTIMATORS.names(),
+        help="source estimator plugin (params: source_estimator)",
     )
 
 
@@ -593,15 +604,26 @@ def body(ctx: NodeContext) -> None:
     # `kill -USR1 <pid>` prints every thread's stack to the log (diagnosing a stuck query).
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     args = ctx.args
+    params = params_from_args(
+        args,
+        SERVICE,
+        ScanMissionParams,
+        {
+            "move_timeout": args.move_timeout,
+            "runner.pause_timeout_s": args.pause_timeout,
+            "estimator.attenuation_per_m": args.wall_attenuation,
+            "source_estimator": args.source_estimator,
+        },
+    )
     clock, clock_sub = SimClock.attach(ctx.session, ctx.keys)
     sensors = BusSensors(ctx, clock)
     operator = OperatorLink(ctx, args.require_operator)
-    base = BusBase(ctx, args.move_timeout, operator)
-    arm = BusArm(ctx, args.move_timeout, operator)
+    base = BusBase(ctx, params.move_timeout, operator)
+    arm = BusArm(ctx, params.move_timeout, operator)
     kinematics = DetectorKinematics()
     state_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/state"))
     measurement_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/measurements"))
-    runner_config = RunnerConfig(pause_timeout_s=args.pause_timeout)
+    runner_config = params.runner
 
     def get_map() -> GridMap:
         try:
@@ -648,10 +670,11 @@ def body(ctx: NodeContext) -> None:
             safety=BusSafety(ctx, sensors.safety),
         )
 
-    estimator = PoissonMLEstimator(EstimatorConfig(attenuation_per_m=args.wall_attenuation))
+    estimator = SOURCE_ESTIMATORS.create(params.source_estimator, params.estimator)
     service = MissionService(
         ServiceConfig(
             results_dir=Path(args.results_dir),
+            station=params.station,
             estimator=estimator,
             evaluation=lambda _store, _mission, _estimate: sensors.safety.evaluation(),
         ),

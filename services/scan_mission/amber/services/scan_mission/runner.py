@@ -35,7 +35,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 from typing import Protocol, TypeVar
 
@@ -54,7 +54,13 @@ from amber.services.scan_mission.errors import (
     MissionError,
     MoveFailed,
 )
-from amber.services.scan_mission.lines import SplitAndMerge, scan_to_points, within_reach
+from amber.services.scan_mission.lines import (
+    LINE_EXTRACTORS,
+    LineExtractor,
+    SplitAndMerge,
+    scan_to_points,
+    within_reach,
+)
 from amber.services.scan_mission.scan_points import (
     ScanPoint,
     Wall,
@@ -70,12 +76,13 @@ T = TypeVar("T")
 log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
-class Tolerances:
-    """Goal tolerances of a base move: position (m) and yaw (rad)."""
+class Tolerances(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Goal tolerances of a base move."""
 
     xy: float = 0.05
+    """Position tolerance, m."""
     yaw: float = 0.05
+    """Yaw tolerance, rad."""
 
 
 class BaseMover(Protocol):
@@ -196,8 +203,7 @@ class Clock(Protocol):
         ...
 
 
-@dataclass(frozen=True)
-class RunnerConfig:
+class RunnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Runner policy.
 
     Attributes:
@@ -224,9 +230,11 @@ class RunnerConfig:
             the arm turns away are stored but fill no cell).
         still_readings_s: Sim seconds of readings taken standing at a pose a sweep could
             not continue from (so its cell is measured before the arm moves on).
+        line_extractor: Line extractor plugin of the station lidar fit (``LINE_EXTRACTORS``).
+        lines: Split-and-merge parameters of the station lidar fit.
     """
 
-    tolerances: Tolerances = field(default_factory=Tolerances)
+    tolerances: Tolerances = msgspec.field(default_factory=Tolerances)
     arm_attempts: tuple[tuple[str, int], ...] = (
         ("rrt_connect", 0),
         ("rrt_connect", 1),
@@ -239,9 +247,11 @@ class RunnerConfig:
     pause_poll_s: float = 1.0
     pause_timeout_s: float = 300.0
     pause_wall_timeout_s: float = 900.0
-    reach: ReachModel = field(default_factory=ReachModel)
+    reach: ReachModel = msgspec.field(default_factory=ReachModel)
     sweep_max_distance: float = 0.06
     still_readings_s: float = 0.3
+    line_extractor: str = "split_and_merge"
+    lines: SplitAndMerge = msgspec.field(default_factory=SplitAndMerge)
 
 
 class MissionRunner:
@@ -296,7 +306,9 @@ class MissionRunner:
         self.plan: RoomPlan = store.plan(mission_id)
         self._points = {p.point_id: p for p in self.plan.points}
         self._walls = {w.wall_id: w for w in self.plan.walls}
-        self._extractor = SplitAndMerge()
+        self._extractor: LineExtractor = LINE_EXTRACTORS.create(
+            self.config.line_extractor, self.config.lines
+        )
         self._correction = SE2(0.0, 0.0, 0.0)
         self._budget: dict[str, float] = {}
         self._localised = SE2(0.0, 0.0, 0.0)

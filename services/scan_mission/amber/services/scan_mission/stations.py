@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import contourpy
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
@@ -232,8 +233,7 @@ def extract_walls(
 # ---------------------------------------------------------------------- reach
 
 
-@dataclass(frozen=True)
-class ReachModel:
+class ReachModel(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Conservative reachability of a detector pose for the UR5 on the base.
 
     The detector is reachable if the tool flange (``tool_offset`` behind the detector,
@@ -312,8 +312,7 @@ class ReachModel:
 # -------------------------------------------------------------------- stations
 
 
-@dataclass(frozen=True)
-class StationConfig:
+class StationConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Station layout parameters.
 
     Attributes:
@@ -338,6 +337,7 @@ class StationConfig:
             widens the band but narrows every section (a section is as wide as its
             narrowest row), so the base moves more often: at 0.30 the reach model gives
             0.40–1.62 m (13 rows at 0.10 m) and sections about 0.68 m apart.
+        reach: The reach model stations are laid out with.
     """
 
     front_clearance: float | None = None
@@ -348,7 +348,7 @@ class StationConfig:
     yaw_offsets: tuple[float, ...] = (0.0, -0.35, 0.35)
     max_alternatives: int = 4
     min_half_width: float = 0.40
-    reach: ReachModel = field(default_factory=ReachModel)
+    reach: ReachModel = msgspec.field(default_factory=ReachModel)
 
 
 @dataclass
