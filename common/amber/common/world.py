@@ -1,20 +1,26 @@
 """World files: load and validate ``worlds/*.toml``.
 
 Every error is a :class:`~amber.common.errors.WorldError` whose message names the
-file and the key (``worlds/x.toml: obstacles[1].radius: must be > 0``). Unknown keys
-are errors. Only the sim and evaluation code read sources and obstacles; the pipeline
+file and the key (``worlds/x.toml: obstacles[1].radius: Expected `float` > 0.0``).
+Unknown keys are errors. The file's layout is a set of msgspec Structs (types, ranges,
+required and unknown keys); the geometric checks are written by hand. Only the sim and evaluation code read sources and obstacles; the pipeline
 sees sensors and the map.
 """
 
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
+
+import msgspec
+from msgspec import Meta
 
 from amber.common.errors import WorldError
+from amber.common.messages._base import FINITE_LIMIT
 
 Point2 = tuple[float, float]
 
@@ -159,66 +165,79 @@ def _segments_cross(a: Point2, b: Point2, c: Point2, d: Point2) -> bool:
     return (o1 * o2 < 0) and (o3 * o4 < 0)
 
 
-class _Reader:
-    """Typed access to a TOML table that records which keys were read."""
+# ----------------------------------------------------------------- file schema
+# The TOML layout as msgspec Structs: types, finiteness, ranges, required and unknown
+# keys are checked by msgspec; only the geometric checks (simple CCW outline, things
+# inside the room, sources on a wall face) are written by hand below.
 
-    def __init__(self, file: str, table: dict[str, Any], prefix: str) -> None:
-        self.file = file
-        self.table = table
-        self.prefix = prefix
-        self.used: set[str] = set()
+_Number = Annotated[float, Meta(ge=-FINITE_LIMIT, le=FINITE_LIMIT)]
+_PositiveNumber = Annotated[float, Meta(gt=0.0, le=FINITE_LIMIT)]
+_NonNegative = Annotated[float, Meta(ge=0.0, le=FINITE_LIMIT)]
+_XY = tuple[_Number, _Number]
+_XYZ = tuple[_Number, _Number, _Number]
 
-    def key(self, name: str) -> str:
-        return f"{self.prefix}{name}"
 
-    def fail(self, name: str, problem: str) -> WorldError:
-        return WorldError(f"{self.file}: {self.key(name)}: {problem}", code="invalid_world")
+class _RoomFile(msgspec.Struct, forbid_unknown_fields=True):
+    outline: Annotated[list[_XY], Meta(min_length=3)]
+    wall_height: _PositiveNumber = 2.0
+    wall_thickness: _PositiveNumber = 0.15
+    attenuation_per_m: _NonNegative = 0.0
 
-    def has(self, name: str) -> bool:
-        return name in self.table
 
-    def raw(self, name: str, default: Any = ...) -> Any:
-        self.used.add(name)
-        if name not in self.table:
-            if default is ...:
-                raise self.fail(name, "missing required key")
-            return default
-        return self.table[name]
+class _BoxFile(msgspec.Struct, tag_field="shape", tag="box", forbid_unknown_fields=True):
+    center: _XY
+    size: tuple[_PositiveNumber, _PositiveNumber, _PositiveNumber]
+    yaw: _Number = 0.0
 
-    def number(
-        self, name: str, default: Any = ..., *, minimum: float | None = None, positive: bool = False
-    ) -> float:
-        value = self.raw(name, default)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.fail(name, f"must be a number, got {type(value).__name__}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise self.fail(name, "must be finite")
-        if positive and value <= 0:
-            raise self.fail(name, f"must be > 0, got {value}")
-        if minimum is not None and value < minimum:
-            raise self.fail(name, f"must be >= {minimum}, got {value}")
-        return value
 
-    def vector(self, name: str, length: int, default: Any = ...) -> tuple[float, ...]:
-        value = self.raw(name, default)
-        if not isinstance(value, list) or len(value) != length:
-            raise self.fail(name, f"must be a list of {length} numbers")
-        out = []
-        for i, item in enumerate(value):
-            if (
-                isinstance(item, bool)
-                or not isinstance(item, int | float)
-                or not math.isfinite(item)
-            ):
-                raise self.fail(f"{name}[{i}]", "must be a finite number")
-            out.append(float(item))
-        return tuple(out)
+class _CylinderFile(msgspec.Struct, tag_field="shape", tag="cylinder", forbid_unknown_fields=True):
+    center: _XY
+    radius: _PositiveNumber
+    height: _PositiveNumber
 
-    def finish(self) -> None:
-        unknown = sorted(set(self.table) - self.used)
-        if unknown:
-            raise self.fail(unknown[0], "unknown key")
+
+class _SourceFile(msgspec.Struct, forbid_unknown_fields=True):
+    position: _XYZ
+    dose_rate_1m: _PositiveNumber
+    depth: _NonNegative = 0.0
+
+
+class _RadiationFile(msgspec.Struct, forbid_unknown_fields=True):
+    background: _NonNegative = 0.1
+
+
+class _RobotFile(msgspec.Struct, forbid_unknown_fields=True):
+    start: _XYZ
+
+
+class _WorldFile(msgspec.Struct, forbid_unknown_fields=True):
+    room: _RoomFile
+    name: Annotated[str, Meta(min_length=1)] | None = None
+    obstacles: list[_BoxFile | _CylinderFile] = msgspec.field(default_factory=list)
+    sources: list[_SourceFile] = msgspec.field(default_factory=list)
+    radiation: _RadiationFile = msgspec.field(default_factory=_RadiationFile)
+    robot: _RobotFile | None = None
+
+
+_ERROR_RE = re.compile(r"^(?P<message>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.DOTALL)
+
+
+def _schema_error(file: str, error: msgspec.ValidationError) -> WorldError:
+    """``file: key: problem`` of a msgspec error (``$.obstacles[0].radius`` → ``obstacles[0].radius``)."""
+    match = _ERROR_RE.match(str(error))
+    assert match is not None
+    message, key = match.group("message"), (match.group("path") or "").lstrip(".")
+    named = re.match(r"^Object (contains unknown|missing required) field `([^`]+)`$", message)
+    if named is not None:
+        key = f"{key}.{named.group(2)}" if key else named.group(2)
+        message = "unknown key" if named.group(1).startswith("contains") else "missing required key"
+    elif key.endswith(".shape"):
+        message = f"{message}: must be 'box' or 'cylinder'"
+    return WorldError(f"{file}: {key or '(top level)'}: {message}", code="invalid_world")
+
+
+def _fail(file: str, key: str, problem: str) -> WorldError:
+    return WorldError(f"{file}: {key}: {problem}", code="invalid_world")
 
 
 def load_world(path: str | Path) -> World:
@@ -240,143 +259,75 @@ def load_world(path: str | Path) -> World:
 
 def parse_world(data: dict[str, Any], *, file: str = "<world>", path: Path | None = None) -> World:
     """Validate an already-parsed world table (see :func:`load_world`)."""
-    top = _Reader(file, data, "")
-    name = top.raw("name", path.stem if path else "world")
-    if not isinstance(name, str) or not name:
-        raise top.fail("name", "must be a non-empty string")
+    try:
+        raw = msgspec.convert(data, _WorldFile)
+    except msgspec.ValidationError as exc:
+        raise _schema_error(file, exc) from None
+    name = raw.name if raw.name is not None else (path.stem if path else "world")
 
-    room_table = top.raw("room")
-    if not isinstance(room_table, dict):
-        raise top.fail("room", "must be a table")
-    room_reader = _Reader(file, room_table, "room.")
-    outline_raw = room_reader.raw("outline")
-    if not isinstance(outline_raw, list) or len(outline_raw) < 3:
-        raise room_reader.fail("outline", "must be a list of at least 3 [x, y] points")
-    outline: list[Point2] = []
-    for i, point in enumerate(outline_raw):
-        if (
-            not isinstance(point, list)
-            or len(point) != 2
-            or not all(
-                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-                for v in point
-            )
-        ):
-            raise room_reader.fail(f"outline[{i}]", "must be [x, y] with finite numbers")
-        outline.append((float(point[0]), float(point[1])))
+    outline = [(float(x), float(y)) for x, y in raw.room.outline]
     n = len(outline)
     for i in range(n):
         if math.dist(outline[i], outline[(i + 1) % n]) < 0.05:
-            raise room_reader.fail(f"outline[{i}]", "wall shorter than 5 cm (repeated point?)")
+            raise _fail(file, f"room.outline[{i}]", "wall shorter than 5 cm (repeated point?)")
     for i in range(n):
         for j in range(i + 2, n):
             if i == 0 and j == n - 1:
                 continue
             if _segments_cross(outline[i], outline[(i + 1) % n], outline[j], outline[(j + 1) % n]):
-                raise room_reader.fail(
-                    "outline", f"is not a simple polygon: edge {i} crosses edge {j}"
+                raise _fail(
+                    file, "room.outline", f"is not a simple polygon: edge {i} crosses edge {j}"
                 )
     if signed_area(outline) <= 0:
-        raise room_reader.fail("outline", "must be counter-clockwise (inner wall faces, CCW)")
+        raise _fail(file, "room.outline", "must be counter-clockwise (inner wall faces, CCW)")
     room = Room(
         outline=tuple(outline),
-        wall_height=room_reader.number("wall_height", 2.0, positive=True),
-        wall_thickness=room_reader.number("wall_thickness", 0.15, positive=True),
-        attenuation_per_m=room_reader.number("attenuation_per_m", 0.0, minimum=0.0),
+        wall_height=raw.room.wall_height,
+        wall_thickness=raw.room.wall_thickness,
+        attenuation_per_m=raw.room.attenuation_per_m,
     )
-    room_reader.finish()
 
     obstacles: list[Obstacle] = []
-    obstacle_list = top.raw("obstacles", [])
-    if not isinstance(obstacle_list, list):
-        raise top.fail("obstacles", "must be an array of tables ([[obstacles]])")
-    for i, table in enumerate(obstacle_list):
-        reader = _Reader(file, table if isinstance(table, dict) else {}, f"obstacles[{i}].")
-        if not isinstance(table, dict):
-            raise reader.fail("", "must be a table")
-        shape = reader.raw("shape")
-        center = reader.vector("center", 2)
-        if shape == "box":
-            size = reader.vector("size", 3)
-            if min(size) <= 0:
-                raise reader.fail("size", "extents must be > 0")
-            obstacle = Obstacle(
-                "box",
-                (center[0], center[1]),
-                size=(size[0], size[1], size[2]),
-                yaw=reader.number("yaw", 0.0),
-            )
-        elif shape == "cylinder":
-            obstacle = Obstacle(
-                "cylinder",
-                (center[0], center[1]),
-                radius=reader.number("radius", positive=True),
-                height=reader.number("height", positive=True),
-            )
+    for i, shape in enumerate(raw.obstacles):
+        center = (float(shape.center[0]), float(shape.center[1]))
+        if isinstance(shape, _BoxFile):
+            sx, sy, sz = shape.size
+            obstacle = Obstacle("box", center, size=(sx, sy, sz), yaw=shape.yaw)
         else:
-            raise reader.fail("shape", f"must be 'box' or 'cylinder', got {shape!r}")
-        reader.finish()
+            obstacle = Obstacle("cylinder", center, radius=shape.radius, height=shape.height)
         if not point_in_polygon(obstacle.center, room.outline):
-            raise reader.fail("center", "is outside the room")
+            raise _fail(file, f"obstacles[{i}].center", "is outside the room")
         obstacles.append(obstacle)
 
     sources: list[Source] = []
-    source_list = top.raw("sources", [])
-    if not isinstance(source_list, list):
-        raise top.fail("sources", "must be an array of tables ([[sources]])")
-    for i, table in enumerate(source_list):
-        reader = _Reader(file, table if isinstance(table, dict) else {}, f"sources[{i}].")
-        if not isinstance(table, dict):
-            raise reader.fail("", "must be a table")
-        position = reader.vector("position", 3)
-        source = Source(
-            position=(position[0], position[1], position[2]),
-            dose_rate_1m=reader.number("dose_rate_1m", positive=True),
-            depth=reader.number("depth", 0.0, minimum=0.0),
-        )
-        reader.finish()
+    for i, item in enumerate(raw.sources):
+        position = (float(item.position[0]), float(item.position[1]), float(item.position[2]))
         distance = min(
             _point_segment_distance((position[0], position[1]), a, b) for a, b in room.walls()
         )
         if distance > 0.02:
-            raise reader.fail(
-                "position", f"must lie on a wall's inner face (it is {distance:.3f} m away)"
+            raise _fail(
+                file,
+                f"sources[{i}].position",
+                f"must lie on a wall's inner face (it is {distance:.3f} m away)",
             )
         if not 0.0 <= position[2] <= room.wall_height:
-            raise reader.fail("position", "height must be between 0 and wall_height")
-        if source.depth > room.wall_thickness:
-            raise reader.fail("depth", "must not exceed room.wall_thickness")
-        sources.append(source)
-
-    background = 0.1
-    if top.has("radiation"):
-        table = top.raw("radiation")
-        if not isinstance(table, dict):
-            raise top.fail("radiation", "must be a table")
-        reader = _Reader(file, table, "radiation.")
-        background = reader.number("background", 0.1, minimum=0.0)
-        reader.finish()
+            raise _fail(file, f"sources[{i}].position", "height must be between 0 and wall_height")
+        if item.depth > room.wall_thickness:
+            raise _fail(file, f"sources[{i}].depth", "must not exceed room.wall_thickness")
+        sources.append(Source(position=position, dose_rate_1m=item.dose_rate_1m, depth=item.depth))
 
     start = (0.0, 0.0, 0.0)
-    if top.has("robot"):
-        table = top.raw("robot")
-        if not isinstance(table, dict):
-            raise top.fail("robot", "must be a table")
-        reader = _Reader(file, table, "robot.")
-        vec = reader.vector("start", 3)
-        start = (vec[0], vec[1], vec[2])
-        reader.finish()
+    if raw.robot is not None:
+        start = (float(raw.robot.start[0]), float(raw.robot.start[1]), float(raw.robot.start[2]))
         if not point_in_polygon(start[:2], room.outline):
-            raise reader.fail("start", "is outside the room")
-    else:
-        top.used.add("robot")
-    top.finish()
+            raise _fail(file, "robot.start", "is outside the room")
     return World(
         name=name,
         room=room,
         obstacles=tuple(obstacles),
         sources=tuple(sources),
-        background=background,
+        background=raw.radiation.background,
         start=start,
         path=path,
     )
