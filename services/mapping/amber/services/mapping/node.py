@@ -31,6 +31,7 @@ from amber.common.bus import ActionClient, QueryServer, publisher_for, subscribe
 from amber.common.clock import SimClock
 from amber.common.errors import AmberError, ConfigError, TimeoutExpired
 from amber.common.geometry import SE2
+from amber.common.history import StampedHistory, interpolate_se2
 from amber.common.messages.base_planner import NavigateGoal, NavigateResult
 from amber.common.messages.core import (
     LaserScan,
@@ -46,12 +47,14 @@ from amber.common.params import add_params_args, params_from_args
 from amber.common.topics import topic
 from amber.services.mapping.config import MappingConfig
 from amber.services.mapping.frontiers import ExploreGoal, Explorer, explored_area_m2
-from amber.services.mapping.odometry import OdometryBuffer
 from amber.services.mapping.slam import Scan, Slam
 
 SERVICE = "mapping"
 ODOM_WAIT_S = 0.25
 """Wall seconds a scan waits for the odometry at its stamp before it is dropped."""
+
+ODOM_KEEP_S = 5.0
+"""Odometry history kept for pairing scans with poses, sim s."""
 
 
 class ScanSlot:
@@ -127,7 +130,8 @@ class MappingNode:
         self.config: MappingConfig = params_from_args(args, SERVICE, MappingConfig)
         self.slam = Slam(SE2(*args.initial_pose), self.config)
         self.lock = threading.Lock()
-        self.odom = OdometryBuffer()
+        # Wheel odometry (odom frame), interpolated at each scan's stamp.
+        self.odom: StampedHistory[SE2] = StampedHistory(interpolate_se2, keep_s=ODOM_KEEP_S)
         self.odom_arrived = threading.Condition()
         self.slot = ScanSlot()
         self.map: OccupancyMap | None = None
@@ -227,11 +231,11 @@ class MappingNode:
             stamp = message.stamp
 
             def caught_up(stamp: float = stamp) -> bool:
-                return self.odom.ready(stamp) or ctx.stop.is_set()
+                return self.odom.newest_stamp >= stamp or ctx.stop.is_set()
 
             with self.odom_arrived:
                 self.odom_arrived.wait_for(caught_up, timeout=ODOM_WAIT_S)
-            odom = self.odom.at(stamp)
+            odom = self.odom.at(stamp, after=math.inf)
             if odom is None:
                 ctx.health.error("no odometry at the scan's stamp: scan dropped")
                 continue
