@@ -6,7 +6,8 @@
 For each spacing and seed, the scan points of every wall are laid out exactly as the
 mission lays them (:func:`~amber.services.scan_mission.scan_points.layout_chain` on the
 room's walls, default heights/standoff of the mission spec), readings are drawn from the
-world's sources with :mod:`amber.common.radiation` (Poisson counts), and the positions
+world's sources with the sim's :class:`~amber.services.sim.radiation.RadiationField`
+(the world's radiation model; Poisson counts), and the positions
 handed to the estimator carry a per-station localisation error (the station's base pose
 is off by N(0, pose_sigma) in x/y and N(0, yaw_sigma) in yaw, which moves all its points
 rigidly, as a wrong localised pose does). The world file is read here only to simulate
@@ -30,13 +31,13 @@ import numpy as np
 
 from amber.common.geometry import SE2
 from amber.common.messages.mission import MissionSpec
-from amber.common.radiation import sample_counts, world_dose_rate
-from amber.common.robot import BASE, MOUNTS
+from amber.common.robot import BASE
 from amber.common.world import load_world
 from amber.services.scan_mission.estimate import EstimatorConfig, PoissonMLEstimator, Readings
 from amber.services.scan_mission.report import match_sources
 from amber.services.scan_mission.scan_points import Wall, layout_chain
 from amber.services.scan_mission.stations import StationConfig, scan_heights
+from amber.services.sim.radiation import RadiationField
 
 #: Along-wall length measured from one station (≈ the planner's section width), m.
 SECTION_LENGTH = 1.1
@@ -66,8 +67,9 @@ def _run(
     )
     true_xyz = np.array([p.position for p in layout.points])
     rng = np.random.default_rng(seed)
-    rate = world_dose_rate(world, true_xyz, detector_radius=MOUNTS.detector_radius)
-    counts = np.array([sample_counts(float(r), spec.dwell, rng) for r in rate], dtype=np.float64)
+    axes = np.array([[p.into_wall[0], p.into_wall[1], 0.0] for p in layout.points])
+    rate = RadiationField(world).count_rate(true_xyz, axes)
+    counts = rng.poisson(rate * spec.dwell).astype(np.float64)
     reported = true_xyz.copy()
     errors: dict[tuple[int, int], SE2] = {}
     for i, p in enumerate(layout.points):

@@ -79,14 +79,17 @@ class Obstacle:
 
 @dataclass(frozen=True)
 class Source:
-    """A point source ``depth`` m behind the wall face point ``position`` (m, ``map``).
+    """A source ``depth`` m behind the wall face point ``position`` (m, ``map``).
 
-    ``dose_rate_1m``: ambient dose rate at 1 m, unshielded, µSv/h.
+    ``dose_rate_1m``: ambient dose rate at 1 m, unshielded, µSv/h. ``radius``: 0 for a
+    point source, else the radius (m) of a uniform disc parallel to the wall face (the
+    realistic radiation model only; the simple one puts it all at the centre).
     """
 
     position: tuple[float, float, float]
     dose_rate_1m: float
     depth: float = 0.0
+    radius: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -100,6 +103,9 @@ class World:
     background: float = 0.1
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     path: Path | None = field(default=None, compare=False)
+    radiation_model: Literal["simple", "realistic"] = "realistic"
+    """The sim's radiation physics (``[radiation] model``): ``realistic`` (build-up,
+    detector response, dead time, disc sources) or ``simple`` (narrow-beam point kernel)."""
 
     def source_points(self) -> list[tuple[float, float, float]]:
         """True source positions including depth behind the face, m, ``map``."""
@@ -200,10 +206,12 @@ class _SourceFile(msgspec.Struct, forbid_unknown_fields=True):
     position: _XYZ
     dose_rate_1m: _PositiveNumber
     depth: _NonNegative = 0.0
+    radius: _NonNegative = 0.0
 
 
 class _RadiationFile(msgspec.Struct, forbid_unknown_fields=True):
     background: _NonNegative = 0.1
+    model: Literal["simple", "realistic"] = "realistic"
 
 
 class _RobotFile(msgspec.Struct, forbid_unknown_fields=True):
@@ -315,7 +323,14 @@ def parse_world(data: dict[str, Any], *, file: str = "<world>", path: Path | Non
             raise _fail(file, f"sources[{i}].position", "height must be between 0 and wall_height")
         if item.depth > room.wall_thickness:
             raise _fail(file, f"sources[{i}].depth", "must not exceed room.wall_thickness")
-        sources.append(Source(position=position, dose_rate_1m=item.dose_rate_1m, depth=item.depth))
+        sources.append(
+            Source(
+                position=position,
+                dose_rate_1m=item.dose_rate_1m,
+                depth=item.depth,
+                radius=item.radius,
+            )
+        )
 
     start = (0.0, 0.0, 0.0)
     if raw.robot is not None:
@@ -330,4 +345,5 @@ def parse_world(data: dict[str, Any], *, file: str = "<world>", path: Path | Non
         background=raw.radiation.background,
         start=start,
         path=path,
+        radiation_model=raw.radiation.model,
     )

@@ -9,9 +9,9 @@ from __future__ import annotations
 import sys
 
 from amber.common.geometry import SE2
-from amber.common.radiation import PointSource
 from amber.services.scan_mission.runner import MissionRunner
 from amber.services.scan_mission.store import ResultsStore
+from amber.services.sim.radiation import PointSource
 
 from .fakes import FakeRobot, fakes
 

@@ -2,7 +2,7 @@
 
 The fake robot lives in a polygon room: the base teleports to navigation goals, the
 arm puts the detector exactly where asked unless a rule forbids it, the lidar ray-casts
-the room, and the detector samples Poisson counts from :mod:`amber.common.radiation`.
+the room, and the detector samples Poisson counts from :mod:`amber.services.sim.radiation`.
 """
 
 from __future__ import annotations
@@ -17,10 +17,10 @@ from amber.common.codec import encode
 from amber.common.geometry import SE2, se2_to_matrix3d
 from amber.common.messages.base_planner import NavigateGoal
 from amber.common.messages.core import JointState, LaserScan, RadiationReading
-from amber.common.radiation import PointSource, counts_to_dose_rate, dose_rate, sample_counts
 from amber.common.robot import ARM_JOINTS, MOUNTS
 from amber.services.scan_mission.errors import DependencyUnavailable, MoveFailed
 from amber.services.scan_mission.runner import MoveTiming, Tolerances
+from amber.services.sim.radiation import PointSource, counts_to_dose_rate, dose_rate, sample_counts
 
 from .synthetic import ray_scan
 

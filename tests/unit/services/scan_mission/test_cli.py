@@ -11,12 +11,12 @@ import pytest
 from amber.common.errors import ConfigError
 from amber.common.geometry import SE2
 from amber.common.messages.mission import MissionProgress, MissionSpec, PointCounts
-from amber.common.radiation import PointSource
 from amber.services.scan_mission import cli
 from amber.services.scan_mission.runner import MissionRunner
 from amber.services.scan_mission.service import STORE_NAME
 from amber.services.scan_mission.stations import plan_room
 from amber.services.scan_mission.store import ResultsStore
+from amber.services.sim.radiation import PointSource
 
 from .fakes import FakeRobot, fakes
 from .synthetic import rasterise

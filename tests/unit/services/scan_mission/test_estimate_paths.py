@@ -9,15 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from amber.common.radiation import PointSource, dose_rate, wall_slabs
-from amber.common.robot import MOUNTS
-from amber.common.world import Room
+from amber.common.world import Room, Source, World
 from amber.services.scan_mission.estimate import (
     PoissonMLEstimator,
     Readings,
     readings_from_rows,
 )
 from amber.services.scan_mission.scan_points import Wall
+from amber.services.sim.radiation import RadiationField
 
 ROOM = Room(
     outline=((0.0, 0.0), (4.0, 0.0), (4.0, 3.0), (0.0, 3.0)),
@@ -59,11 +58,12 @@ def test_sub_samples_cover_each_path_with_unit_weight(
 
 
 def _swept_readings(
-    truth: list[PointSource], seed: int, *, speed: float, window: float
+    truth: list[Source], seed: int, *, speed: float, window: float
 ) -> tuple[Readings, Readings]:
     """Counts of back-to-back windows along rows of the east wall, integrated finely
-    (1 mm steps) from the narrow-beam model; as path readings and as midpoints only."""
+    (1 mm steps) from the sim's realistic model; as path readings and as midpoints."""
     east = WALLS[1]
+    field = RadiationField(World(name="t", room=ROOM, sources=tuple(truth), background=0.1))
     standoff = 0.10
     rng = np.random.default_rng(seed)
     starts, ends, counts = [], [], []
@@ -72,18 +72,12 @@ def _swept_readings(
         while u + speed * window <= 2.7:
             a = east.point(u) + standoff * east.normal
             b = east.point(u + speed * window) + standoff * east.normal
-            fine = np.linspace(0.0, 1.0, 201)
+            fine = np.linspace(0.0, 1.0, 101)
             path = np.array([[*(a + t * (b - a)), height] for t in fine])
-            rate = dose_rate(
-                path,
-                truth,
-                slabs=wall_slabs(ROOM),
-                attenuation_per_m=ROOM.attenuation_per_m,
-                background=0.1,
-                detector_radius=MOUNTS.detector_radius,
-            )
+            axes = np.tile([-east.normal[0], -east.normal[1], 0.0], (len(path), 1))
+            rate = field.count_rate(path, axes)
             mean = float(np.trapezoid(rate, fine))
-            counts.append(rng.poisson(100.0 * mean * window))
+            counts.append(rng.poisson(mean * window))
             starts.append([*a, height])
             ends.append([*b, height])
             u += speed * window
@@ -98,13 +92,14 @@ def _swept_readings(
 
 def test_a_sweep_is_fitted_along_its_paths() -> None:
     east = WALLS[1]
-    xy = east.point(1.4) - 0.02 * east.normal
-    truth = [PointSource((float(xy[0]), float(xy[1]), 0.9), 4.0)]
+    face = east.point(1.4)
+    truth = [Source((float(face[0]), float(face[1]), 0.9), 4.0, depth=0.02)]
     paths, points = _swept_readings(truth, seed=5, speed=0.10, window=1.0)
     estimate = PoissonMLEstimator().estimate(paths, WALLS)
     assert len(estimate.sources) == 1
     found = estimate.sources[0]
-    assert math.dist(found.position, truth[0].position) < 0.02
+    xy = face - 0.02 * east.normal
+    assert math.dist(found.position, (xy[0], xy[1], 0.9)) < 0.02
     assert found.dose_rate_1m == pytest.approx(4.0, rel=0.15)
     # The point approximation of the same 10 cm windows fits worse (it ignores the
     # smearing of the peak over the window).

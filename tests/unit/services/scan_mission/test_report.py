@@ -10,7 +10,6 @@ import matplotlib.image as mpimg
 
 from amber.common.geometry import SE2
 from amber.common.messages.mission import MissionSpec
-from amber.common.radiation import PointSource
 from amber.services.scan_mission.estimate import PoissonMLEstimator, readings_from_rows
 from amber.services.scan_mission.report import (
     CSV_COLUMNS,
@@ -22,6 +21,7 @@ from amber.services.scan_mission.runner import MissionRunner
 from amber.services.scan_mission.scan_points import Wall
 from amber.services.scan_mission.stations import plan_room
 from amber.services.scan_mission.store import ResultsStore
+from amber.services.sim.radiation import PointSource
 
 from .fakes import FakeRobot, fakes
 from .synthetic import rasterise

@@ -8,10 +8,10 @@ import numpy as np
 
 from amber.common.geometry import SE2
 from amber.common.messages.mission import MissionProgress, MissionSpec
-from amber.common.radiation import PointSource
 from amber.services.scan_mission.runner import MissionRunner, RunnerConfig
 from amber.services.scan_mission.stations import footprint_free, plan_room
 from amber.services.scan_mission.store import ResultsStore
+from amber.services.sim.radiation import PointSource
 
 from .fakes import FakeRobot, FakeSafety, fakes
 from .synthetic import rasterise

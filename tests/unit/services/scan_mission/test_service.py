@@ -11,11 +11,11 @@ import pytest
 
 from amber.common.geometry import SE2
 from amber.common.messages.mission import ListRequest, MissionRef, MissionSpec, StartRequest
-from amber.common.radiation import PointSource
 from amber.services.scan_mission.errors import MissionBusy, MissionError, UnknownMission
 from amber.services.scan_mission.runner import MissionRunner
 from amber.services.scan_mission.service import MissionService, ServiceConfig
 from amber.services.scan_mission.store import ResultsStore
+from amber.services.sim.radiation import PointSource
 
 from .fakes import FakeArm, FakeRobot, fakes
 from .synthetic import rasterise

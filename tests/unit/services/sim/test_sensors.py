@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from amber.common.geometry import quaternion_to_yaw
-from amber.common.radiation import dose_rate, sources_of, wall_slabs
 from amber.common.robot import MOUNTS, depth_sensor_transform
 from amber.common.world import World
 from amber.services.sim.core import SimConfig, Simulation
 from amber.services.sim.errors import SimConfigError
+from amber.services.sim.radiation import dose_rate, sources_of, wall_slabs
 
 from .conftest import room_world
 
@@ -121,24 +121,36 @@ def test_depth_points_lie_on_the_wall_and_floor() -> None:
 
 
 def test_radiation_reading_matches_the_model_on_average(default_room: World) -> None:
-    sim = Simulation(default_room, SimConfig(seed=5))
-    true = sim.true_dose_rate()
+    simple = dataclasses.replace(default_room, radiation_model="simple")
+    sim = Simulation(simple, SimConfig(seed=5))
     detector = sim.detector_pose()[:3, 3]
     by_hand = dose_rate(
         detector,
-        sources_of(default_room),
-        slabs=wall_slabs(default_room.room),
-        attenuation_per_m=default_room.room.attenuation_per_m,
-        background=default_room.background,
+        sources_of(simple),
+        slabs=wall_slabs(simple.room),
+        attenuation_per_m=simple.room.attenuation_per_m,
+        background=simple.background,
         detector_radius=MOUNTS.detector_radius,
     )[0]
-    assert true == pytest.approx(by_hand, rel=1e-9)
+    sensitivity = sim.config.detector_sensitivity_cps_per_usv_h
+    assert sim.detector_count_rate() == pytest.approx(sensitivity * by_hand, rel=1e-9)
     readings = [sim.radiation(0.1) for _ in range(2000)]
     counts = np.array([r.counts for r in readings])
-    expected = sim.config.detector_sensitivity_cps_per_usv_h * true * 0.1
-    assert counts.mean() == pytest.approx(expected, rel=0.05)
+    assert counts.mean() == pytest.approx(sensitivity * by_hand * 0.1, rel=0.05)
     assert readings[0].frame_id == "detector" and readings[0].dwell_s == 0.1
-    assert np.mean([r.dose_rate_usv_h for r in readings]) == pytest.approx(true, rel=0.05)
+    assert np.mean([r.dose_rate_usv_h for r in readings]) == pytest.approx(by_hand, rel=0.05)
+
+
+def test_realistic_readings_follow_the_detector_response(default_room: World) -> None:
+    assert default_room.radiation_model == "realistic"
+    sim = Simulation(default_room, SimConfig(seed=6))
+    rate = sim.detector_count_rate()
+    readings = [sim.radiation(0.1) for _ in range(2000)]
+    assert np.mean([r.counts for r in readings]) == pytest.approx(rate * 0.1, rel=0.05)
+    # The recorded rate is below sensitivity x dose rate: the probe faces away from most
+    # of the field (angular efficiency) and loses counts to dead time.
+    sensitivity = sim.config.detector_sensitivity_cps_per_usv_h
+    assert rate < sensitivity * sim.true_dose_rate()
 
 
 def test_ground_truth_is_in_map_and_matches_teleport() -> None:
@@ -156,27 +168,25 @@ def test_ground_truth_is_in_map_and_matches_teleport() -> None:
 def test_back_to_back_readings_integrate_the_rate_over_the_dwell(
     default_room: World, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import amber.services.sim.core as core
-
     means: list[float] = []
 
-    def capture(rate: float, dwell: float, rng: np.random.Generator, **kwargs: float) -> int:
+    def capture(rate: float, dwell: float, rng: np.random.Generator) -> int:
         means.append(rate)
         return 0
 
-    monkeypatch.setattr(core, "sample_counts", capture)
     sim = Simulation(default_room, SimConfig())
+    monkeypatch.setattr(sim.radiation_field, "sample", capture)
     sim.teleport_base(4.3, 2.2, 0.0)  # facing the source wall
     sim.set_base_velocity(0.5, 0.0)
     sim.advance(1.0)  # up to speed
     sim.radiation(0.1)
-    rate_before = sim.true_dose_rate()
+    rate_before = sim.detector_count_rate()
     sim.set_base_velocity(0.5, 0.0)
     sim.advance(0.1)
-    rate_after = sim.true_dose_rate()
+    rate_after = sim.detector_count_rate()
     assert rate_after > rate_before * 1.002  # the detector moved towards the sources
     sim.radiation(0.1)
     assert means[-1] == pytest.approx(0.5 * (rate_before + rate_after), rel=1e-12)
     sim.advance(0.05)
     sim.radiation(0.1)  # not back to back: the rate now
-    assert means[-1] == pytest.approx(sim.true_dose_rate(), rel=1e-12)
+    assert means[-1] == pytest.approx(sim.detector_count_rate(), rel=1e-12)

@@ -1,45 +1,71 @@
-"""Source estimation: point sources in the walls fitted to the detector counts.
+"""Source estimation: point sources in the mapped walls fitted to the detector counts.
 
-Forward model (the detector physics of :mod:`amber.common.radiation`): a source ``s``
-lies in wall ``w`` at along-wall ``u``, height ``z`` and ``depth`` behind the face. A
-detector reading at centre ``p`` with dwell ``T`` has Poisson counts with mean
+The estimator's forward model is its own, deliberately simpler than the sim's physics
+(:mod:`amber.services.sim.radiation`, which this service never imports): it uses only
+the readings, the map's walls and what the operator states (a wall-material prior).
 
-    λ = S · T · ( b + Σ_s D1m_s · <1/r²>(|p − x_s|) · exp(−τ_s / cos θ_s) )
+Forward model (lengths m, ``map`` frame). A source ``s`` lies in mapped wall ``w`` at
+along-wall ``u``, height ``z`` and ``depth`` behind the face. A reading's detector centre
+``p`` (or every sub-sample of its path, :meth:`Readings.sample_points`) sees
 
-with ``S`` the sensitivity (counts/s per µSv/h), ``b`` the background (µSv/h), ``<1/r²>``
-the finite-detector average (:func:`amber.common.radiation.mean_inverse_square`) and
-``exp(−τ/cos θ)`` Beer–Lambert through the source's own wall: the chord from a source
-``depth`` behind the face to the face is ``depth / cos θ`` (θ from the wall normal), so
-``τ = μ · depth``. When the wall material's ``μ`` is configured, ``τ`` follows from the
-depth; otherwise ``τ`` is a free parameter per source (the map says nothing about the
-material).
+    n = S · ( b + Σ_s D1m_s · G(|p − x_s|) · exp(−μ ℓ_s) · (1 + μ ℓ_s) )   counts/s
 
-Moving readings (a sweep's windows): a reading may carry the straight path its detector
-centre followed during the window (``path_start`` → ``path_end``, see :class:`Readings`);
-its expected counts are the model averaged over sub-samples of that path at most
-:data:`PATH_SAMPLE_STEP` apart (the midpoint rule of the time integral at constant
-speed). A reading with no path, or start == end, is a point. With a live time, the
-exposure is the live time (the detector's own dead-time correction); else the dwell.
+* ``G(d) = (1 + a²/(5 d²)) / d²``: the inverse square law with the leading finite-size
+  term of a spherical detector of radius ``a`` (the series of its volume average,
+  accurate to 1 % beyond ``d = 2a``; Knoll, *Radiation Detection and Measurement*, §4).
+* ``ℓ_s``: the chord of the line source → detector inside the wall material *as the map
+  shows it*: one box behind each mapped face, ``wall_thickness`` thick (an assumption;
+  the map sees faces only), closed at convex corners, so at a reflex corner the rays
+  through the neighbouring wall are attenuated too.
+* ``exp(−μℓ)(1 + μℓ)``: Beer–Lambert with the *linear* build-up factor ``B = 1 + μℓ``
+  (the leading term of the usual build-up fits, e.g. the Berger form
+  ``1 + C μℓ exp(D μℓ)`` with ``C = 1, D = 0``; Shultis & Faw, *Radiation Shielding*).
+  ``μ`` is the wall material's attenuation coefficient: known (operator), or fitted as
+  one nuisance parameter of the room, optionally with a Gaussian prior.
+* ``S`` the detector sensitivity and, unless the reading carries its live time, the
+  non-paralysable dead time ``τ`` of the detector datasheet
+  (:data:`amber.common.detector.DETECTOR`): the expected counts are ``λ = T n / (1 + n τ)``
+  (with a live time ``T_live``, ``λ = T_live n``; Knoll, §4.VII).
+* ``ε(θ)``: the detector's relative efficiency for a source at ``θ`` from its axis,
+  the datasheet's polar table (45° steps) interpolated linearly, with the detector
+  facing the wall of its reading (as every mission layout aims it). ``G`` is weighted
+  by it; the background is one fitted constant (what the detector sees of it).
+* Not modelled: extended sources and the crystal's true shape (the relative model
+  error ``relative_sigma`` covers them).
 
-Fit: maximum likelihood by least squares (``scipy.optimize.least_squares``, trust-region
-reflective with bounds). With exact positions the counts are Poisson and the residuals
-are deviance residuals ``sign(n − λ) · sqrt(2 (n ln(n/λ) − (n − λ)))`` (their squared sum
-is twice the negative log-likelihood up to a constant). Real positions carry the
-localisation and arm errors, and close to a source a centimetre changes the reading by
-tens of percent — far more than its Poisson noise — so by default each reading's
-variance is the effective variance (Orear 1982, errors in both variables)
-``V = λ + (σ_p |∇_p λ|)² + (σ_r λ)²`` and the residuals are ``(n − λ)/sqrt(V(θ))``.
-Uncertainty: the inverse Fisher information ``(Σ ∇λ ∇λᵀ / V)⁻¹`` at the optimum,
-propagated to the ``map`` position.
+Likelihood: the counts are Poisson, but a reading's position carries localisation and
+arm errors and the model is approximate, so each reading's variance is the effective
+variance (Orear 1982, errors in both variables) ``V = λ + (σ_p |∇_p λ|)² + (σ_r λ)²``
+and the fit is least squares on ``(n − λ)/sqrt(V(θ))``
+(``scipy.optimize.least_squares``, trust region reflective, bounds).
 
-Model order: stepwise. Starting from background only, the next source is initialised at
-the measured point's wall location whose best single-amplitude addition explains the
-most weighted residual; all parameters are then refitted, and the source is kept only
-if the BIC (``2 NLL + k ln N``) drops by more than ``bic_margin``. A backward pass then
-removes any source that fewer than ``min_support`` readings see above 3σ of their noise
-(an outlier, not a source), any source the data do not localise (1σ position radius
-above ``max_position_sigma``) and any source whose removal costs less than ``bic_margin``.
-On background-only data no source survives.
+Model order (which sources exist) is chosen by the Bayesian information criterion
+``BIC = 2 NLL + k ln N`` (Schwarz 1978) over a sequence of moves, each refitting every
+parameter and accepted only if it lowers the BIC (births and splits by more than
+``bic_margin``, the look-elsewhere guard of picking the best of many starts):
+
+* **birth**: a sparse search over candidate positions in and behind the mapped walls near
+  the readings with the largest weighted residuals (a grid of along-wall, height and
+  depth atoms, each scored by the weighted least-squares gain of its best amplitude, as
+  in matching pursuit, Mallat & Zhang 1993), the best atom refined by the full fit;
+* **split**: a source replaced by two at ± a step along the wall or in height (a close
+  pair fitted as one source in the middle);
+* **merge**: two sources closer than ``merge_distance`` replaced by one;
+* **death**: a source seen above 3σ by fewer than ``min_support`` readings, not
+  localised (1σ radius above ``max_position_sigma``), or whose removal costs less than
+  ``bic_margin``.
+
+These are the birth/death and split/merge moves of reversible-jump samplers
+(Green 1995; Richardson & Green 1997), used here deterministically with the BIC as the
+acceptance criterion. Sources are constrained to the walls the detector saw, within
+``u_margin`` of the seen along-wall range and ``z_margin`` of the seen heights, and to
+``0 ≤ depth ≤ max_depth`` behind the face (never in free space).
+
+Uncertainty: the inverse Fisher information ``(Σ ∇λ ∇λᵀ / V)⁻¹`` at the optimum
+(μ and the background marginalised by the inversion), propagated to the ``map``
+position, plus a systematic floor (``systematic_position_sigma``,
+``systematic_strength_rel``) for what the Fisher information cannot see: the model's
+own error against real physics. The characterisation bench checks the calibration.
 """
 
 from __future__ import annotations
@@ -54,10 +80,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize
 
-from amber.common.radiation import DEFAULT_SENSITIVITY_CPS_PER_USV_H, mean_inverse_square
+from amber.common.detector import DETECTOR
 from amber.common.registry import Registry
 from amber.common.robot import MOUNTS
-from amber.services.scan_mission.scan_points import Wall
+from amber.common.slabs import WallSlab, path_lengths_in_slabs
+from amber.services.scan_mission.scan_points import CORNER_TOLERANCE, Wall
 
 FloatArray = NDArray[np.float64]
 
@@ -196,9 +223,10 @@ class EstimatedSource:
         position: (x, y, z) in ``map``, m.
         u, z, depth: Along-wall position, height and depth behind the face, m.
         dose_rate_1m: Unshielded dose rate at 1 m, µSv/h.
-        optical_depth: ``τ = μ · depth`` of its wall cover.
-        position_sigma: 1σ of x, y, z, m (inverse Fisher information).
+        optical_depth: ``τ = μ · depth`` of its wall cover, 1.
+        position_sigma: 1σ of x, y, z, m.
         dose_rate_1m_sigma: 1σ of ``dose_rate_1m``, µSv/h.
+        position_covariance: 3×3 covariance of (x, y, z), m² (row-major), floor included.
     """
 
     wall_id: int
@@ -210,16 +238,41 @@ class EstimatedSource:
     optical_depth: float
     position_sigma: tuple[float, float, float]
     dose_rate_1m_sigma: float
+    position_covariance: tuple[tuple[float, float, float], ...] = ()
 
     @property
     def position_uncertainty(self) -> float:
         """Radius of the 1σ position error, sqrt(σx² + σy² + σz²), m."""
         return math.sqrt(sum(s * s for s in self.position_sigma))
 
+    @property
+    def strength_rel_sigma(self) -> float:
+        """Relative 1σ of the strength, 1."""
+        return self.dose_rate_1m_sigma / self.dose_rate_1m if self.dose_rate_1m > 0 else math.inf
+
+    def mahalanobis(self, point: Sequence[float]) -> float:
+        """Mahalanobis distance of ``point`` (m, ``map``) from the position, 1."""
+        delta = np.subtract(point, self.position)
+        cov = (
+            np.array(self.position_covariance)
+            if self.position_covariance
+            else np.diag(np.square(self.position_sigma))
+        )
+        try:
+            return float(math.sqrt(max(float(delta @ np.linalg.solve(cov, delta)), 0.0)))
+        except np.linalg.LinAlgError:
+            return math.inf
+
 
 @dataclass(frozen=True)
 class Estimate:
-    """Result of an estimation: sources, background and the fit statistics."""
+    """Result of an estimation: sources, background, wall attenuation and fit statistics.
+
+    Attributes:
+        attenuation_per_m: μ used (known) or fitted, 1/m; NaN when no source needed it.
+        attenuation_sigma: Its 1σ, 1/m (0 if known).
+        moves: Accepted model moves in order (``birth``, ``split``, ``merge``, ``death``).
+    """
 
     sources: list[EstimatedSource]
     background: float
@@ -227,44 +280,78 @@ class Estimate:
     nll: float
     bic: float
     bic_by_order: list[float] = field(default_factory=list)
+    attenuation_per_m: float = math.nan
+    attenuation_sigma: float = math.nan
+    moves: list[str] = field(default_factory=list)
 
 
 class EstimatorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Source estimator parameters.
 
     Attributes:
-        sensitivity: Detector counts per second per µSv/h.
-        detector_radius: Radius of the sensitive volume, m.
-        attenuation_per_m: Wall material μ (1/m) if known, else ``None`` (τ fitted).
-        position_sigma: 1σ error of a reading's position (localisation + arm), m; inflates
-            each reading's variance by ``(σ_p |∇_p λ|)²``. 0 with ``relative_sigma`` 0 gives
-            the plain Poisson likelihood.
-        relative_sigma: Relative model error (detector calibration, build-up), 1.
-        min_support: A source must raise at least this many readings by more than 3σ of
-            their noise (one hot reading is an outlier or a position error, not a source
-            at 5–10 cm spacing, where a real source lights up several neighbours).
-        max_position_sigma: A source whose 1σ position radius exceeds this is dropped as
-            not localised by the data, m.
-        max_sources: Largest model order tried.
-        bic_margin: Extra BIC drop a new source must bring (guards the look-elsewhere
-            effect of picking the best of many start positions).
-        initial_depth: Depth of new sources at initialisation, m.
+        sensitivity: Detector counts per second per µSv/h (datasheet).
+        dead_time_s: Detector non-paralysable dead time, s (datasheet); used when a
+            reading carries no live time.
+        angular_response: Weight each source's term by the datasheet's angular response
+            table for the detector facing the reading's wall.
+        detector_radius: Radius of the detector's sensitive volume, m.
+        attenuation_per_m: Wall material μ (1/m) if the operator knows it (then fixed),
+            else ``None`` (fitted).
+        attenuation_prior: Operator's wall-material prior ``(mean, σ)`` of μ, 1/m, or
+            ``None`` (flat within ``attenuation_range``). The mean also starts the fit.
+        attenuation_range: Bounds of a fitted μ, 1/m.
+        wall_thickness: Assumed thickness of the material behind every mapped face, m
+            (the map shows faces only); also the largest depth.
+        position_sigma: 1σ error of a reading's position (localisation + arm), m.
+        relative_sigma: Relative model error (calibration, angular response, build-up), 1.
+        min_support: A source must raise at least this many readings by more than 3σ.
+        max_position_sigma: A source whose 1σ position radius exceeds this is dropped, m.
+        max_sources: Largest number of sources.
+        bic_margin: BIC drop a birth or split must bring.
+        initial_depth: Depth of a new source at its refinement start, m.
         max_depth: Upper bound of a source's depth behind the face, m.
         max_height: Upper bound of a source's height, m.
+        u_margin: How far beyond the along-wall range the detector saw a source may lie, m.
+        z_margin: How far beyond the seen heights a source may lie, m.
+        seeds: Readings with the largest weighted residuals a birth searches around.
+        atom_half_width: Half width of a birth's candidate grid around a seed, m.
+        atom_step: Step of that grid along the wall and in height, m.
+        atom_depths: Depths of the candidate atoms, m.
+        split_steps: Half separations a split tries, m.
+        merge_distance: Sources closer than this are tried merged, m.
+        max_rounds: Rounds of (births, splits, merges, deaths).
+        systematic_position_sigma: Floor added in quadrature to each position axis, m.
+        systematic_strength_rel: Floor added in quadrature to the relative strength σ, 1.
     """
 
-    sensitivity: float = DEFAULT_SENSITIVITY_CPS_PER_USV_H
+    sensitivity: float = DETECTOR.sensitivity_cps_per_usv_h
+    dead_time_s: float = DETECTOR.dead_time_s
+    angular_response: bool = True
     detector_radius: float = MOUNTS.detector_radius
     attenuation_per_m: float | None = None
-    position_sigma: float = 0.02
+    attenuation_prior: tuple[float, float] | None = None
+    attenuation_range: tuple[float, float] = (0.0, 40.0)
+    wall_thickness: float = 0.15
+    position_sigma: float = 0.005
     relative_sigma: float = 0.03
     min_support: int = 3
     max_position_sigma: float = 0.25
-    max_sources: int = 6
+    max_sources: int = 8
     bic_margin: float = 10.0
-    initial_depth: float = 0.03
-    max_depth: float = 0.30
+    initial_depth: float = 0.02
+    max_depth: float = 0.08
     max_height: float = 4.0
+    u_margin: float = 0.10
+    z_margin: float = 0.30
+    seeds: int = 6
+    atom_half_width: float = 0.12
+    atom_step: float = 0.03
+    atom_depths: tuple[float, ...] = (0.005, 0.035)
+    split_steps: tuple[float, ...] = (0.08,)
+    merge_distance: float = 0.30
+    max_rounds: int = 3
+    systematic_position_sigma: float = 0.0
+    systematic_strength_rel: float = 0.0
 
 
 class SourceEstimator(Protocol):
@@ -275,403 +362,552 @@ class SourceEstimator(Protocol):
         ...
 
 
-class _Model:
-    """Parameter vector layout and forward model for ``k`` sources.
+def map_slabs(walls: Sequence[Wall], thickness: float, height: float) -> list[WallSlab]:
+    """Boxes of wall material behind the mapped faces: ``thickness`` deep, ``height`` tall.
 
-    Per source: (u, z, depth, log D1m[, τ]); last: log background.
+    A box is extended by the thickness at an end whose neighbouring wall (an end point
+    within :data:`CORNER_TOLERANCE`) turns left (a convex corner), closing it; at a
+    reflex corner it is not (the extension would poke into the room).
     """
+    slabs = []
+    for wall in walls:
+        direction = wall.direction
+        extend = [0.0, 0.0]
+        for other in walls:
+            if other.wall_id == wall.wall_id:
+                continue
+            if (
+                math.dist(other.end, wall.start) < CORNER_TOLERANCE
+                and _cross(other.direction, direction) > 0
+            ):
+                extend[0] = thickness
+            if (
+                math.dist(wall.end, other.start) < CORNER_TOLERANCE
+                and _cross(direction, other.direction) > 0
+            ):
+                extend[1] = thickness
+        mid = (wall.length + extend[1] - extend[0]) / 2.0
+        centre = wall.point(mid) - (thickness / 2.0) * wall.normal
+        slabs.append(
+            WallSlab(
+                center=(float(centre[0]), float(centre[1])),
+                yaw=math.atan2(float(direction[1]), float(direction[0])),
+                length=wall.length + extend[0] + extend[1],
+                thickness=thickness,
+                height=height,
+            )
+        )
+    return slabs
 
-    def __init__(
-        self,
-        readings: Readings,
-        walls: dict[int, Wall],
-        source_walls: list[int],
-        config: EstimatorConfig,
-    ) -> None:
+
+def _cross(a: FloatArray, b: FloatArray) -> float:
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
+class _Context:
+    """What every model of one estimation shares: readings, sub-samples, walls, boxes."""
+
+    def __init__(self, readings: Readings, walls: Sequence[Wall], config: EstimatorConfig):
         self.r = readings
-        self.walls = walls
-        self.source_walls = source_walls
         self.cfg = config
-        self.free_tau = config.attenuation_per_m is None
-        self.per = 5 if self.free_tau else 4
-        self.exposure = model_exposure(readings, config)  # counts per µSv/h
-        # A moving reading is the mean of the model over sub-samples of its path.
-        self.points, self.owner, self.weight = readings.sample_points()
-        self.moving = len(self.points) != len(readings.counts)
+        self.walls = {w.wall_id: w for w in walls}
+        self.counts = np.asarray(readings.counts, dtype=np.float64)
+        self.n = len(self.counts)
+        points, owner, weight = readings.sample_points()
+        self.points = points
+        self.owner = owner
+        self.weight = weight
+        self.moving = len(points) != self.n
+        self.live = readings.live_time_s is not None
+        time = readings.live_time_s if readings.live_time_s is not None else readings.dwell_s
+        self.time = np.maximum(np.asarray(time, dtype=np.float64), 1e-12)
+        height = max(config.max_height, float(np.max(points[:, 2])) + 1.0) if self.n else 4.0
+        self.slabs = tuple(map_slabs(walls, config.wall_thickness, height))
+        self.regions = self._regions()
+        # The detector faces the wall it measures (every mission layout aims it so).
+        normals = {w.wall_id: w.normal for w in walls}
+        wall_of_sample = readings.wall_ids[owner]
+        self.axes = np.array(
+            [
+                [-normals[int(w)][0], -normals[int(w)][1], 0.0] if int(w) in normals else [0, 0, 0]
+                for w in wall_of_sample
+            ]
+        ).reshape(-1, 3)
+        self._cache: dict[bytes, tuple[FloatArray, FloatArray, FloatArray]] = {}
+
+    def _regions(self) -> dict[int, tuple[float, float, float, float]]:
+        """Per seen wall: (u_lo, u_hi, z_lo, z_hi) where its sources may lie."""
+        out = {}
+        cfg = self.cfg
+        for wall_id in sorted({int(w) for w in self.r.wall_ids}):
+            wall = self.walls.get(wall_id)
+            if wall is None:
+                continue
+            mine = self.points[self.r.wall_ids[self.owner] == wall_id]
+            us = np.array([wall.along(p) for p in mine])
+            out[wall_id] = (
+                max(float(us.min()) - cfg.u_margin, -cfg.u_margin),
+                min(float(us.max()) + cfg.u_margin, wall.length + cfg.u_margin),
+                max(float(mine[:, 2].min()) - cfg.z_margin, 0.0),
+                min(float(mine[:, 2].max()) + cfg.z_margin, cfg.max_height),
+            )
+        return out
 
     def reduce(self, per_sample: FloatArray) -> FloatArray:
-        """Weighted mean of a per-sample quantity over each reading's sub-samples."""
+        """Weighted mean over each reading's sub-samples."""
         if not self.moving:
             return per_sample
         return np.asarray(
-            np.bincount(self.owner, weights=per_sample * self.weight, minlength=len(self.r)),
+            np.bincount(self.owner, weights=per_sample * self.weight, minlength=self.n),
             dtype=np.float64,
         )
 
-    @property
-    def size(self) -> int:
-        return self.per * len(self.source_walls) + 1
-
-    def unpack(self, theta: FloatArray, k: int) -> tuple[float, float, float, float, float]:
-        base = self.per * k
-        u, z, depth, log_d = theta[base : base + 4]
-        tau = theta[base + 4] if self.free_tau else (self.cfg.attenuation_per_m or 0.0) * depth
-        return float(u), float(z), float(depth), float(math.exp(log_d)), float(tau)
-
-    def source_xyz(self, wall: Wall, u: float, z: float, depth: float) -> FloatArray:
+    def source_xyz(self, wall_id: int, u: float, z: float, depth: float) -> FloatArray:
+        wall = self.walls[wall_id]
         xy = wall.point(u) - depth * wall.normal
         return np.array([xy[0], xy[1], z])
 
-    def kernel(self, wall: Wall, u: float, z: float, depth: float, tau: float) -> FloatArray:
-        """Dose rate per µSv/h-at-1m of a source at every reading, µSv/h (the mean over a
-        moving reading's path)."""
-        return self.reduce(self._sample_kernel(wall, u, z, depth, tau))
+    def geometry(
+        self, xyz: FloatArray, points: FloatArray | None = None
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Per sample: ``G(d)`` (1/m²), the chord in wall material (m), and ``p − x``.
 
-    def _sample_kernel(
-        self, wall: Wall, u: float, z: float, depth: float, tau: float
-    ) -> FloatArray:
-        src = self.source_xyz(wall, u, z, depth)
-        delta = self.points - src
-        dist = np.linalg.norm(delta, axis=1)
-        cos = np.abs(delta[:, :2] @ wall.normal) / np.maximum(dist, 1e-9)
-        shield = np.exp(-tau / np.maximum(cos, 0.02))
-        return np.asarray(
-            mean_inverse_square(dist, self.cfg.detector_radius) * shield, dtype=np.float64
-        )
+        Cached by source position: one least-squares step evaluates the same sources for
+        its residuals, their variances and the Jacobian.
+        """
+        if points is None:
+            key = xyz.tobytes()
+            hit = self._cache.get(key)
+            if hit is not None:
+                return hit
+        pts = self.points if points is None else points
+        delta = pts - xyz
+        d2 = np.maximum(np.sum(delta * delta, axis=1), self.cfg.detector_radius**2)
+        a2 = self.cfg.detector_radius**2
+        g = (1.0 + a2 / (5.0 * d2)) / d2
+        if self.cfg.angular_response:
+            cos = -np.sum(delta * self.axes, axis=1) / np.sqrt(d2)
+            g = g * DETECTOR.relative_efficiency(cos)
+        chord = path_lengths_in_slabs(pts, xyz, self.slabs)
+        if points is None:
+            if len(self._cache) > 512:
+                self._cache.clear()
+            self._cache[key] = (g, chord, delta)
+        return g, chord, delta
+
+
+def _shield(mu: float, chord: FloatArray) -> FloatArray:
+    """Transmission with linear build-up, ``exp(−μℓ)(1 + μℓ)``."""
+    x = mu * chord
+    return np.asarray(np.exp(-x) * (1.0 + x), dtype=np.float64)
+
+
+@dataclass
+class _Fit:
+    """A fitted model: source walls, parameters and its scores."""
+
+    walls: list[int]
+    theta: FloatArray
+    objective: float
+    bic: float
+
+
+class _Model:
+    """Parameter layout and forward model for sources on ``source_walls``.
+
+    θ = per source (u, z, depth, log D1m), then μ if fitted, then log background.
+    """
+
+    def __init__(self, ctx: _Context, source_walls: list[int]) -> None:
+        self.ctx = ctx
+        self.source_walls = source_walls
+        self.cfg = ctx.cfg
+        self.k = len(source_walls)
+        self.free_mu = self.cfg.attenuation_per_m is None and self.k > 0
+        self.size = 4 * self.k + (1 if self.free_mu else 0) + 1
+
+    def mu(self, theta: FloatArray) -> float:
+        if self.free_mu:
+            return float(theta[4 * self.k])
+        if self.cfg.attenuation_per_m is not None:
+            return float(self.cfg.attenuation_per_m)
+        return self.default_mu(self.cfg)
+
+    @staticmethod
+    def default_mu(cfg: EstimatorConfig) -> float:
+        if cfg.attenuation_per_m is not None:
+            return float(cfg.attenuation_per_m)
+        if cfg.attenuation_prior is not None:
+            return float(cfg.attenuation_prior[0])
+        return 12.0
+
+    def unpack(self, theta: FloatArray, k: int) -> tuple[float, float, float, float]:
+        u, z, depth, log_d = theta[4 * k : 4 * k + 4]
+        return float(u), float(z), float(depth), float(math.exp(log_d))
+
+    def xyz(self, theta: FloatArray, k: int) -> FloatArray:
+        u, z, depth, _ = self.unpack(theta, k)
+        return self.ctx.source_xyz(self.source_walls[k], u, z, depth)
+
+    def _true_rate(
+        self, theta: FloatArray
+    ) -> tuple[FloatArray, list[tuple[FloatArray, FloatArray, FloatArray, FloatArray]]]:
+        """Dead-time-free dose rate per reading (µSv/h) and each source's sample terms."""
+        ctx = self.ctx
+        mu = self.mu(theta)
+        dose: FloatArray = np.full(ctx.n, math.exp(float(theta[-1])))
+        parts = []
+        for k in range(self.k):
+            _, _, _, d1m = self.unpack(theta, k)
+            g, chord, delta = ctx.geometry(self.xyz(theta, k))
+            kernel = g * _shield(mu, chord)
+            dose = dose + d1m * ctx.reduce(kernel)
+            parts.append((g, chord, delta, kernel))
+        return dose, parts
+
+    def _counts(self, dose: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Expected counts and dλ/d(dose) per reading."""
+        ctx, cfg = self.ctx, self.cfg
+        cps = cfg.sensitivity * dose
+        if ctx.live or cfg.dead_time_s <= 0.0:
+            return ctx.time * cps, ctx.time * cfg.sensitivity
+        factor = 1.0 / (1.0 + cps * cfg.dead_time_s)
+        return ctx.time * cps * factor, ctx.time * cfg.sensitivity * factor * factor
 
     def rates(self, theta: FloatArray) -> FloatArray:
-        dose = np.full(len(self.r.counts), math.exp(float(theta[-1])))
-        for k, wall_id in enumerate(self.source_walls):
-            u, z, depth, d1m, tau = self.unpack(theta, k)
-            dose = dose + d1m * self.kernel(self.walls[wall_id], u, z, depth, tau)
-        return np.asarray(dose * self.exposure, dtype=np.float64)
-
-    def position_gradient(self, theta: FloatArray) -> FloatArray:
-        """|∂λ/∂p| per reading, counts per m (inverse-square part; shielding varies slowly)."""
-        total = np.zeros_like(self.points)
-        for k, wall_id in enumerate(self.source_walls):
-            wall = self.walls[wall_id]
-            u, z, depth, d1m, tau = self.unpack(theta, k)
-            delta = self.points - self.source_xyz(wall, u, z, depth)
-            dist2 = np.maximum(np.sum(delta * delta, axis=1), 1e-6)
-            contribution = d1m * self._sample_kernel(wall, u, z, depth, tau)
-            # ∇(c/d²) = −2 c (p − x)/d²  for c ∝ 1/d².
-            total -= (2.0 * contribution / dist2)[:, None] * delta
-        # A moving reading moves rigidly with its path: its gradient is the path's mean.
-        mean = np.stack([self.reduce(total[:, axis]) for axis in range(3)], axis=1)
-        return np.asarray(np.linalg.norm(mean, axis=1) * self.exposure, dtype=np.float64)
+        dose, _ = self._true_rate(theta)
+        return self._counts(dose)[0]
 
     def rates_and_jacobian(self, theta: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Expected counts and their derivatives (N, size) w.r.t. ``theta``.
+        """Expected counts and their derivatives (N, size).
 
-        The amplitude and background derivatives are exact; geometry ones are central
-        differences of the one kernel they affect (a source's parameters touch only its
-        own term, so this costs one kernel per parameter, not one full model).
+        Amplitude, μ and background derivatives are exact; geometry ones are central
+        differences of the one kernel they affect.
         """
-        n = len(self.r.counts)
-        jac = np.zeros((n, self.size))
-        background = math.exp(float(theta[-1]))
-        dose = np.full(n, background)
-        jac[:, -1] = background * self.exposure
-        for k, wall_id in enumerate(self.source_walls):
-            wall = self.walls[wall_id]
-            u, z, depth, d1m, tau = self.unpack(theta, k)
-            kernel = self.kernel(wall, u, z, depth, tau)
-            dose = dose + d1m * kernel
-            base = self.per * k
-            jac[:, base + 3] = d1m * kernel * self.exposure
-            geometry = [0, 1, 2, 4] if self.free_tau else [0, 1, 2]
-            for j in geometry:
-                h = 1e-6 if j != 2 else 1e-7
-                up = [u, z, depth, tau]
-                down = [u, z, depth, tau]
-                up[min(j, 3)] += h
-                down[min(j, 3)] -= h
-                if j == 2 and not self.free_tau:
-                    # τ follows the depth when μ is known.
-                    mu = self.cfg.attenuation_per_m or 0.0
-                    up[3], down[3] = mu * up[2], mu * down[2]
-                if j == 2 and down[2] < 0.0:
-                    down = [u, z, depth, tau]
-                    step = h
-                else:
-                    step = 2 * h
-                diff = self.kernel(wall, *up) - self.kernel(wall, *down)
-                jac[:, base + j] = d1m * diff / step * self.exposure
-        return np.asarray(dose * self.exposure, dtype=np.float64), jac
+        ctx = self.ctx
+        mu = self.mu(theta)
+        dose, parts = self._true_rate(theta)
+        lam, slope = self._counts(dose)
+        jac = np.zeros((ctx.n, self.size))
+        jac[:, -1] = math.exp(float(theta[-1]))
+        mu_column = np.zeros(ctx.n)
+        for k in range(self.k):
+            wall_id = self.source_walls[k]
+            u, z, depth, d1m = self.unpack(theta, k)
+            g, chord, _, kernel = parts[k]
+            jac[:, 4 * k + 3] = d1m * ctx.reduce(kernel)
+            # d/dμ of exp(−μℓ)(1 + μℓ) = −μ ℓ² exp(−μℓ).
+            mu_column += d1m * ctx.reduce(-g * mu * chord * chord * np.exp(-mu * chord))
+            here = ctx.reduce(kernel)
+            for j in range(3):
+                # Forward differences (toward the interior at the depth's upper bound).
+                h = 1e-5 if j < 2 or depth + 1e-5 <= self.cfg.max_depth else -1e-5
+                moved = [u, z, depth]
+                moved[j] += h
+                gg, cc, _ = ctx.geometry(ctx.source_xyz(wall_id, *moved))
+                jac[:, 4 * k + j] = d1m * (ctx.reduce(gg * _shield(mu, cc)) - here) / h
+        if self.free_mu:
+            jac[:, 4 * self.k] = mu_column
+        return lam, jac * slope[:, None]
+
+    def position_gradient(self, theta: FloatArray) -> FloatArray:
+        """|∂λ/∂p| per reading, counts per m (inverse-square part)."""
+        ctx = self.ctx
+        dose, parts = self._true_rate(theta)
+        _, slope = self._counts(dose)
+        total = np.zeros((ctx.n, 3))
+        for k in range(self.k):
+            _, _, _, d1m = self.unpack(theta, k)
+            _, _, delta, kernel = parts[k]
+            dist2 = np.maximum(np.sum(delta * delta, axis=1), 1e-6)
+            per_sample = -(2.0 * d1m * kernel / dist2)[:, None] * delta
+            for axis in range(3):
+                total[:, axis] += ctx.reduce(per_sample[:, axis])
+        return np.asarray(np.linalg.norm(total, axis=1) * slope, dtype=np.float64)
 
     def bounds(self) -> tuple[FloatArray, FloatArray]:
+        cfg = self.cfg
         lo: list[float] = []
         hi: list[float] = []
         for wall_id in self.source_walls:
-            length = self.walls[wall_id].length
-            lo += [-0.3, 0.0, 0.0, math.log(1e-4)]
-            hi += [length + 0.3, self.cfg.max_height, self.cfg.max_depth, math.log(1e5)]
-            if self.free_tau:
-                lo.append(0.0)
-                hi.append(5.0)
+            u_lo, u_hi, z_lo, z_hi = self.ctx.regions[wall_id]
+            lo += [u_lo, z_lo, 0.0, math.log(1e-4)]
+            hi += [u_hi, z_hi, min(cfg.max_depth, cfg.wall_thickness), math.log(1e5)]
+        if self.free_mu:
+            lo.append(cfg.attenuation_range[0])
+            hi.append(cfg.attenuation_range[1])
         lo.append(math.log(1e-6))
         hi.append(math.log(1e4))
         return np.array(lo), np.array(hi)
 
 
-def model_exposure(readings: Readings, config: EstimatorConfig) -> FloatArray:
-    """Counts per µSv/h of each reading: its live time (or its dwell) × the sensitivity."""
-    time = readings.live_time_s if readings.live_time_s is not None else readings.dwell_s
-    return np.asarray(time * config.sensitivity, dtype=np.float64)
-
-
-def _deviance_residuals(counts: FloatArray, mean: FloatArray) -> FloatArray:
-    lam = np.maximum(mean, 1e-12)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        term = np.where(counts > 0, counts * np.log(counts / lam), 0.0) - (counts - lam)
-    return np.asarray(
-        np.sign(counts - lam) * np.sqrt(np.maximum(2.0 * term, 0.0)), dtype=np.float64
-    )
-
-
-def _nll(counts: FloatArray, mean: FloatArray) -> float:
-    """Poisson negative log-likelihood without the ``ln n!`` constant."""
-    lam = np.maximum(mean, 1e-12)
-    return float(np.sum(lam - counts * np.log(lam)))
-
-
 @dataclass
 class PoissonMLEstimator:
-    """Greedy maximum-likelihood source estimator (see the module docstring).
-
-    With ``position_sigma`` and ``relative_sigma`` zero the likelihood is exactly Poisson.
-    Otherwise each reading's variance is inflated by the error its *position* carries
-    (the "effective variance" of errors-in-variables fits): a reading 10 cm from a source
-    changes by ~20 % per cm, far more than its Poisson noise, so localisation and arm
-    errors of a centimetre or two would otherwise be explained by extra, false sources.
-    The fit is then iteratively reweighted least squares with
-    ``V = λ + (σ_p |∇_p λ|)² + (σ_r λ)²``.
-    """
+    """Maximum-likelihood source estimator with BIC-selected moves (module docstring)."""
 
     config: EstimatorConfig = field(default_factory=EstimatorConfig)
 
-    @property
-    def _poisson(self) -> bool:
-        return self.config.position_sigma == 0.0 and self.config.relative_sigma == 0.0
+    # ------------------------------------------------------------------ driver
 
     def estimate(self, readings: Readings, walls: Sequence[Wall]) -> Estimate:
-        """Fit 0..max_sources sources; keep the order with the best BIC."""
-        counts = np.asarray(readings.counts, dtype=np.float64)
-        n = len(counts)
-        walls_by_id = {w.wall_id: w for w in walls}
-        if n == 0:
+        """Fit sources to ``readings`` on ``walls`` (the map's walls)."""
+        if len(readings.counts) == 0:
             return Estimate([], 0.0, math.inf, 0.0, 0.0)
-        log_n = math.log(n)
-        exposure = np.maximum(model_exposure(readings, self.config), 1e-12)
-        background0 = max(float(np.percentile(counts / exposure, 10)), 1e-4)
-        model = _Model(readings, walls_by_id, [], self.config)
-        theta = self._refit(model, np.array([math.log(background0)]), counts)
-        objective = self._objective(model, theta, counts)
-        best = (objective + model.size * log_n, model, theta, objective)
-        history = [best[0]]
-        candidates = self._candidates(readings, walls_by_id)
-        for _ in range(self.config.max_sources):
-            current_model, current_theta = best[1], best[2]
-            start = self._best_addition(current_model, current_theta, counts, candidates)
-            if start is None:
+        ctx = _Context(readings, walls, self.config)
+        self._log_n = math.log(ctx.n)
+        exposure = ctx.time * self.config.sensitivity
+        background0 = max(float(np.percentile(ctx.counts / exposure, 10)), 1e-4)
+        best = self._fit(ctx, [], np.array([math.log(background0)]))
+        history = [best.bic]
+        moves: list[str] = []
+        margin = self.config.bic_margin
+        for _ in range(self.config.max_rounds):
+            changed = False
+            while len(best.walls) < self.config.max_sources:
+                born = self._birth(ctx, best)
+                history.append(born.bic if born else math.inf)
+                if born is None or born.bic >= best.bic - margin:
+                    break
+                best, changed = born, True
+                moves.append("birth")
+            split = self._best_split(ctx, best)
+            if split is not None and split.bic < best.bic - margin:
+                best, changed = split, True
+                moves.append("split")
+            merged = self._best_merge(ctx, best)
+            if merged is not None and merged.bic < best.bic:
+                best, changed = merged, True
+                moves.append("merge")
+            reduced = self._eliminate(ctx, best)
+            if len(reduced.walls) < len(best.walls):
+                moves += ["death"] * (len(best.walls) - len(reduced.walls))
+                best = reduced
+            if not changed:
                 break
-            wall_id, u, z, log_d = start
-            new_model = _Model(
-                readings, walls_by_id, [*current_model.source_walls, wall_id], self.config
-            )
-            init = [u, z, self.config.initial_depth, log_d]
-            if new_model.free_tau:
-                init.append(0.3)
-            theta_new = np.concatenate([current_theta[:-1], init, current_theta[-1:]])
-            theta_new = self._refit(new_model, theta_new, counts)
-            objective_new = self._objective(new_model, theta_new, counts)
-            bic_new = objective_new + new_model.size * log_n
-            history.append(bic_new)
-            if bic_new < best[0] - self.config.bic_margin:
-                best = (bic_new, new_model, theta_new, objective_new)
-            else:
-                break
-        best = self._eliminate(best, counts, log_n)
-        return self._result(best[1], best[2], counts, best[3] / 2.0, best[0], history)
+        return self._result(ctx, best, history, moves)
 
-    def _eliminate(
-        self, best: tuple[float, _Model, FloatArray, float], counts: FloatArray, log_n: float
-    ) -> tuple[float, _Model, FloatArray, float]:
-        """Backward step: drop any source whose removal (after a refit) does not cost
-        ``bic_margin`` — a source added early can become redundant once later ones
-        explain its counts (e.g. half of a source split in two)."""
-        while len(best[1].source_walls) > 0:
-            model, theta = best[1], best[2]
-            support = self._support(model, theta)
-            weakest = int(np.argmin(support))
-            if support[weakest] < self.config.min_support:
-                # Seen above the noise by too few readings: an outlier, not a source.
-                best = self._without(model, theta, weakest, counts, log_n)
-                continue
-            spread = self._position_sigmas(model, theta)
-            vaguest = int(np.argmax(spread))
-            if spread[vaguest] > self.config.max_position_sigma:
-                # The data do not localise it (e.g. one row of heights leaves z free).
-                best = self._without(model, theta, vaguest, counts, log_n)
-                continue
-            trials = []
-            for k in range(len(model.source_walls)):
-                trials.append(self._without(model, theta, k, counts, log_n))
-            candidate = min(trials, key=lambda t: t[0])
-            if candidate[0] < best[0] + self.config.bic_margin:
-                best = candidate
-            else:
+    # ------------------------------------------------------------------ moves
+
+    def _birth(self, ctx: _Context, fit: _Fit) -> _Fit | None:
+        """The best candidate atom near the largest residuals, refined by the full fit."""
+        cfg = self.config
+        model = _Model(ctx, fit.walls)
+        lam = model.rates(fit.theta)
+        weights = 1.0 / self._variance(model, fit.theta)
+        residual = ctx.counts - lam
+        score = residual * np.sqrt(weights)
+        order = np.argsort(-score)
+        mu = model.mu(fit.theta)
+        best: tuple[float, int, float, float, float, float] | None = None
+        tried: list[FloatArray] = []
+        steps = np.arange(-cfg.atom_half_width, cfg.atom_half_width + 1e-9, cfg.atom_step)
+        for index in order[: cfg.seeds]:
+            if score[index] <= 3.0:
                 break
+            p = ctx.r.positions[int(index)]
+            if any(np.linalg.norm(p - q) < cfg.atom_half_width for q in tried):
+                continue
+            tried.append(p)
+            for wall_id, (u_lo, u_hi, z_lo, z_hi) in ctx.regions.items():
+                wall = ctx.walls[wall_id]
+                u0 = wall.along(p)
+                if abs(wall.distance(p)) > 0.6 or not u_lo - 0.3 < u0 < u_hi + 0.3:
+                    continue
+                us = np.clip(u0 + steps, u_lo, u_hi)
+                zs = np.clip(float(p[2]) + steps, z_lo, z_hi)
+                uu, zz, dd = np.meshgrid(np.unique(us), np.unique(zs), cfg.atom_depths)
+                atoms = np.stack([uu.ravel(), zz.ravel(), dd.ravel()], axis=1)
+                gains = self._atom_gains(ctx, wall, atoms, mu, residual, weights)
+                j = int(np.argmax(gains[:, 0]))
+                if best is None or gains[j, 0] > best[0]:
+                    best = (float(gains[j, 0]), wall_id, *atoms[j], float(gains[j, 1]))
+        if best is None or best[0] <= 0.0:
+            return None
+        _, wall_id, u, z, depth, amplitude = best
+        init = np.array([u, z, depth, math.log(max(amplitude, 1e-4))])
+        return self._fit(ctx, [*fit.walls, wall_id], self._insert(model, fit.theta, [init]))
+
+    def _atom_gains(
+        self,
+        ctx: _Context,
+        wall: Wall,
+        atoms: FloatArray,
+        mu: float,
+        residual: FloatArray,
+        weights: FloatArray,
+    ) -> FloatArray:
+        """Per atom (u, z, depth): weighted LS gain of its best amplitude and the amplitude."""
+        xy = wall.point(0.0)[None, :] + atoms[:, :1] * wall.direction - atoms[:, 2:3] * wall.normal
+        xyz = np.concatenate([xy, atoms[:, 1:2]], axis=1)
+        pts = ctx.points
+        a, m = len(xyz), len(pts)
+        starts = np.repeat(pts[None], a, axis=0).reshape(-1, 3)
+        ends = np.repeat(xyz, m, axis=0)
+        delta = starts - ends
+        d2 = np.maximum(np.sum(delta * delta, axis=1), ctx.cfg.detector_radius**2)
+        a2 = ctx.cfg.detector_radius**2
+        g = (1.0 + a2 / (5.0 * d2)) / d2
+        if ctx.cfg.angular_response:
+            axes = np.repeat(ctx.axes[None], a, axis=0).reshape(-1, 3)
+            g = g * DETECTOR.relative_efficiency(-np.sum(delta * axes, axis=1) / np.sqrt(d2))
+        chord = path_lengths_in_slabs(starts, ends, ctx.slabs)
+        kernel = (g * _shield(mu, chord)).reshape(a, m)
+        if ctx.moving:
+            kernel = np.stack([ctx.reduce(row) for row in kernel])
+        # Counts per µSv/h at 1 m (dead-time slope at the current rates is ~ the exposure).
+        kernel = kernel * (ctx.time * ctx.cfg.sensitivity)[None, :]
+        projection = kernel @ (residual * weights)
+        norm = (kernel * kernel) @ weights
+        gain = np.where(
+            (projection > 0) & (norm > 0), projection**2 / np.maximum(norm, 1e-300), 0.0
+        )
+        return np.stack([gain, projection / np.maximum(norm, 1e-300)], axis=1)
+
+    def _best_split(self, ctx: _Context, fit: _Fit) -> _Fit | None:
+        """Each source tried as two at ± a step along the wall or in height; the best."""
+        if not fit.walls or len(fit.walls) >= self.config.max_sources:
+            return None
+        model = _Model(ctx, fit.walls)
+        best: _Fit | None = None
+        for k in range(model.k):
+            u, z, depth, d1m = model.unpack(fit.theta, k)
+            for step in self.config.split_steps:
+                for du, dz in ((step, 0.0), (0.0, step)):
+                    pair = [
+                        np.array([u - du, z - dz, depth, math.log(d1m / 2)]),
+                        np.array([u + du, z + dz, depth, math.log(d1m / 2)]),
+                    ]
+                    others = [j for j in range(model.k) if j != k]
+                    theta = self._compose(model, fit.theta, others, pair)
+                    walls = [fit.walls[j] for j in others] + [fit.walls[k]] * 2
+                    trial = self._fit(ctx, walls, theta)
+                    if best is None or trial.bic < best.bic:
+                        best = trial
         return best
 
-    def _without(
-        self, model: _Model, theta: FloatArray, k: int, counts: FloatArray, log_n: float
-    ) -> tuple[float, _Model, FloatArray, float]:
-        """The model refitted without source ``k``: (BIC, model, θ, objective)."""
-        walls = model.source_walls[:k] + model.source_walls[k + 1 :]
-        reduced = _Model(model.r, model.walls, walls, self.config)
-        keep = np.concatenate([theta[: model.per * k], theta[model.per * (k + 1) :]])
-        keep = self._refit(reduced, keep, counts)
-        objective = self._objective(reduced, keep, counts)
-        return (objective + reduced.size * log_n, reduced, keep, objective)
+    def _best_merge(self, ctx: _Context, fit: _Fit) -> _Fit | None:
+        """Each pair closer than ``merge_distance`` tried as one source; the best."""
+        model = _Model(ctx, fit.walls)
+        best: _Fit | None = None
+        for i in range(model.k):
+            for j in range(i + 1, model.k):
+                xi, xj = model.xyz(fit.theta, i), model.xyz(fit.theta, j)
+                if float(np.linalg.norm(xi - xj)) > self.config.merge_distance:
+                    continue
+                _, _, di, si = model.unpack(fit.theta, i)
+                _, _, dj, sj = model.unpack(fit.theta, j)
+                keep = i if si >= sj else j
+                w = si / (si + sj)
+                wall = fit.walls[keep]
+                target = ctx.walls[wall]
+                mid = w * xi + (1 - w) * xj
+                merged = np.array(
+                    [target.along(mid), float(mid[2]), w * di + (1 - w) * dj, math.log(si + sj)]
+                )
+                others = [m for m in range(model.k) if m not in (i, j)]
+                theta = self._compose(model, fit.theta, others, [merged])
+                trial = self._fit(ctx, [fit.walls[m] for m in others] + [wall], theta)
+                if best is None or trial.bic < best.bic:
+                    best = trial
+        return best
 
-    def _position_sigmas(self, model: _Model, theta: FloatArray) -> FloatArray:
-        """Per source: the 1σ radius of its position (m) from the inverse Fisher information."""
-        cov = self._covariance(model, theta)
-        out = np.zeros(len(model.source_walls))
-        for k in range(len(model.source_walls)):
-            block = cov[model.per * k : model.per * k + 3, model.per * k : model.per * k + 3]
-            out[k] = math.sqrt(max(float(np.trace(block)), 0.0))
-        return out
+    def _eliminate(self, ctx: _Context, fit: _Fit) -> _Fit:
+        """Deaths: outliers, unlocalised sources, and sources the BIC does not need."""
+        cfg = self.config
+        while fit.walls:
+            model = _Model(ctx, fit.walls)
+            support = self._support(model, fit.theta)
+            weakest = int(np.argmin(support))
+            if support[weakest] < cfg.min_support:
+                fit = self._without(ctx, fit, weakest)
+                continue
+            spread = self._position_sigmas(model, fit.theta)
+            vaguest = int(np.argmax(spread))
+            if spread[vaguest] > cfg.max_position_sigma:
+                fit = self._without(ctx, fit, vaguest)
+                continue
+            trials = [self._without(ctx, fit, k) for k in range(model.k)]
+            candidate = min(trials, key=lambda t: t.bic)
+            if candidate.bic < fit.bic + cfg.bic_margin:
+                fit = candidate
+            else:
+                break
+        return fit
 
-    def _support(self, model: _Model, theta: FloatArray) -> FloatArray:
-        """Per source: how many readings it raises by more than 3σ of their noise."""
-        sigma = np.sqrt(self._variance(model, theta))
-        out = np.zeros(len(model.source_walls))
-        for k, wall_id in enumerate(model.source_walls):
-            u, z, depth, d1m, tau = model.unpack(theta, k)
-            contribution = (
-                d1m * model.kernel(model.walls[wall_id], u, z, depth, tau) * model.exposure
-            )
-            out[k] = float(np.sum(contribution > 3.0 * sigma))
-        return out
+    def _without(self, ctx: _Context, fit: _Fit, k: int) -> _Fit:
+        model = _Model(ctx, fit.walls)
+        others = [j for j in range(model.k) if j != k]
+        theta = self._compose(model, fit.theta, others, [])
+        return self._fit(ctx, [fit.walls[j] for j in others], theta)
 
-    # ------------------------------------------------------------ likelihood
+    # ------------------------------------------------------------------ θ plumbing
+
+    def _compose(
+        self, model: _Model, theta: FloatArray, keep: list[int], extra: list[FloatArray]
+    ) -> FloatArray:
+        """θ of the sources ``keep`` of ``model`` followed by ``extra`` ones (u, z, d, logD)."""
+        blocks = [theta[4 * j : 4 * j + 4] for j in keep] + list(extra)
+        k = len(blocks)
+        tail: list[float] = []
+        if self.config.attenuation_per_m is None and k > 0:
+            tail.append(model.mu(theta))
+        tail.append(float(theta[-1]))
+        head = np.concatenate(blocks) if blocks else np.zeros(0)
+        return np.concatenate([head, np.array(tail)])
+
+    def _insert(self, model: _Model, theta: FloatArray, extra: list[FloatArray]) -> FloatArray:
+        return self._compose(model, theta, list(range(model.k)), extra)
+
+    # ------------------------------------------------------------------ likelihood
 
     def _variance(self, model: _Model, theta: FloatArray) -> FloatArray:
         """Per-reading variance of the counts, counts²."""
-        lam = np.maximum(model.rates(theta), 1e-9)
-        if self._poisson:
-            return lam
-        gradient = model.position_gradient(theta)
         cfg = self.config
+        lam = np.maximum(model.rates(theta), 1e-9)
+        if cfg.position_sigma == 0.0 and cfg.relative_sigma == 0.0:
+            return lam
+        gradient = model.position_gradient(theta) if model.k else np.zeros_like(lam)
         return np.asarray(
             lam + (cfg.position_sigma * gradient) ** 2 + (cfg.relative_sigma * lam) ** 2,
             dtype=np.float64,
         )
 
-    def _objective(self, model: _Model, theta: FloatArray, counts: FloatArray) -> float:
-        """Twice the negative log-likelihood (up to a constant)."""
-        if self._poisson:
-            return 2.0 * _nll(counts, model.rates(theta))
+    def _prior_residual(self, model: _Model, theta: FloatArray) -> FloatArray:
+        prior = self.config.attenuation_prior
+        if not model.free_mu or prior is None:
+            return np.zeros(0)
+        return np.array([(model.mu(theta) - prior[0]) / prior[1]])
+
+    def _objective(self, model: _Model, theta: FloatArray) -> float:
+        """Twice the negative log-likelihood (up to a constant), prior included."""
+        counts = model.ctx.counts
         lam = model.rates(theta)
         variance = self._variance(model, theta)
-        return float(np.sum((counts - lam) ** 2 / variance + np.log(variance)))
+        prior = self._prior_residual(model, theta)
+        return float(np.sum((counts - lam) ** 2 / variance + np.log(variance)) + np.sum(prior**2))
 
-    def _candidates(
-        self, readings: Readings, walls: dict[int, Wall]
-    ) -> list[tuple[int, float, float]]:
-        """Start positions: the wall point each measured point faces."""
-        out = []
-        for p, wall_id in zip(readings.positions, readings.wall_ids, strict=True):
-            wall = walls.get(int(wall_id))
-            out.append(
-                (int(wall_id), wall.along(p), float(p[2])) if wall is not None else (-1, 0.0, 0.0)
-            )
-        return out
-
-    def _best_addition(
-        self,
-        model: _Model,
-        theta: FloatArray,
-        counts: FloatArray,
-        candidates: list[tuple[int, float, float]],
-    ) -> tuple[int, float, float, float] | None:
-        """Candidate whose optimal amplitude (others fixed) explains the most residual.
-
-        Weighted least squares with the current model's variances: for kernel ``g`` and
-        residual ``r``, the best amplitude is ``Σgr/V / Σg²/V`` and the gain
-        ``(Σgr/V)² / Σg²/V``.
-        """
-        base = model.rates(theta)
-        weights = 1.0 / self._variance(model, theta)
-        residual = counts - base
-        order = np.argsort(-residual * np.sqrt(weights))
-        tau0 = (
-            0.3
-            if model.free_tau
-            else (self.config.attenuation_per_m or 0.0) * self.config.initial_depth
-        )
-        best: tuple[float, int, float, float, float] | None = None
-        for index in order[: min(60, len(order))]:
-            wall_id, u, z = candidates[int(index)]
-            if wall_id < 0:
-                continue
-            g = (
-                model.kernel(model.walls[wall_id], u, z, self.config.initial_depth, tau0)
-                * model.exposure
-            )
-            projection = float(np.sum(g * residual * weights))
-            norm = float(np.sum(g * g * weights))
-            if projection <= 0 or norm <= 0:
-                continue
-            gain = projection * projection / norm
-            if best is None or gain > best[0]:
-                best = (gain, wall_id, u, z, projection / norm)
-        if best is None:
-            return None
-        return best[1], best[2], best[3], math.log(max(best[4], 1e-4))
-
-    def _refit(self, model: _Model, theta: FloatArray, counts: FloatArray) -> FloatArray:
-        """Refit every parameter from ``theta``.
-
-        Poisson: least squares on deviance residuals (exact maximum likelihood). Otherwise
-        Orear's effective-variance least squares, ``Σ (n − λ)² / V(θ)`` with ``V``
-        re-evaluated at every step (a fixed-weight IRLS oscillates: the weights move with
-        the sources).
-        """
+    def _fit(self, ctx: _Context, walls: list[int], theta: FloatArray) -> _Fit:
+        """Refit every parameter from ``theta``: effective-variance least squares with
+        ``V`` re-evaluated at every step (Orear 1982)."""
+        model = _Model(ctx, walls)
         lo, hi = model.bounds()
         x0 = np.clip(theta, lo + 1e-9, hi - 1e-9)
-        if self._poisson:
+        counts = ctx.counts
+        prior = self.config.attenuation_prior
 
-            def residuals(x: FloatArray) -> FloatArray:
-                return _deviance_residuals(counts, model.rates(x))
+        def residuals(x: FloatArray) -> FloatArray:
+            r = (counts - model.rates(x)) / np.sqrt(self._variance(model, x))
+            return np.concatenate([r, self._prior_residual(model, x)])
 
-            def jacobian(x: FloatArray) -> FloatArray:
-                lam, dlam = model.rates_and_jacobian(x)
-                lam = np.maximum(lam, 1e-12)
-                r = _deviance_residuals(counts, lam)
-                # d r / d λ = (1 − n/λ) / r, whose limit at r → 0 is −1/sqrt(λ).
-                small = np.abs(r) < 1e-8
-                safe_r = np.where(small, 1.0, r)
-                drdlam = np.where(small, -1.0 / np.sqrt(lam), (1.0 - counts / lam) / safe_r)
-                return np.asarray(drdlam[:, None] * dlam, dtype=np.float64)
-
-        else:
-
-            def residuals(x: FloatArray) -> FloatArray:
-                return np.asarray(
-                    (counts - model.rates(x)) / np.sqrt(self._variance(model, x)), dtype=np.float64
-                )
-
-            def jacobian(x: FloatArray) -> FloatArray:
-                # Gauss–Newton part only (∂V/∂θ dropped); the solver accepts steps on the
-                # true residuals, so this only affects the step direction.
-                _, dlam = model.rates_and_jacobian(x)
-                return np.asarray(
-                    -dlam / np.sqrt(self._variance(model, x))[:, None], dtype=np.float64
-                )
+        def jacobian(x: FloatArray) -> FloatArray:
+            # Gauss–Newton part only (∂V/∂θ dropped): it only affects the step direction.
+            _, dlam = model.rates_and_jacobian(x)
+            out = -dlam / np.sqrt(self._variance(model, x))[:, None]
+            if model.free_mu and prior is not None:
+                row = np.zeros((1, model.size))
+                row[0, 4 * model.k] = 1.0 / prior[1]
+                out = np.concatenate([out, row])
+            return np.asarray(out, dtype=np.float64)
 
         solution = optimize.least_squares(
             residuals,
@@ -680,35 +916,79 @@ class PoissonMLEstimator:
             bounds=(lo, hi),
             method="trf",
             x_scale="jac",
-            max_nfev=60 + 10 * model.size,
+            max_nfev=40 + 8 * model.size,
         )
-        return np.asarray(solution.x, dtype=np.float64)
+        x = np.asarray(solution.x, dtype=np.float64)
+        objective = self._objective(model, x)
+        return _Fit(walls, x, objective, objective + model.size * self._log_n)
 
-    def _result(
-        self,
-        model: _Model,
-        theta: FloatArray,
-        counts: FloatArray,
-        nll: float,
-        bic: float,
-        history: list[float],
-    ) -> Estimate:
+    def _fisher(self, model: _Model, theta: FloatArray) -> FloatArray:
+        _, grads = model.rates_and_jacobian(theta)
+        variance = self._variance(model, theta)
+        fisher = grads.T @ (grads / variance[:, None])
+        prior = self.config.attenuation_prior
+        if model.free_mu and prior is not None:
+            fisher[4 * model.k, 4 * model.k] += 1.0 / prior[1] ** 2
+        return np.asarray(fisher, dtype=np.float64)
+
+    def _covariance(self, model: _Model, theta: FloatArray) -> FloatArray:
+        """Inverse Fisher information at the optimum."""
+        fisher = self._fisher(model, theta)
+        try:
+            return np.asarray(np.linalg.inv(fisher), dtype=np.float64)
+        except np.linalg.LinAlgError:
+            return np.asarray(np.linalg.pinv(fisher), dtype=np.float64)
+
+    def _position_covariance(
+        self, model: _Model, theta: FloatArray, cov: FloatArray, k: int
+    ) -> FloatArray:
+        wall = model.ctx.walls[model.source_walls[k]]
+        jac = np.zeros((3, model.size))
+        jac[:2, 4 * k] = wall.direction
+        jac[2, 4 * k + 1] = 1.0
+        jac[:2, 4 * k + 2] = -wall.normal
+        return np.asarray(jac @ cov @ jac.T, dtype=np.float64)
+
+    def _position_sigmas(self, model: _Model, theta: FloatArray) -> FloatArray:
         cov = self._covariance(model, theta)
+        out = np.zeros(model.k)
+        for k in range(model.k):
+            block = cov[4 * k : 4 * k + 3, 4 * k : 4 * k + 3]
+            out[k] = math.sqrt(max(float(np.trace(block)), 0.0))
+        return out
+
+    def _support(self, model: _Model, theta: FloatArray) -> FloatArray:
+        """Per source: how many readings it raises by more than 3σ of their noise."""
+        sigma = np.sqrt(self._variance(model, theta))
+        ctx = model.ctx
+        _, slope = model._counts(model._true_rate(theta)[0])
+        out = np.zeros(model.k)
+        mu = model.mu(theta)
+        for k in range(model.k):
+            _, _, _, d1m = model.unpack(theta, k)
+            g, chord, _ = ctx.geometry(model.xyz(theta, k))
+            contribution = d1m * ctx.reduce(g * _shield(mu, chord)) * slope
+            out[k] = float(np.sum(contribution > 3.0 * sigma))
+        return out
+
+    # ------------------------------------------------------------------ result
+
+    def _result(self, ctx: _Context, fit: _Fit, history: list[float], moves: list[str]) -> Estimate:
+        cfg = self.config
+        model = _Model(ctx, fit.walls)
+        theta = fit.theta
+        cov = self._covariance(model, theta)
+        mu = model.mu(theta)
         sources = []
         for k, wall_id in enumerate(model.source_walls):
-            wall = model.walls[wall_id]
-            u, z, depth, d1m, tau = model.unpack(theta, k)
-            xyz = model.source_xyz(wall, u, z, depth)
-            base = model.per * k
-            # d(x,y,z)/d(u,z,depth): along-wall direction, up, minus the normal.
-            jac = np.zeros((3, model.size))
-            jac[:2, base] = wall.direction
-            jac[2, base + 1] = 1.0
-            jac[:2, base + 2] = -wall.normal
-            pos_cov = jac @ cov @ jac.T
+            u, z, depth, d1m = model.unpack(theta, k)
+            xyz = model.xyz(theta, k)
+            pos_cov = self._position_covariance(model, theta, cov, k)
+            pos_cov = pos_cov + np.eye(3) * cfg.systematic_position_sigma**2
             sigma_xyz = tuple(float(math.sqrt(max(v, 0.0))) for v in np.diag(pos_cov))
-            # D1m = exp(log D1m): σ_D ≈ D σ_logD.
-            sigma_d = d1m * math.sqrt(max(float(cov[base + 3, base + 3]), 0.0))
+            rel = math.sqrt(
+                max(float(cov[4 * k + 3, 4 * k + 3]), 0.0) + cfg.systematic_strength_rel**2
+            )
             sources.append(
                 EstimatedSource(
                     wall_id=wall_id,
@@ -717,24 +997,31 @@ class PoissonMLEstimator:
                     z=z,
                     depth=depth,
                     dose_rate_1m=d1m,
-                    optical_depth=tau,
+                    optical_depth=mu * depth,
                     position_sigma=(sigma_xyz[0], sigma_xyz[1], sigma_xyz[2]),
-                    dose_rate_1m_sigma=sigma_d,
+                    dose_rate_1m_sigma=d1m * rel,
+                    position_covariance=tuple(
+                        (float(r[0]), float(r[1]), float(r[2])) for r in pos_cov
+                    ),
                 )
             )
         background = math.exp(float(theta[-1]))
         sigma_b = background * math.sqrt(max(float(cov[-1, -1]), 0.0))
-        return Estimate(sources, background, sigma_b, nll, bic, history)
-
-    def _covariance(self, model: _Model, theta: FloatArray) -> FloatArray:
-        """Inverse Fisher information ``(Σ ∇λ ∇λᵀ / V)⁻¹`` at the optimum."""
-        _, grads = model.rates_and_jacobian(theta)
-        variance = self._variance(model, theta)
-        fisher = grads.T @ (grads / variance[:, None])
-        try:
-            return np.asarray(np.linalg.inv(fisher), dtype=np.float64)
-        except np.linalg.LinAlgError:
-            return np.asarray(np.linalg.pinv(fisher), dtype=np.float64)
+        if model.free_mu:
+            mu_sigma = math.sqrt(max(float(cov[4 * model.k, 4 * model.k]), 0.0))
+        else:
+            mu_sigma = 0.0 if cfg.attenuation_per_m is not None else math.nan
+        return Estimate(
+            sources,
+            background,
+            sigma_b,
+            fit.objective / 2.0,
+            fit.bic,
+            history,
+            attenuation_per_m=mu if model.k or cfg.attenuation_per_m is not None else math.nan,
+            attenuation_sigma=mu_sigma,
+            moves=moves,
+        )
 
 
 #: Optional path keys of a measured row (a sweep's window); see :func:`readings_from_rows`.
@@ -747,8 +1034,8 @@ def readings_from_rows(rows: Sequence[Mapping[str, Any]]) -> Readings:
     Keys: ``x, y, z, counts, dwell_s, wall_id`` (a point reading); optionally the
     detector path of the window, ``start_x, start_y, start_z, end_x, end_y, end_z`` (m,
     ``map``; a row without them, or with any of them ``None``, is a point at x, y, z),
-    and ``live_time_s`` (s; missing or ``None`` in any measured row: the dwell is the
-    exposure of every row).
+    and ``live_time_s`` (s; missing or ``None``: the dead time is modelled). Either all
+    measured rows carry a live time or the estimator models dead time for all of them.
     """
     measured = [r for r in rows if r.get("status") == "measured"]
     positions = np.array([[r["x"], r["y"], r["z"]] for r in measured], dtype=np.float64).reshape(

@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from amber.common.detector import DEFAULT_SENSITIVITY_CPS_PER_USV_H
 from amber.common.geometry import wrap_angle, yaw_to_quaternion
 from amber.common.messages.core import (
     JointState,
@@ -40,13 +41,6 @@ from amber.common.messages.core import (
     TwistWithCovarianceBody,
     Vector3,
 )
-from amber.common.radiation import (
-    DEFAULT_SENSITIVITY_CPS_PER_USV_H,
-    dose_rate_at,
-    sample_counts,
-    sources_of,
-    wall_slabs,
-)
 from amber.common.robot import (
     ARM_ACCELERATION_LIMIT,
     ARM_HOME,
@@ -61,6 +55,7 @@ from amber.common.world import World
 from amber.services.sim.errors import SimConfigError, TrajectoryError
 from amber.services.sim.model import FLOOR_GROUP, WHEEL_JOINTS, WORLD_GROUP, build_model
 from amber.services.sim.odometry import OdometryNoise, WheelOdometry
+from amber.services.sim.radiation import RadiationField, RealisticPhysics
 from amber.services.sim.safety import ARM_LEVER_M, BASE_LEVER_M, SafetyConfig, SafetyMonitor
 from amber.services.sim.trajectory import ArmTrajectory, SetpointTable, validate_trajectory
 
@@ -104,6 +99,8 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         depth_range_min, depth_range_max: Valid depth along the optical axis, m.
         depth_noise_std_m: Depth noise σ at 1 m, m; grows with depth² (stereo).
         detector_sensitivity_cps_per_usv_h: Counts per second per µSv/h.
+        radiation_physics: Parameters of the realistic radiation model (build-up,
+            crystal, angular efficiency, dead time); unused by a ``simple`` world.
         watchdog_timeout_s: The base stops if no velocity command for this long, sim s.
         real_time_factor: Pacing target of the node, sim s per wall s (0: as fast as
             possible).
@@ -137,6 +134,7 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     depth_range_max: float = 4.0
     depth_noise_std_m: float = 0.002
     detector_sensitivity_cps_per_usv_h: float = DEFAULT_SENSITIVITY_CPS_PER_USV_H
+    radiation_physics: RealisticPhysics = dataclasses.field(default_factory=RealisticPhysics)
     watchdog_timeout_s: float = 0.5
     real_time_factor: float = 1.0
     seed: int = 0
@@ -252,8 +250,12 @@ class Simulation:
         self._lidar_groups[WORLD_GROUP] = 1
         self._depth_groups = self._lidar_groups.copy()
         self._depth_groups[FLOOR_GROUP] = 1
-        self._sources = sources_of(world)
-        self._slabs = tuple(wall_slabs(world.room))
+        self.radiation_field = RadiationField(
+            world,
+            physics=self.config.radiation_physics,
+            sensitivity=self.config.detector_sensitivity_cps_per_usv_h,
+            detector_radius=MOUNTS.detector_radius,
+        )
         idx = self.index
         # Arm and wheel addresses are contiguous in this model: slices are views (fast).
         self._arm_q = slice(int(idx.arm_qpos[0]), int(idx.arm_qpos[-1]) + 1)
@@ -654,17 +656,20 @@ class Simulation:
         return self.site_pose(self.index.detector_site)
 
     def true_dose_rate(self) -> float:
-        """Noise-free dose rate at the detector now, µSv/h (evaluation and tests)."""
+        """Noise-free ambient dose rate at the detector centre now, µSv/h (evaluation and
+        tests): the world's radiation model with a point detector."""
         self._ensure_kinematics()
-        position = self.data.site_xpos[self.index.detector_site].tolist()
-        return dose_rate_at(
-            position,
-            self._sources,
-            slabs=self._slabs,
-            attenuation_per_m=self.world.room.attenuation_per_m,
-            background=self.world.background,
-            detector_radius=MOUNTS.detector_radius,
-        )
+        position = self.data.site_xpos[self.index.detector_site]
+        return float(self.radiation_field.dose_rate(position.reshape(1, 3))[0])
+
+    def detector_count_rate(self) -> float:
+        """Mean recorded count rate of the detector now, counts/s (its pose included:
+        the realistic model's crystal, angular efficiency and dead time)."""
+        self._ensure_kinematics()
+        site = self.index.detector_site
+        position = self.data.site_xpos[site].reshape(1, 3)
+        axis = self.data.site_xmat[site].reshape(3, 3)[:, 2].reshape(1, 3)
+        return float(self.radiation_field.count_rate(position, axis)[0])
 
     def scan(self) -> LaserScan:
         """A lidar scan now (frame ``lidar``); beams without a return within range are ``+inf``."""
@@ -793,7 +798,9 @@ class Simulation:
     def radiation(self, dwell_s: float) -> RadiationReading:
         """One detector integration over the last ``dwell_s`` s, stamped now.
 
-        Counts ~ Poisson(sensitivity · ∫ dose rate dt). When the previous reading was taken
+        Counts ~ Poisson(∫ recorded count rate dt) of the world's radiation model
+        (:class:`~amber.services.sim.radiation.RadiationField`: the detector's pose, and in
+        the realistic model its response and dead time). When the previous reading was taken
         exactly ``dwell_s`` ago with no teleport or reset since (back-to-back readings, as
         the node's stream takes them), the integral is the trapezoid between the rate then
         and now, so a reading taken while the arm moves averages the path; otherwise it is
@@ -803,7 +810,7 @@ class Simulation:
         if not dwell_s > 0.0:
             raise ValueError("dwell_s must be > 0")
         now = float(self.data.time)
-        rate_now = self.true_dose_rate()
+        rate_now = self.detector_count_rate()
         previous = self._last_rate_sample
         if previous is not None and abs(now - previous[0] - dwell_s) < 0.5 * self._dt:
             mean_rate = 0.5 * (previous[1] + rate_now)
@@ -811,7 +818,7 @@ class Simulation:
             mean_rate = rate_now
         self._last_rate_sample = (now, rate_now)
         sensitivity = self.config.detector_sensitivity_cps_per_usv_h
-        counts = sample_counts(mean_rate, dwell_s, self.rng, sensitivity_cps_per_usv_h=sensitivity)
+        counts = self.radiation_field.sample(mean_rate, dwell_s, self.rng)
         return RadiationReading(
             stamp=now,
             frame_id="detector",

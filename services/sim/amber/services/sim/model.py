@@ -1,7 +1,7 @@
 """Build the MuJoCo model of a world and the AMBER robot with :class:`mujoco.MjSpec`.
 
 World (frame ``map`` = MuJoCo world frame): a floor plane, one box per wall
-(:func:`amber.common.radiation.wall_slabs`, the same boxes the radiation model
+(:func:`amber.common.slabs.wall_slabs`, the same boxes the radiation model
 attenuates through) and the obstacles.
 
 Robot (:mod:`amber.common.robot`): a free-floating chassis body whose frame is
@@ -32,7 +32,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from amber.common.geometry import matrix_to_quat
-from amber.common.radiation import wall_slabs
 from amber.common.robot import (
     ARM_JOINTS,
     BASE,
@@ -44,6 +43,7 @@ from amber.common.robot import (
     ur5_package_root,
     ur5_urdf_path,
 )
+from amber.common.slabs import wall_slabs
 from amber.common.world import World
 
 WORLD_GROUP = 0

@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from amber.common.radiation import (
+from amber.common.world import load_world, point_in_polygon
+from amber.services.sim.radiation import (
     PointSource,
     WallSlab,
     counts_to_dose_rate,
@@ -22,9 +23,8 @@ from amber.common.radiation import (
     sources_of,
     wall_slabs,
 )
-from amber.common.world import load_world, point_in_polygon
 
-ROOT = Path(__file__).resolve().parents[3]
+ROOT = Path(__file__).resolve().parents[4]
 
 # A wall whose inner face is the plane x = 6 (room on the x < 6 side), 0.15 m thick, 2 m high.
 WALL = WallSlab(center=(6.075, 2.5), yaw=math.pi / 2, length=5.3, thickness=0.15, height=2.0)

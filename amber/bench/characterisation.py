@@ -1,0 +1,482 @@
+"""Source characterisation on random rooms: recall, errors, calibration, follow-up time.
+
+``amber bench characterisation [--n 200] [--seed0 0] [--jobs 2] [--no-followup]
+[--json]``
+
+Each scenario (seeded) draws a room never seen before — a rectangle (convex corners
+only) or an L (one reflex corner), 3–8 m sides, wall attenuation μ 5–20 /m, background
+0.05–0.3 µSv/h — and 1–5 sources on one of its walls, 0–5 cm deep, 1–10 µSv/h at 1 m,
+with, by chance, a close pair 15–40 cm apart, a weak source next to a strong one (1:8),
+a source within 0.3 m of a wall end (a corner). The counts come from the sim's
+realistic physics (:class:`amber.services.sim.radiation.RadiationField`: Berger
+build-up, cylindrical crystal, angular efficiency, dead time); the estimator fits its
+own model (:mod:`amber.services.scan_mission.estimate`) and never sees the truth.
+
+Scan points are laid out exactly as the mission lays them out
+(:func:`~amber.services.scan_mission.scan_points.layout_chain`, the default mission spec,
+corners trimmed against the whole room) on the sources' wall and its two neighbours;
+each station's points carry a rigid localisation error (σ ``--station-sigma`` in x, y)
+and each point an arm placement error (σ ``--point-sigma``). Then the follow-ups of
+:mod:`amber.services.scan_mission.followup` run round after round (each re-estimates),
+as the mission runs them; ``followup_sim_s`` is their point count times the configured
+cost per point.
+
+Scoring (the world is read only here): estimates are matched to true sources one to
+one (Hungarian on distance) within 5 cm. ``recall`` is the share of true sources
+matched; ``false_per_scenario`` the unmatched estimates per scenario; position and
+relative strength errors are over the matched sources; ``coverage_2sigma`` is the share
+of true sources inside their estimate's 2σ position region (Mahalanobis radius of a
+3-D Gaussian's 95.45 % region, 2.83) — unmatched sources count as outside.
+Categories: ``close_pair`` (a partner within 0.40 m), ``deep_or_attenuating``
+(depth ≥ 3 cm or μ ≥ 15 /m), ``corner`` (within 0.3 m of a wall end), ``weak`` (the
+1:8 partner). ``close_pair_recall`` counts pairs 25 cm apart or more.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from amber.common.messages.mission import MissionSpec
+from amber.common.world import World, load_world, parse_world
+from amber.services.scan_mission.estimate import EstimatorConfig, PoissonMLEstimator, Readings
+from amber.services.scan_mission.followup import FollowupConfig, plan_followups
+from amber.services.scan_mission.report import match_sources
+from amber.services.scan_mission.scan_points import ScanPoint, Wall, layout_chain, wall_ranges
+from amber.services.sim.radiation import RadiationField
+
+#: Match radius of a found source, m.
+MATCH_RADIUS = 0.05
+#: Mahalanobis radius holding 95.45 % of a 3-D Gaussian (χ²₃ quantile 8.03).
+TWO_SIGMA_3D = math.sqrt(8.0249)
+#: Along-wall length one station measures (≈ the station planner's section), m.
+SECTION_LENGTH = 1.1
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A drawn room, its target wall and the true sources' categories."""
+
+    world: World
+    wall_id: int
+    categories: list[set[str]]
+    pair_separation: list[float]
+
+
+def draw_scenario(seed: int) -> Scenario:
+    """The scenario of ``seed`` (module docstring)."""
+    rng = np.random.default_rng(seed)
+    reflex = bool(rng.random() < 0.5)
+    if reflex:
+        w, h = rng.uniform(5.0, 8.0), rng.uniform(4.0, 7.0)
+        nw, nh = rng.uniform(1.5, w - 2.5), rng.uniform(1.5, h - 2.5)
+        outline = [(0.0, 0.0), (w, 0.0), (w, h - nh), (w - nw, h - nh), (w - nw, h), (0.0, h)]
+        # Half the L rooms put the sources on a wall of the reflex corner.
+        wall_id = int(rng.choice([2, 3])) if rng.random() < 0.5 else int(rng.integers(6))
+    else:
+        w, h = rng.uniform(3.0, 7.0), rng.uniform(3.0, 6.0)
+        outline = [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)]
+        wall_id = int(rng.integers(4))
+    mu = float(rng.uniform(5.0, 20.0))
+    background = float(rng.uniform(0.05, 0.3))
+    a = np.array(outline[wall_id])
+    b = np.array(outline[(wall_id + 1) % len(outline)])
+    length = float(np.linalg.norm(b - a))
+    direction = (b - a) / length
+    normal = np.array([-direction[1], direction[0]])
+    reflex_ends = []
+    if reflex:
+        reflex_ends = [0.0] if wall_id == 3 else [length] if wall_id == 2 else []
+    count = int(rng.integers(1, 6))
+    placed: list[tuple[float, float]] = []
+    categories: list[set[str]] = []
+    strengths: list[float] = []
+    separations: list[float] = []
+
+    def free(u: float, z: float, gap: float = 0.5) -> bool:
+        return all(math.hypot(u - pu, z - pz) >= gap for pu, pz in placed)
+
+    def add(u: float, z: float, strength: float, tags: set[str], separation: float) -> None:
+        placed.append((u, z))
+        strengths.append(strength)
+        categories.append(tags)
+        separations.append(separation)
+
+    tries = 0
+    while len(placed) < count and tries < 200:
+        tries += 1
+        kind = rng.random()
+        if kind < 0.25 and len(placed) + 2 <= count + 1:
+            # A close pair, equal-ish strengths.
+            sep = float(rng.uniform(0.15, 0.40))
+            angle = float(rng.uniform(-math.pi / 3, math.pi / 3))
+            u = float(rng.uniform(0.4, length - 0.4))
+            z = float(rng.uniform(0.5, 1.3))
+            u2, z2 = u + sep * math.cos(angle), z + sep * math.sin(angle)
+            if not (0.1 < u2 < length - 0.1 and 0.4 <= z2 <= 1.4):
+                continue
+            if not (free(u, z) and free(u2, z2)):
+                continue
+            s = float(rng.uniform(2.0, 8.0))
+            add(u, z, s, {"close_pair"}, sep)
+            add(u2, z2, s * float(rng.uniform(0.8, 1.25)), {"close_pair"}, sep)
+        elif kind < 0.45:
+            # A weak source next to a strong one (1:8).
+            sep = float(rng.uniform(0.25, 0.45))
+            u = float(rng.uniform(0.4, length - 0.4))
+            z = float(rng.uniform(0.5, 1.3))
+            angle = float(rng.uniform(0, 2 * math.pi))
+            u2, z2 = u + sep * math.cos(angle), z + sep * math.sin(angle)
+            if not (0.1 < u2 < length - 0.1 and 0.4 <= z2 <= 1.4):
+                continue
+            if not (free(u, z) and free(u2, z2)):
+                continue
+            s = float(rng.uniform(4.0, 10.0))
+            add(u, z, s, {"strong"}, math.inf)
+            add(u2, z2, s / 8.0, {"weak"}, math.inf)
+        elif kind < 0.7:
+            # Within 0.3 m of a wall end (a reflex one where the room has it).
+            end = (
+                float(rng.choice(reflex_ends))
+                if reflex_ends and rng.random() < 0.7
+                else float(rng.choice([0.0, length]))
+            )
+            offset = float(rng.uniform(0.05, 0.3))
+            u = offset if end == 0.0 else length - offset
+            z = float(rng.uniform(0.4, 1.4))
+            if not free(u, z):
+                continue
+            add(u, z, float(rng.uniform(1.0, 10.0)), {"corner"}, math.inf)
+        else:
+            u = float(rng.uniform(0.3, length - 0.3))
+            z = float(rng.uniform(0.4, 1.4))
+            if not free(u, z):
+                continue
+            add(u, z, float(rng.uniform(1.0, 10.0)), set(), math.inf)
+    sources = []
+    for (u, z), strength, tags in zip(placed, strengths, categories, strict=True):
+        depth = float(rng.uniform(0.0, 0.05))
+        if depth >= 0.03 or mu >= 15.0:
+            tags.add("deep_or_attenuating")
+        if min(u, length - u) <= 0.3:
+            tags.add("corner")
+        face = a + u * direction
+        sources.append(
+            {
+                "position": [float(face[0]), float(face[1]), z],
+                "depth": depth,
+                "dose_rate_1m": strength,
+            }
+        )
+    del normal
+    data: dict[str, Any] = {
+        "name": f"characterisation_{seed}",
+        "room": {
+            "outline": [list(p) for p in outline],
+            "wall_height": 2.0,
+            "wall_thickness": 0.15,
+            "attenuation_per_m": mu,
+        },
+        "sources": sources,
+        "radiation": {"background": background},
+    }
+    world = parse_world(data, file=f"<scenario {seed}>")
+    return Scenario(world, wall_id, categories, separations)
+
+
+def _measure(
+    field: RadiationField,
+    points: Sequence[ScanPoint],
+    dwell: float,
+    rng: np.random.Generator,
+    station_sigma: float,
+    point_sigma: float,
+    walls: Sequence[Wall],
+) -> Readings:
+    """Counts at the true points; reported positions with station and arm errors."""
+    true_xyz = np.array([p.position for p in points], dtype=np.float64).reshape(-1, 3)
+    axes = np.array([[p.into_wall[0], p.into_wall[1], 0.0] for p in points]).reshape(-1, 3)
+    cps = field.count_rate(true_xyz, axes)
+    counts = rng.poisson(cps * dwell).astype(np.float64)
+    reported = true_xyz.copy()
+    shifts: dict[tuple[int, int], np.ndarray] = {}
+    for i, p in enumerate(points):
+        key = (p.wall_id, int(p.u // SECTION_LENGTH))
+        if key not in shifts:
+            shifts[key] = rng.normal(0.0, station_sigma, 2)
+        reported[i, :2] += shifts[key] + rng.normal(0.0, point_sigma, 2)
+        reported[i, 2] += rng.normal(0.0, point_sigma)
+    return Readings(
+        reported,
+        counts,
+        np.full(len(points), dwell),
+        np.array([p.wall_id for p in points], dtype=np.int64),
+    )
+
+
+def run_scenario(
+    seed: int,
+    *,
+    followup: bool = True,
+    station_sigma: float = 0.002,
+    point_sigma: float = 0.001,
+    estimator: EstimatorConfig | None = None,
+    followup_config: FollowupConfig | None = None,
+) -> dict[str, Any]:
+    """Simulate, estimate (with follow-ups) and score one random scenario: its sources'
+    wall and both neighbours are scanned."""
+    scenario = draw_scenario(seed)
+    n = len(scenario.world.room.outline)
+    chosen = [(scenario.wall_id - 1) % n, scenario.wall_id, (scenario.wall_id + 1) % n]
+    out = run_world(
+        scenario.world,
+        chosen,
+        seed=10_000 + seed,
+        followup=followup,
+        station_sigma=station_sigma,
+        point_sigma=point_sigma,
+        estimator=estimator,
+        followup_config=followup_config,
+        categories=scenario.categories,
+        separations=scenario.pair_separation,
+    )
+    out["seed"] = seed
+    return out
+
+
+def run_world(
+    world: World,
+    chosen: Sequence[int] | None = None,
+    *,
+    seed: int = 0,
+    followup: bool = True,
+    station_sigma: float = 0.002,
+    point_sigma: float = 0.001,
+    estimator: EstimatorConfig | None = None,
+    followup_config: FollowupConfig | None = None,
+    categories: Sequence[set[str]] | None = None,
+    separations: Sequence[float] | None = None,
+) -> dict[str, Any]:
+    """Scan walls ``chosen`` (default all) of ``world`` as the mission lays them out,
+    estimate, follow up, and score against the world's sources."""
+    spec = MissionSpec()
+    rng = np.random.default_rng(seed)
+    field = RadiationField(world)
+    walls = [Wall(i, a, b) for i, (a, b) in enumerate(world.room.walls())]
+    ranges = wall_ranges(walls, spec.standoff, closed=True)
+    chosen = list(chosen) if chosen is not None else list(range(len(walls)))
+    layout = layout_chain(
+        [walls[i] for i in chosen],
+        spacing=spec.spacing,
+        heights=spec.heights,
+        standoff=spec.standoff,
+        closed=len(chosen) == len(walls),
+        ranges=[ranges[i] for i in chosen],
+    )
+    readings = _measure(field, layout.points, spec.dwell, rng, station_sigma, point_sigma, walls)
+    survey_points = len(readings)
+    estimator_ = PoissonMLEstimator(estimator or EstimatorConfig())
+    started = time.perf_counter()
+    estimate = estimator_.estimate(readings, walls)
+    fcfg = followup_config or FollowupConfig()
+    spent = 0.0
+    followup_points = 0
+    survey_sources = len(estimate.sources)
+    if followup:
+        by_range = dict(enumerate(ranges))
+        rounds = 0
+        while rounds < fcfg.rounds:
+            # The candidates of each round are the latest estimate's; each gets the
+            # round's grid and an equal share of what the scenario spent so far.
+            share = spent / max(len(estimate.sources), 1)
+            plans = plan_followups(
+                estimate.sources,
+                walls,
+                fcfg,
+                spent_s=[share] * len(estimate.sources),
+                rounds_done=[rounds] * len(estimate.sources),
+                ranges=by_range,
+            )
+            if not plans:
+                break
+            points = [p for plan in plans for p in plan.points]
+            followup_points += len(points)
+            spent += sum(plan.cost_s(fcfg) for plan in plans)
+            extra = _measure(field, points, spec.dwell, rng, station_sigma, point_sigma, walls)
+            readings = readings.concat(extra)
+            estimate = estimator_.estimate(readings, walls)
+            rounds += 1
+    categories = list(categories) if categories is not None else [set() for _ in world.sources]
+    separations = (
+        list(separations) if separations is not None else [math.inf for _ in world.sources]
+    )
+    seconds = time.perf_counter() - started
+    truth = world.source_points()
+    found = [s.position for s in estimate.sources]
+    match = match_sources(found, truth, max_error=MATCH_RADIUS)
+    per_source = []
+    cost = np.array([[math.dist(e, t) for t in truth] for e in found]) if found else None
+    for j, (true_xyz, source) in enumerate(zip(truth, world.sources, strict=True)):
+        error = match["errors_m"][j]
+        record: dict[str, Any] = {
+            "categories": sorted(categories[j]),
+            "pair_separation_m": separations[j] if math.isfinite(separations[j]) else None,
+            "found": error is not None,
+            "position_error_m": error,
+            "strength_error_rel": None,
+            "inside_2sigma": False,
+            "strength_inside_2sigma": False,
+            "depth": source.depth,
+            "strength": source.dose_rate_1m,
+            "true_position": list(true_xyz),
+        }
+        if error is not None and cost is not None:
+            i = int(np.argmin(np.where(np.isclose(cost[:, j], error), 0.0, np.inf)))
+            est = estimate.sources[i]
+            record["strength_error_rel"] = abs(est.dose_rate_1m / source.dose_rate_1m - 1.0)
+            record["inside_2sigma"] = est.mahalanobis(true_xyz) <= TWO_SIGMA_3D
+            record["strength_inside_2sigma"] = (
+                abs(est.dose_rate_1m - source.dose_rate_1m) <= 2.0 * est.dose_rate_1m_sigma
+            )
+            record["position_sigma_m"] = est.position_uncertainty
+            record["strength_rel_sigma"] = est.strength_rel_sigma
+            record["estimate"] = {
+                "position": list(est.position),
+                "depth": est.depth,
+                "dose_rate_1m": est.dose_rate_1m,
+            }
+        per_source.append(record)
+    return {
+        "sources": per_source,
+        "survey_points": survey_points,
+        "false": int(match["false_sources"]),
+        "survey_sources": survey_sources,
+        "followup_points": followup_points,
+        "followup_sim_s": spent,
+        "attenuation_true": world.room.attenuation_per_m,
+        "attenuation_fit": estimate.attenuation_per_m,
+        "fit_s": seconds,
+    }
+
+
+def _quantile(values: list[float], q: float) -> float | None:
+    return float(np.quantile(values, q)) if values else None
+
+
+def summarise(runs: Sequence[dict[str, Any]], subset: str | None = None) -> dict[str, Any]:
+    """The figures over all true sources (or those of category ``subset``)."""
+    sources = [s for r in runs for s in r["sources"] if subset is None or subset in s["categories"]]
+    found = [s for s in sources if s["found"]]
+    pos = [float(s["position_error_m"]) for s in found]
+    strength = [float(s["strength_error_rel"]) for s in found]
+    out: dict[str, Any] = {
+        "sources": len(sources),
+        "recall": len(found) / len(sources) if sources else None,
+        "position_error_m_p50": _quantile(pos, 0.5),
+        "position_error_m_p95": _quantile(pos, 0.95),
+        "strength_error_rel_p50": _quantile(strength, 0.5),
+        "strength_error_rel_p95": _quantile(strength, 0.95),
+        "coverage_2sigma": (
+            sum(bool(s["inside_2sigma"]) for s in sources) / len(sources) if sources else None
+        ),
+        "coverage_2sigma_found": (
+            sum(bool(s["inside_2sigma"]) for s in found) / len(found) if found else None
+        ),
+        "strength_coverage_2sigma_found": (
+            sum(bool(s["strength_inside_2sigma"]) for s in found) / len(found) if found else None
+        ),
+    }
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="amber bench characterisation", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument("--n", type=int, default=200, help="scenarios")
+    parser.add_argument("--seed0", type=int, default=0, help="first scenario seed")
+    parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
+    parser.add_argument("--no-followup", action="store_true", help="survey only")
+    parser.add_argument("--station-sigma", type=float, default=0.002, help="m")
+    parser.add_argument("--point-sigma", type=float, default=0.001, help="m")
+    parser.add_argument(
+        "--world", nargs="+", default=None, help="score these world files (all walls) instead"
+    )
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(list(argv) if argv is not None else None)
+    if args.world:
+        worlds = {}
+        for path in args.world:
+            one = run_world(
+                load_world(path),
+                seed=args.seed0,
+                followup=not args.no_followup,
+                station_sigma=args.station_sigma,
+                point_sigma=args.point_sigma,
+            )
+            one["followup_sim_s_per_source"] = one["followup_sim_s"] / max(len(one["sources"]), 1)
+            worlds[path] = one
+        print(json.dumps(worlds, indent=None if args.json else 2))
+        return 0
+    seeds = list(range(args.seed0, args.seed0 + args.n))
+    started = time.perf_counter()
+    kwargs = {
+        "followup": not args.no_followup,
+        "station_sigma": args.station_sigma,
+        "point_sigma": args.point_sigma,
+    }
+    if args.jobs > 1:
+        with ProcessPoolExecutor(args.jobs) as pool:
+            runs = list(pool.map(_run_one, [(seed, kwargs) for seed in seeds], chunksize=2))
+    else:
+        runs = [_run_one((seed, kwargs)) for seed in seeds]
+    total = time.perf_counter() - started
+    sources = [s for r in runs for s in r["sources"]]
+    pairs = [
+        s
+        for s in sources
+        if "close_pair" in s["categories"] and (s["pair_separation_m"] or 0.0) >= 0.25
+    ]
+    per_source_followup = [r["followup_sim_s"] / max(len(r["sources"]), 1) for r in runs]
+    result: dict[str, Any] = {
+        "scenarios": len(runs),
+        "followup": not args.no_followup,
+        "overall": summarise(runs),
+        "false_per_scenario": sum(r["false"] for r in runs) / len(runs),
+        "close_pair_recall": (sum(bool(s["found"]) for s in pairs) / len(pairs) if pairs else None),
+        "close_pair_sources_25cm_plus": len(pairs),
+        "followup_sim_s_per_source_p50": statistics.median(per_source_followup),
+        "followup_sim_s_per_source_mean": statistics.fmean(per_source_followup),
+        "by_category": {
+            name: summarise(runs, name)
+            for name in ("close_pair", "deep_or_attenuating", "corner", "weak")
+        },
+        "fit_s_median": statistics.median(r["fit_s"] for r in runs),
+        "wall_s": total,
+        "runs": runs,
+    }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        brief = {k: v for k, v in result.items() if k != "runs"}
+        print(json.dumps(brief, indent=2))
+    return 0
+
+
+def _run_one(job: tuple[int, dict[str, Any]]) -> dict[str, Any]:
+    seed, kwargs = job
+    return run_scenario(seed, **kwargs)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
