@@ -116,7 +116,7 @@ def draw_scenario(seed: int) -> Scenario:
     while len(placed) < count and tries < 200:
         tries += 1
         kind = rng.random()
-        if kind < 0.25 and len(placed) + 2 <= count + 1:
+        if kind < 0.25 and len(placed) + 2 <= count:
             # A close pair, equal-ish strengths.
             sep = float(rng.uniform(0.15, 0.40))
             angle = float(rng.uniform(-math.pi / 3, math.pi / 3))
@@ -314,7 +314,7 @@ def run_world(
             spent += sum(plan.cost_s(fcfg) for plan in plans)
             extra = _measure(field, points, spec.dwell, rng, station_sigma, point_sigma, walls)
             readings = readings.concat(extra)
-            estimate = estimator_.estimate(readings, walls)
+            estimate = estimator_.estimate(readings, walls, start=estimate)
             rounds += 1
     categories = list(categories) if categories is not None else [set() for _ in world.sources]
     separations = (

@@ -318,6 +318,8 @@ class EstimatorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         atom_step: Step of that grid along the wall and in height, m.
         atom_depths: Depths of the candidate atoms, m.
         split_steps: Half separations a split tries, m.
+        split_chi2: A split is tried only for a source whose readings within 0.35 m
+            have a mean squared normalised residual above this, 1.
         merge_distance: Sources closer than this are tried merged, m.
         max_rounds: Rounds of (births, splits, merges, deaths).
         systematic_position_sigma: Floor added in quadrature to each position axis, m.
@@ -348,6 +350,7 @@ class EstimatorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     atom_step: float = 0.03
     atom_depths: tuple[float, ...] = (0.005, 0.035)
     split_steps: tuple[float, ...] = (0.08,)
+    split_chi2: float = 1.3
     merge_distance: float = 0.30
     max_rounds: int = 3
     systematic_position_sigma: float = 0.0
@@ -649,8 +652,14 @@ class PoissonMLEstimator:
 
     # ------------------------------------------------------------------ driver
 
-    def estimate(self, readings: Readings, walls: Sequence[Wall]) -> Estimate:
-        """Fit sources to ``readings`` on ``walls`` (the map's walls)."""
+    def estimate(
+        self, readings: Readings, walls: Sequence[Wall], start: Estimate | None = None
+    ) -> Estimate:
+        """Fit sources to ``readings`` on ``walls`` (the map's walls).
+
+        ``start``: an earlier estimate of the same place (e.g. before a follow-up scan)
+        whose sources start the moves instead of the background alone.
+        """
         if len(readings.counts) == 0:
             return Estimate([], 0.0, math.inf, 0.0, 0.0)
         ctx = _Context(readings, walls, self.config)
@@ -658,6 +667,25 @@ class PoissonMLEstimator:
         exposure = ctx.time * self.config.sensitivity
         background0 = max(float(np.percentile(ctx.counts / exposure, 10)), 1e-4)
         best = self._fit(ctx, [], np.array([math.log(background0)]))
+        if start is not None:
+            kept = [s for s in start.sources if s.wall_id in ctx.regions]
+            if kept:
+                theta = [x for s in kept for x in (s.u, s.z, s.depth, math.log(s.dose_rate_1m))]
+                tail = (
+                    []
+                    if self.config.attenuation_per_m is not None
+                    else [
+                        start.attenuation_per_m
+                        if math.isfinite(start.attenuation_per_m)
+                        else _Model.default_mu(self.config)
+                    ]
+                )
+                warm = self._fit(
+                    ctx,
+                    [s.wall_id for s in kept],
+                    np.array([*theta, *tail, math.log(max(start.background, 1e-4))]),
+                )
+                best = min(best, warm, key=lambda f: f.bic)
         history = [best.bic]
         moves: list[str] = []
         margin = self.config.bic_margin
@@ -768,9 +796,15 @@ class PoissonMLEstimator:
         if not fit.walls or len(fit.walls) >= self.config.max_sources:
             return None
         model = _Model(ctx, fit.walls)
+        lam = model.rates(fit.theta)
+        chi2 = (ctx.counts - lam) ** 2 / self._variance(model, fit.theta)
         best: _Fit | None = None
         for k in range(model.k):
             u, z, depth, d1m = model.unpack(fit.theta, k)
+            # Only a source whose neighbourhood the model misfits can be two.
+            near = np.linalg.norm(ctx.r.positions - model.xyz(fit.theta, k), axis=1) < 0.35
+            if not np.any(near) or float(np.mean(chi2[near])) < self.config.split_chi2:
+                continue
             for step in self.config.split_steps:
                 for du, dz in ((step, 0.0), (0.0, step)):
                     pair = [
