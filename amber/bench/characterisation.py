@@ -130,7 +130,7 @@ def draw_scenario(seed: int) -> Scenario:
             s = float(rng.uniform(2.0, 8.0))
             add(u, z, s, {"close_pair"}, sep)
             add(u2, z2, s * float(rng.uniform(0.8, 1.25)), {"close_pair"}, sep)
-        elif kind < 0.45:
+        elif kind < 0.45 and len(placed) + 2 <= count:
             # A weak source next to a strong one (1:8).
             sep = float(rng.uniform(0.25, 0.45))
             u = float(rng.uniform(0.4, length - 0.4))
@@ -412,8 +412,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--world", nargs="+", default=None, help="score these world files (all walls) instead"
     )
+    parser.add_argument(
+        "--runs-out", default=None, help="append each scenario's result as a JSON line here"
+    )
+    parser.add_argument(
+        "--from-runs", default=None, help="summarise the JSON lines of an earlier --runs-out"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(list(argv) if argv is not None else None)
+    if args.from_runs:
+        with open(args.from_runs, encoding="utf-8") as lines:
+            done = [json.loads(line) for line in lines if line.strip()]
+        return _report(done, args, math.nan)
     if args.world:
         worlds = {}
         for path in args.world:
@@ -435,12 +445,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         "station_sigma": args.station_sigma,
         "point_sigma": args.point_sigma,
     }
-    if args.jobs > 1:
-        with ProcessPoolExecutor(args.jobs) as pool:
-            runs = list(pool.map(_run_one, [(seed, kwargs) for seed in seeds], chunksize=2))
-    else:
-        runs = [_run_one((seed, kwargs)) for seed in seeds]
-    total = time.perf_counter() - started
+    jobs = [(seed, kwargs) for seed in seeds]
+    runs: list[dict[str, Any]] = []
+    log = open(args.runs_out, "a", encoding="utf-8") if args.runs_out else None  # noqa: SIM115
+    try:
+        if args.jobs > 1:
+            with ProcessPoolExecutor(args.jobs) as pool:
+                for run in pool.map(_run_one, jobs):
+                    runs.append(run)
+                    if log:
+                        log.write(json.dumps(run) + "\n")
+                        log.flush()
+        else:
+            for job in jobs:
+                runs.append(_run_one(job))
+                if log:
+                    log.write(json.dumps(runs[-1]) + "\n")
+                    log.flush()
+    finally:
+        if log:
+            log.close()
+    return _report(runs, args, time.perf_counter() - started)
+
+
+def _report(runs: list[dict[str, Any]], args: argparse.Namespace, total: float) -> int:
+    """Print the figures of ``runs``."""
     sources = [s for r in runs for s in r["sources"]]
     pairs = [
         s
@@ -451,6 +480,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result: dict[str, Any] = {
         "scenarios": len(runs),
         "followup": not args.no_followup,
+        "seeds": [min(r["seed"] for r in runs), max(r["seed"] for r in runs)],
         "overall": summarise(runs),
         "false_per_scenario": sum(r["false"] for r in runs) / len(runs),
         "close_pair_recall": (sum(bool(s["found"]) for s in pairs) / len(pairs) if pairs else None),
