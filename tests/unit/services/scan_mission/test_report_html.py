@@ -10,13 +10,13 @@ from pathlib import Path
 
 from amber.common.geometry import SE2
 from amber.common.messages.mission import MissionSpec
-from amber.common.radiation import PointSource
 from amber.services.scan_mission.estimate import PoissonMLEstimator, readings_from_rows
 from amber.services.scan_mission.report import write_report
 from amber.services.scan_mission.report_html import render_report_html
 from amber.services.scan_mission.runner import MissionRunner
 from amber.services.scan_mission.stations import plan_room
 from amber.services.scan_mission.store import ResultsStore
+from amber.services.sim.radiation import PointSource
 
 from .fakes import FakeRobot, fakes
 from .synthetic import rasterise
