@@ -12,8 +12,9 @@ realistic physics (:class:`amber.services.sim.radiation.RadiationField`: Berger
 build-up, cylindrical crystal, angular efficiency, dead time); the estimator fits its
 own model (:mod:`amber.services.scan_mission.estimate`) and never sees the truth.
 
-Scan points are laid out exactly as the mission lays them out
-(:func:`~amber.services.scan_mission.scan_points.layout_chain`, the default mission spec,
+Scan points are laid out exactly as the mission lays them out in ``stop`` mode
+(:func:`~amber.services.scan_mission.scan_points.layout_chain`, the default mission spec's
+spacing, standoff, dwell and rows (:func:`~amber.services.scan_mission.stations.scan_heights`),
 corners trimmed against the whole room) on the sources' wall and its two neighbours;
 each station's points carry a rigid localisation error (σ ``--station-sigma`` in x, y)
 and each point an arm placement error (σ ``--point-sigma``). Then the follow-ups of
@@ -53,6 +54,7 @@ from amber.services.scan_mission.estimate import EstimatorConfig, PoissonMLEstim
 from amber.services.scan_mission.followup import FollowupConfig, plan_followups
 from amber.services.scan_mission.report import match_sources
 from amber.services.scan_mission.scan_points import ScanPoint, Wall, layout_chain, wall_ranges
+from amber.services.scan_mission.stations import StationConfig, scan_heights
 from amber.services.sim.radiation import RadiationField
 
 #: Match radius of a found source, m.
@@ -269,7 +271,8 @@ def run_world(
 ) -> dict[str, Any]:
     """Scan walls ``chosen`` (default all) of ``world`` as the mission lays them out,
     estimate, follow up, and score against the world's sources."""
-    spec = MissionSpec()
+    spec = MissionSpec(mode="stop")
+    heights, _ = scan_heights(spec, StationConfig())
     rng = np.random.default_rng(seed)
     field = RadiationField(world)
     walls = [Wall(i, a, b) for i, (a, b) in enumerate(world.room.walls())]
@@ -278,7 +281,7 @@ def run_world(
     layout = layout_chain(
         [walls[i] for i in chosen],
         spacing=spec.spacing,
-        heights=spec.heights,
+        heights=heights,
         standoff=spec.standoff,
         closed=len(chosen) == len(walls),
         ranges=[ranges[i] for i in chosen],

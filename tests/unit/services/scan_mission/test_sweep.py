@@ -10,10 +10,10 @@ import numpy as np
 
 from amber.common.geometry import SE2
 from amber.common.messages.mission import MissionSpec
-from amber.common.radiation import PointSource
 from amber.services.scan_mission.runner import MissionRunner
 from amber.services.scan_mission.stations import plan_room
 from amber.services.scan_mission.store import ResultsStore
+from amber.services.sim.radiation import PointSource
 
 from .fakes import FakeRobot, fakes
 from .synthetic import rasterise
