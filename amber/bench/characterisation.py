@@ -234,9 +234,10 @@ def run_scenario(
     point_sigma: float = 0.001,
     estimator: EstimatorConfig | None = None,
     followup_config: FollowupConfig | None = None,
+    heights: Sequence[float] | None = None,
 ) -> dict[str, Any]:
     """Simulate, estimate (with follow-ups) and score one random scenario: its sources'
-    wall and both neighbours are scanned."""
+    wall and both neighbours are scanned (``heights``: the spec's explicit rows, m)."""
     scenario = draw_scenario(seed)
     n = len(scenario.world.room.outline)
     chosen = [(scenario.wall_id - 1) % n, scenario.wall_id, (scenario.wall_id + 1) % n]
@@ -251,6 +252,7 @@ def run_scenario(
         followup_config=followup_config,
         categories=scenario.categories,
         separations=scenario.pair_separation,
+        heights=heights,
     )
     out["seed"] = seed
     return out
@@ -268,10 +270,11 @@ def run_world(
     followup_config: FollowupConfig | None = None,
     categories: Sequence[set[str]] | None = None,
     separations: Sequence[float] | None = None,
+    heights: Sequence[float] | None = None,
 ) -> dict[str, Any]:
     """Scan walls ``chosen`` (default all) of ``world`` as the mission lays them out,
     estimate, follow up, and score against the world's sources."""
-    spec = MissionSpec(mode="stop")
+    spec = MissionSpec(mode="stop", heights=list(heights) if heights else None)
     heights, _ = scan_heights(spec, StationConfig())
     rng = np.random.default_rng(seed)
     field = RadiationField(world)
@@ -416,6 +419,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--world", nargs="+", default=None, help="score these world files (all walls) instead"
     )
     parser.add_argument(
+        "--heights", type=float, nargs="+", default=None, help="the spec's rows, m (default: band)"
+    )
+    parser.add_argument(
         "--runs-out", default=None, help="append each scenario's result as a JSON line here"
     )
     parser.add_argument(
@@ -436,6 +442,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 followup=not args.no_followup,
                 station_sigma=args.station_sigma,
                 point_sigma=args.point_sigma,
+                heights=args.heights,
             )
             one["followup_sim_s_per_source"] = one["followup_sim_s"] / max(len(one["sources"]), 1)
             worlds[path] = one
@@ -447,6 +454,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "followup": not args.no_followup,
         "station_sigma": args.station_sigma,
         "point_sigma": args.point_sigma,
+        "heights": args.heights,
     }
     jobs = [(seed, kwargs) for seed in seeds]
     runs: list[dict[str, Any]] = []
