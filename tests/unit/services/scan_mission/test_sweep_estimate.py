@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from amber.common.radiation import PointSource
+from amber.common.world import Source
 from amber.services.scan_mission.estimate import PoissonMLEstimator
 
 from .test_estimate_paths import WALLS, _swept_readings
@@ -17,14 +17,20 @@ from .test_estimate_paths import WALLS, _swept_readings
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_path_integration_recovers_a_source_the_mid_point_model_misplaces(seed: int) -> None:
     east = WALLS[1]
-    xy = east.point(1.4) - 0.02 * east.normal
-    truth = PointSource((float(xy[0]), float(xy[1]), 0.9), 4.0)
+    face = east.point(1.4)
+    xy = face - 0.02 * east.normal
+    truth_xyz = (float(xy[0]), float(xy[1]), 0.9)
+    truth = Source((float(face[0]), float(face[1]), 0.9), 4.0, depth=0.02)
     paths, points = _swept_readings([truth], seed=seed, speed=0.35, window=1.0)
     along_path = PoissonMLEstimator().estimate(paths, WALLS)
     mid_point = PoissonMLEstimator().estimate(points, WALLS)
-    assert len(along_path.sources) == 1 and len(mid_point.sources) == 1
-    error_path = math.dist(along_path.sources[0].position, truth.position)
-    error_mid = math.dist(mid_point.sources[0].position, truth.position)
-    # Measured: 0.25–0.7 cm along the paths against 2.0 cm at the mid-points.
+    assert len(along_path.sources) == 1
+    error_path = math.dist(along_path.sources[0].position, truth_xyz)
     assert error_path < 0.01
-    assert error_mid > 0.015 and error_path < 0.5 * error_mid
+    # The mid-point model cannot explain the smeared peak with one source where it is:
+    # it either misplaces it (2.0 cm, measured with the previous estimator) or, with the
+    # split/birth moves, adds a second source to fit the smear.
+    errors_mid = sorted(math.dist(s.position, truth_xyz) for s in mid_point.sources)
+    assert len(mid_point.sources) != 1 or (
+        errors_mid[0] > 0.015 and error_path < 0.5 * errors_mid[0]
+    )
