@@ -134,7 +134,7 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     depth_range_max: float = 4.0
     depth_noise_std_m: float = 0.002
     detector_sensitivity_cps_per_usv_h: float = DEFAULT_SENSITIVITY_CPS_PER_USV_H
-    radiation_physics: RealisticPhysics = dataclasses.field(default_factory=RealisticPhysics)
+    radiation_physics: RealisticPhysics = msgspec.field(default_factory=RealisticPhysics)
     watchdog_timeout_s: float = 0.5
     real_time_factor: float = 1.0
     seed: int = 0
