@@ -114,7 +114,7 @@ def mission_spec(args: argparse.Namespace, world_name: str) -> Any:
             data["walls"] = [int(p) for p in parts]
     if args.spacing is not None:
         data["spacing"] = args.spacing
-    for name in ("row_pitch", "band", "sweep_speed"):
+    for name in ("row_pitch", "band", "sweep_speed", "heights"):
         value = getattr(args, name, None)
         if value is not None:
             data[name] = list(value) if isinstance(value, (list, tuple)) else value

@@ -89,6 +89,13 @@ def add_scan_args(parser: argparse.ArgumentParser, *, mode_flag: bool = True) ->
         "--row-pitch", type=float, default=None, help="largest distance between rows, m (0.10)"
     )
     parser.add_argument(
+        "--heights",
+        type=float,
+        nargs="+",
+        default=None,
+        help="explicit row heights, m (overrides --row-pitch and --band)",
+    )
+    parser.add_argument(
         "--band",
         type=float,
         nargs=2,
@@ -182,7 +189,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--goal", nargs=3, type=float, metavar=("X", "Y", "YAW"), help="start station (m, m, rad)"
     )
     start.add_argument("--spacing", type=float)
-    start.add_argument("--heights", type=float, nargs="+", help="explicit row heights, m")
     add_scan_args(start, mode_flag=False)
     start.add_argument("--standoff", type=float)
     start.add_argument("--overlap", type=float)
