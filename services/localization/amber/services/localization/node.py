@@ -24,6 +24,7 @@ import numpy as np
 from amber.common.bus import QueryServer, publisher_for, subscribe
 from amber.common.errors import ConfigError
 from amber.common.geometry import SE2, quaternion_to_yaw
+from amber.common.mailbox import LatestSlot
 from amber.common.messages.core import (
     LaserScan,
     OccupancyGrid,
@@ -44,35 +45,6 @@ from amber.services.localization.service import (
 )
 
 SERVICE = "localization"
-
-
-class ScanSlot:
-    """A one-slot mailbox: ``put`` replaces an unprocessed scan (counting the drop)."""
-
-    def __init__(self) -> None:
-        self._cond = threading.Condition()
-        self._scan: LaserScan | None = None
-        self.dropped = 0
-        self.closed = False
-
-    def put(self, scan: LaserScan) -> None:
-        with self._cond:
-            if self._scan is not None:
-                self.dropped += 1
-            self._scan = scan
-            self._cond.notify_all()
-
-    def get(self, timeout: float) -> LaserScan | None:
-        with self._cond:
-            if self._scan is None and not self.closed:
-                self._cond.wait(timeout)
-            scan, self._scan = self._scan, None
-            return scan
-
-    def close(self) -> None:
-        with self._cond:
-            self.closed = True
-            self._cond.notify_all()
 
 
 def _add_args(parser: argparse.ArgumentParser) -> None:
@@ -143,7 +115,7 @@ def _body(ctx: NodeContext) -> None:
     particles_pub = publisher_for(ctx.session, keys.robot, topic("localization/particles"))
     map_to_odom_pub = publisher_for(ctx.session, keys.robot, topic("localization/map_to_odom"))
     map_message = grid.to_message()
-    slot = ScanSlot()
+    slot = LatestSlot[LaserScan]()
     odom_arrived = threading.Condition()
     scan_meter = ctx.health.meter("scan_in")
     pose_meter = ctx.health.meter("pose_out")

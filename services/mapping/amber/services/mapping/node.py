@@ -32,6 +32,7 @@ from amber.common.clock import SimClock
 from amber.common.errors import AmberError, ConfigError, TimeoutExpired
 from amber.common.geometry import SE2
 from amber.common.history import StampedHistory, interpolate_se2
+from amber.common.mailbox import LatestSlot
 from amber.common.messages.base_planner import NavigateGoal, NavigateResult
 from amber.common.messages.core import (
     LaserScan,
@@ -55,35 +56,6 @@ ODOM_WAIT_S = 0.25
 
 ODOM_KEEP_S = 5.0
 """Odometry history kept for pairing scans with poses, sim s."""
-
-
-class ScanSlot:
-    """A one-slot mailbox: ``put`` replaces an unprocessed scan (counting the drop)."""
-
-    def __init__(self) -> None:
-        self._cond = threading.Condition()
-        self._scan: LaserScan | None = None
-        self.dropped = 0
-        self.closed = False
-
-    def put(self, scan: LaserScan) -> None:
-        with self._cond:
-            if self._scan is not None:
-                self.dropped += 1
-            self._scan = scan
-            self._cond.notify_all()
-
-    def get(self, timeout: float) -> LaserScan | None:
-        with self._cond:
-            if self._scan is None and not self.closed:
-                self._cond.wait(timeout)
-            scan, self._scan = self._scan, None
-            return scan
-
-    def close(self) -> None:
-        with self._cond:
-            self.closed = True
-            self._cond.notify_all()
 
 
 def _add_args(parser: argparse.ArgumentParser) -> None:
@@ -133,7 +105,7 @@ class MappingNode:
         # Wheel odometry (odom frame), interpolated at each scan's stamp.
         self.odom: StampedHistory[SE2] = StampedHistory(interpolate_se2, keep_s=ODOM_KEEP_S)
         self.odom_arrived = threading.Condition()
-        self.slot = ScanSlot()
+        self.slot = LatestSlot[LaserScan]()
         self.map: OccupancyMap | None = None
         self.map_message: OccupancyGrid | None = None
         self.map_ready = threading.Condition()
