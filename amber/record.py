@@ -66,6 +66,14 @@ MAP_RETRY_S = 2.0
 """Wall seconds between map queries until the map has been recorded once."""
 
 
+def derived_channel(keys: Keys, name: str) -> str:
+    """Foxglove channel of what record and view derive rather than receive: ``map`` (the
+    map queried from localisation), ``markers`` (a sphere per measurement) and
+    ``heatmap`` (the view's live wall image), named under their service like bus keys."""
+    service = {"map": "localization", "markers": "scan_mission", "heatmap": "scan_mission"}
+    return f"/{keys.robot}/{service[name]}/{name}"
+
+
 def sim_ns(stamp: float) -> int:
     """Simulation seconds → integer nanoseconds (the MCAP log time)."""
     return max(0, round(stamp * 1e9))
@@ -319,12 +327,10 @@ class Bridge:
             if name not in ("odom", "map_to_odom")
         }
         self._map_to_odom_seen = False
-        self.channels["map"] = ch.GridChannel(
-            f"/{keys.localization_srv_map.replace('/srv', '')}", context=ctx
-        )
+        self.channels["map"] = ch.GridChannel(derived_channel(keys, "map"), context=ctx)
         self.channels["tf"] = ch.FrameTransformsChannel("/tf", context=ctx)
         self.channels["markers"] = ch.SceneUpdateChannel(
-            f"/{keys.robot}/scan_mission/markers", context=ctx
+            derived_channel(keys, "markers"), context=ctx
         )
         self._status_schema = json_schema_of(core.Status, "amber.Status")
         self._status_channels: dict[str, Any] = {}

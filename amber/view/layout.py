@@ -15,21 +15,21 @@ from __future__ import annotations
 from typing import Any
 
 from amber.common.keys import Keys
+from amber.record import derived_channel
 from amber.view.robot_model import URDF_URI
 
 
 def layout_topics(keys: Keys) -> dict[str, str]:
     """The topics the layout shows, by role."""
-    r = keys.robot
     return {
-        "map": f"/{r}/localization/map",
+        "map": derived_channel(keys, "map"),
         "scan": f"/{keys.sim_scan}",
         "pose": f"/{keys.localization_pose}",
         "particles": f"/{keys.localization_particles}",
         "path": f"/{keys.base_planner_path}",
-        "markers": f"/{r}/scan_mission/markers",
+        "markers": derived_channel(keys, "markers"),
         "joint_states": f"/{keys.sim_joint_states}",
-        "heatmap": f"/{r}/scan_mission/heatmap",
+        "heatmap": derived_channel(keys, "heatmap"),
         "state": f"/{keys.scan_mission_state}",
         "measurements": f"/{keys.scan_mission_measurements}",
     }

@@ -48,7 +48,7 @@ from foxglove.websocket import ServerListener
 from amber.common.keys import Keys
 from amber.common.params import add_params_args, params_from_args, require
 from amber.common.session import SessionOptions, add_session_args, open_session
-from amber.record import Bridge, fg_timestamp, fg_transform, sim_ns
+from amber.record import Bridge, derived_channel, fg_timestamp, fg_transform, sim_ns
 from amber.view.heatmap import wall_heatmap_png
 from amber.view.robot_model import RobotModel
 
@@ -115,7 +115,7 @@ class LiveView(Bridge):
             ROBOT_DESCRIPTION_TOPIC, schema=_string_schema(), context=context
         )
         self.channels["heatmap"] = ch.CompressedImageChannel(
-            f"/{keys.robot}/scan_mission/heatmap", context=context
+            derived_channel(keys, "heatmap"), context=context
         )
         self._resend: set[str] = set()
         self._resend_lock = threading.Lock()
