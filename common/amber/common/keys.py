@@ -95,11 +95,13 @@ class Keys:
         # base planner
         self.base_planner_srv_plan = f"{r}/base_planner/srv/plan"
         self.base_planner_navigate = ActionKeys.under(f"{r}/base_planner/srv/navigate")
+        self.base_planner_follow = ActionKeys.under(f"{r}/base_planner/srv/follow")
         self.base_planner_path = f"{r}/base_planner/path"
         # arm planner
         self.arm_planner_srv_ik = f"{r}/arm_planner/srv/ik"
         self.arm_planner_srv_plan = f"{r}/arm_planner/srv/plan"
         self.arm_planner_move = ActionKeys.under(f"{r}/arm_planner/srv/move")
+        self.arm_planner_servo = ActionKeys.under(f"{r}/arm_planner/srv/servo")
         # scan mission
         self.scan_mission_srv_start = f"{r}/scan_mission/srv/start"
         self.scan_mission_srv_status = f"{r}/scan_mission/srv/status"
@@ -168,7 +170,12 @@ class Keys:
             self.scan_mission_srv_resume,
             self.scan_mission_srv_list,
         ]
-        for action in (self.base_planner_navigate, self.arm_planner_move):
+        for action in (
+            self.base_planner_navigate,
+            self.base_planner_follow,
+            self.arm_planner_move,
+            self.arm_planner_servo,
+        ):
             keys += [action.goal, action.cancel, action.result]
         return keys
 

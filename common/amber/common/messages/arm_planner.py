@@ -178,6 +178,63 @@ class MoveResult(Message, kw_only=True):
     stop_reason: Text = ""
 
 
+ServoFrame = Literal["map", "base_link"]
+
+
+class ServoGoal(Message, kw_only=True):
+    """``arm_planner/srv/servo`` goal: the detector follows a moving target in closed loop
+    (task-space velocity IK every control period, as MoveIt Servo does).
+
+    The target starts at ``poses[0]`` at ``start_time`` and moves along the polyline through
+    ``poses`` at ``speed``; it then holds the last pose for ``hold_s``. In ``map`` the
+    servo compensates the base's motion from the localised pose brought forward with
+    odometry (50 Hz), so the detector stays on a map-frame line while the base drives.
+
+    Attributes:
+        frame_id: Frame of ``poses``: ``map`` or ``base_link``.
+        poses: Detector poses of the target's path (≥ 1).
+        speed: Target speed along the path, m/s (0: hold ``poses[0]`` for ``hold_s``).
+        start_time: Sim time the target starts moving, s (0 or past: on acceptance).
+        hold_s: Sim seconds the target holds its last pose before the goal succeeds.
+        max_error: The goal aborts (``tracking_error``) if the detector is farther than
+            this from the target after ``settle_s``, m.
+        settle_s: Sim seconds allowed to bring the detector onto the target first.
+    """
+
+    frame_id: ServoFrame = "map"
+    poses: Annotated[list[Pose], Meta(min_length=1, max_length=MAX_VIA_POSES)]
+    speed: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.0
+    start_time: NonNegative = 0.0
+    hold_s: NonNegative = 0.0
+    max_error: Positive = 0.05
+    settle_s: NonNegative = 1.0
+
+
+class ServoResult(Message, kw_only=True):
+    """Outcome of a servo goal that ran to its end.
+
+    Attributes:
+        stamp: Sim time of the end, s.
+        started: Sim time the target started moving, s.
+        steps: Control periods run.
+        halts: Control periods that commanded a stop, by reason (``singularity``,
+            ``joint_limit``, ``collision``, ``stale``).
+        max_error: Largest detector-to-target distance after settling, m.
+        p95_error: 95th percentile of that distance, m.
+        positions: Joint positions at the end, rad.
+    """
+
+    stamp: Stamp
+    started: Stamp
+    steps: Annotated[int, Meta(ge=0)]
+    halts: Annotated[dict[Text, Annotated[int, Meta(ge=0)]], Meta(max_length=16)] = msgspec.field(
+        default_factory=dict
+    )
+    max_error: NonNegative = 0.0
+    p95_error: NonNegative = 0.0
+    positions: Joints = msgspec.field(default_factory=list)
+
+
 __all__ = [
     "IkReply",
     "IkRequest",
@@ -186,4 +243,6 @@ __all__ = [
     "MoveResult",
     "PlanReply",
     "PlanRequest",
+    "ServoGoal",
+    "ServoResult",
 ]

@@ -51,6 +51,7 @@ from amber.services.arm_planner.planners import (
     PlanningProblem,
     RrtConnectPlanner,
 )
+from amber.services.arm_planner.servo import ServoConfig
 from amber.services.arm_planner.timing import (
     TimedTrajectory,
     TimeOptimalParameterization,
@@ -131,6 +132,7 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         floor_margin: Depth points lower than this are the floor's: they clear the rays
             that reach them but are no obstacle (the floor is its own half-space), m.
         seed: Seed of the IK restarts and RRT-Connect sampling.
+        servo: The detector servo (``srv/servo``, :mod:`.servo`).
     """
 
     environment_padding: float = 0.02
@@ -146,6 +148,7 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     occupancy: OccupancyConfig = msgspec.field(default_factory=OccupancyConfig)
     floor_margin: float = 0.03
     seed: int = 0
+    servo: ServoConfig = msgspec.field(default_factory=ServoConfig)
 
     def __post_init__(self) -> None:
         for name in ("environment_padding", "self_padding", "robot_filter_margin"):

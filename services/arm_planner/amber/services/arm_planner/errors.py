@@ -42,6 +42,12 @@ class ExecutionFailed(ArmPlannerError):
     code = "execution_failed"
 
 
+class TrackingError(ArmPlannerError):
+    """The servoed detector fell farther behind its target than the goal allows."""
+
+    code = "tracking_error"
+
+
 class MissingExtra(ConfigError):
     """A configured plugin needs an optional dependency that is not installed; the message
     says which extra to install."""

@@ -23,8 +23,16 @@ from collections.abc import Callable
 import msgspec
 import numpy as np
 
-from amber.common.bus import ActionServer, GoalHandle, Latest, QueryServer, call, subscribe
-from amber.common.clock import SimClock
+from amber.common.bus import (
+    ActionServer,
+    GoalHandle,
+    Latest,
+    QueryServer,
+    call,
+    publisher_for,
+    subscribe,
+)
+from amber.common.clock import Rate, SimClock
 from amber.common.errors import AmberError, RemoteError, ServiceUnavailable, TimeoutExpired
 from amber.common.geometry import SE2, matrix_to_pose, pose_to_matrix
 from amber.common.history import StampedHistory
@@ -37,6 +45,8 @@ from amber.common.messages.arm_planner import (
     MoveResult,
     PlanReply,
     PlanRequest,
+    ServoGoal,
+    ServoResult,
 )
 from amber.common.messages.core import (
     Ack,
@@ -51,13 +61,20 @@ from amber.common.messages.core import (
 from amber.common.node import NodeContext, run_node
 from amber.common.params import add_params_args, params_from_args
 from amber.common.robot import ARM_JOINTS, DEPTH_SENSORS, depth_sensor_transform
+from amber.common.topics import topic
 from amber.services.arm_planner.core import (
     TIME_PARAMETERIZATIONS,
     ArmPlanner,
     ArmPlannerConfig,
     PlanResult,
 )
-from amber.services.arm_planner.errors import ExecutionFailed, InvalidRequest
+from amber.services.arm_planner.errors import ExecutionFailed, InvalidRequest, TrackingError
+from amber.services.arm_planner.servo import (
+    ArmServo,
+    relative_target,
+    servo_trajectory,
+)
+from amber.services.arm_planner.servo_path import ServoPath
 from amber.services.arm_planner.timing import TimedTrajectory
 
 SERVICE = "arm_planner"
@@ -118,7 +135,12 @@ class ArmPlannerNode:
         self.clouds: dict[str, Latest[PointCloud]] = {m.frame: Latest() for m in DEPTH_SENSORS}
         self._clouds_used = dict.fromkeys(self.clouds, 0)
         self._map_from_odom: SE2 | None = None
+        self._map_from_odom_stamp = -1.0
+        self._base_twist = (0.0, 0.0)
         self._map_lock = threading.Lock()
+        self.trajectory_pub = publisher_for(
+            ctx.session, ctx.keys.robot, topic("sim/cmd/arm_trajectory")
+        )
         self.clock, self._clock_sub = SimClock.attach(ctx.session, ctx.keys)
         self._subs = [
             subscribe(ctx.session, ctx.keys.sim_joint_states, JointState, self._on_joints),
@@ -151,6 +173,7 @@ class ArmPlannerNode:
 
     def _on_odom(self, message: Odometry) -> None:
         self.odom.add(message.stamp, SE2.from_pose(message.pose.pose))
+        self._base_twist = (message.twist.twist.linear.x, message.twist.twist.angular.z)
 
     def _on_localised(self, message: PoseWithCovariance) -> None:
         # map → odom = (map → base) ∘ (odom → base)⁻¹ at the localisation's stamp.
@@ -158,6 +181,18 @@ class ArmPlannerNode:
         if odom is not None:
             with self._map_lock:
                 self._map_from_odom = SE2.from_pose(message.pose.pose) * odom.inverse()
+                self._map_from_odom_stamp = message.stamp
+
+    def base_in_map(self) -> tuple[SE2, float, float] | None:
+        """The localised base pose brought forward with the newest odometry (the 50 Hz pose
+        the servo compensates with): (pose, its stamp = the odometry's, the localisation's
+        stamp), or None before the first localised pose."""
+        with self._map_lock:
+            correction, stamp = self._map_from_odom, self._map_from_odom_stamp
+        newest = self.odom.newest()
+        if correction is None or newest is None:
+            return None
+        return correction * newest[1], newest[0], stamp
 
     def refresh_environment(self) -> None:
         """Integrate each camera's newest cloud (if new) and rebuild the collision cells."""
@@ -355,6 +390,118 @@ class ArmPlannerNode:
             ),
         )
 
+    # -- servo ------------------------------------------------------------------------
+
+    def validate_servo(self, goal: ServoGoal) -> None:
+        """Reject a servo goal at once if it cannot run."""
+        if goal.frame_id == "map" and self.base_in_map() is None:
+            raise InvalidRequest("no localised pose yet: a map-frame servo target needs one")
+
+    def execute_servo(
+        self, handle: GoalHandle, feedback: Callable[[msgspec.Struct], None]
+    ) -> ServoResult:
+        """``srv/servo``: the detector follows the goal's moving target (:mod:`.servo`)."""
+        goal: ServoGoal = handle.goal
+        config = self.planner.config.servo
+        try:
+            self.joint_states.wait(timeout=10.0)
+        except ServiceUnavailable as exc:
+            raise ExecutionFailed("no joint states from the sim") from exc
+        path = ServoPath([pose_to_matrix(p) for p in goal.poses], goal.speed)
+        servo = ArmServo(self.planner.arm, self.planner.collision, config)
+        self.refresh_environment()
+        now = self.clock.now()
+        started = goal.start_time if goal.start_time > now else now
+        end = started + path.duration + goal.hold_s
+        rate = Rate(self.clock, config.rate_hz)
+        halts: dict[str, int] = {}
+        errors: list[float] = []
+        steps = 0
+        next_refresh = now + config.world_refresh_s
+        next_feedback = now
+        last_velocity = np.zeros(len(ARM_JOINTS))
+        q = self.planner.current()
+        try:
+            while True:
+                if handle.cancel_requested.is_set() or self.ctx.stop.is_set():
+                    raise AmberError("servo canceled", code="canceled")
+                try:
+                    now = rate.sleep(wall_timeout=2.0)
+                except TimeoutExpired:
+                    now = self.clock.now()  # sim stalled: the stale rule halts the arm
+                if now >= end:
+                    break
+                message = self.joint_states.get()
+                assert message is not None
+                index = {n: i for i, n in enumerate(message.name)}
+                q = np.array([message.position[index[j]] for j in ARM_JOINTS])
+                target_pose, target_velocity = path.at(now - started)
+                pose_stamp = now
+                if goal.frame_id == "map":
+                    located = self.base_in_map()
+                    if located is None:
+                        pose_stamp = -np.inf
+                        target, twist = target_pose, np.zeros(6)
+                    else:
+                        base, pose_stamp, localised = located
+                        if now - localised > config.correction_timeout_s:
+                            pose_stamp = min(pose_stamp, localised)
+                        linear, angular = self._base_twist
+                        target, twist = relative_target(
+                            target_pose, target_velocity, base, linear, angular
+                        )
+                else:
+                    target, twist = target_pose, target_velocity
+                if now >= next_refresh:
+                    self.refresh_environment()
+                    next_refresh = now + config.world_refresh_s
+                with self.planner.lock:
+                    command = servo.step(
+                        q, target, twist, now=now, pose_stamp=pose_stamp, joint_stamp=message.stamp
+                    )
+                steps += 1
+                if command.halted:
+                    halts[command.status] = halts.get(command.status, 0) + 1
+                elif now - started >= goal.settle_s:
+                    errors.append(command.position_error)
+                    if command.position_error > goal.max_error:
+                        raise TrackingError(
+                            f"tracking error {command.position_error:.3f} m exceeds "
+                            f"{goal.max_error:.3f} m ({command.status})"
+                        )
+                self.trajectory_pub.put(
+                    servo_trajectory(q, last_velocity, command, config, self.planner.arm)
+                )
+                last_velocity = command.velocity
+                if now >= next_feedback:
+                    next_feedback = now + 0.5
+                    feedback(
+                        Progress(
+                            goal_id=handle.goal_id,
+                            stamp=max(0.0, now),
+                            fraction=float(
+                                np.clip((now - started) / max(end - started, 1e-9), 0, 1)
+                            ),
+                            detail=command.status,
+                            values={
+                                "position_error": float(np.nan_to_num(command.position_error)),
+                                "manipulability": float(np.nan_to_num(command.manipulability)),
+                                "scale": command.scale,
+                            },
+                        )
+                    )
+        finally:
+            self._hold()
+        return ServoResult(
+            stamp=max(0.0, now),
+            started=max(0.0, started),
+            steps=steps,
+            halts=halts,
+            max_error=float(max(errors)) if errors else 0.0,
+            p95_error=float(np.percentile(errors, 95)) if errors else 0.0,
+            positions=[float(x) for x in q],
+        )
+
     def _retreat(self, q_now: np.ndarray) -> TimedTrajectory:
         """Back along the last executed trajectory from where it got to, to its start.
 
@@ -465,11 +612,19 @@ def body(ctx: NodeContext) -> None:
         node.execute_move,
         node.validate_move,
     )
+    servo_action = ActionServer(
+        ctx.session,
+        keys.arm_planner_servo,
+        ServoGoal,
+        Progress,
+        node.execute_servo,
+        node.validate_servo,
+    )
     ctx.health.state = "ok"
     ctx.log.info("arm planner ready")
     while not ctx.stop.wait(0.5):
         ctx.health.sim_time = max(0.0, node.clock.now())
-    del servers, action
+    del servers, action, servo_action
 
 
 def main(argv: list[str] | None = None) -> int:
