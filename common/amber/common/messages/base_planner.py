@@ -87,3 +87,42 @@ class NavigateResult(Message, kw_only=True):
     distance_travelled: NonNegative
     recoveries: Annotated[int, Meta(ge=0)] = 0
     final_reversals: Annotated[int, Meta(ge=0)] = 0
+
+
+class FollowGoal(Message, kw_only=True):
+    """``base_planner/srv/follow``: drive ``path`` (``map``) at a constant ``speed``.
+
+    The base follows the polyline through the poses' positions (their orientations are
+    not used) at ``speed``, backwards when negative (facing against the path's
+    direction), ramping up and down at the follower's acceleration, and succeeds at the
+    end. It aborts (``off_path``) if the base gets farther from the path than the
+    follower's bounds, and stops on a stale pose (``localization_stale``).
+
+    Attributes:
+        path: At least two poses.
+        speed: Signed speed along the path, m/s.
+        timeout: Give up after this many sim seconds (0 = the path's duration × 3 + 10).
+    """
+
+    frame_id: FrameId = "map"
+    path: Annotated[list[Pose], Meta(min_length=2, max_length=4096)]
+    speed: Annotated[float, Meta(ge=-0.6, le=0.6)]
+    timeout: NonNegative = 0.0
+
+
+class FollowResult(Message, kw_only=True):
+    """Result of a follow goal that reached the path's end.
+
+    Attributes:
+        final_pose: Localised pose at the end (``map``).
+        duration: Sim seconds from start to the end.
+        max_lateral_error: Largest |lateral error| of the localised pose once on the
+            path (after the first 0.5 m), m.
+        p95_lateral_error: Its 95th percentile, m.
+    """
+
+    stamp: Stamp
+    final_pose: Pose
+    duration: NonNegative
+    max_lateral_error: NonNegative = 0.0
+    p95_lateral_error: NonNegative = 0.0

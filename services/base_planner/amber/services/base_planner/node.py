@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path as FsPath
 
 import msgspec
+import numpy as np
 
 from amber.common.bus import (
     ActionServer,
@@ -29,7 +30,10 @@ from amber.common.bus import (
 from amber.common.clock import Rate, SimClock
 from amber.common.errors import ConfigError, TimeoutExpired
 from amber.common.geometry import SE2
+from amber.common.messages.actions import Progress
 from amber.common.messages.base_planner import (
+    FollowGoal,
+    FollowResult,
     NavigateFeedback,
     NavigateGoal,
     NavigateResult,
@@ -48,6 +52,7 @@ from amber.common.node import NodeContext, run_node, wait_for_stop
 from amber.common.params import add_params_args, params_from_args
 from amber.common.topics import topic
 from amber.services.base_planner.errors import BasePlannerError, Canceled, NoMap, NoPose
+from amber.services.base_planner.follow import PathFollower
 from amber.services.base_planner.grid import GridMap, load_map_yaml
 from amber.services.base_planner.navigator import (
     GLOBAL_PLANNERS,
@@ -177,6 +182,14 @@ class BasePlannerNode:
             NavigateFeedback,
             self.execute,
             self.validate,
+        )
+        self.follow_action = ActionServer(
+            ctx.session,
+            keys.base_planner_follow,
+            FollowGoal,
+            Progress,
+            self.execute_follow,
+            self.validate_follow,
         )
         self._scans_used = 0
 
@@ -339,6 +352,95 @@ class BasePlannerNode:
                 nav.cancel()
             self.stop_base()
 
+    # -------------------------------------------------------------- follow
+    def validate_follow(self, goal: FollowGoal) -> None:
+        """Reject at once: bad frame, degenerate path or speed, no pose."""
+        _check_frame(goal.frame_id)
+        try:
+            PathFollower(self._follow_points(goal), goal.speed, self.params.follow)
+        except ValueError as exc:
+            raise BasePlannerError(str(exc), code="invalid_request") from exc
+        self.current_pose()
+
+    @staticmethod
+    def _follow_points(goal: FollowGoal) -> np.ndarray:
+        return np.array([[p.position.x, p.position.y] for p in goal.path], dtype=np.float64)
+
+    def execute_follow(
+        self, handle: GoalHandle, publish_feedback: Callable[[msgspec.Struct], None]
+    ) -> FollowResult:
+        """Run one follow goal to the path's end (the action server's worker thread)."""
+        goal: FollowGoal = handle.goal
+        config = self.params.follow
+        follower = PathFollower(self._follow_points(goal), goal.speed, config)
+        started = self.clock.now()
+        timeout = goal.timeout or follower.length / abs(goal.speed) * 3.0 + 10.0
+        rate = Rate(self.clock, config.rate_hz)
+        laterals: list[float] = []
+        next_feedback = -math.inf
+        previous = started
+        try:
+            while True:
+                if handle.cancel_requested.is_set() or self.ctx.stop.is_set():
+                    raise Canceled("goal canceled")
+                try:
+                    now = rate.sleep(wall_timeout=2.0)
+                except TimeoutExpired:
+                    now = self.clock.now()
+                if now - started > timeout:
+                    raise BasePlannerError(
+                        f"path not followed to its end within {timeout:.1f} sim s", code="timeout"
+                    )
+                pose = self.current_pose()  # raises NoPose when stale: the finally stops
+                out = follower.step(pose, max(now - previous, 1e-3))
+                previous = now
+                if out.done:
+                    break
+                if (
+                    abs(out.lateral_error) > config.max_lateral_error
+                    or abs(out.heading_error) > config.max_heading_error
+                ):
+                    raise BasePlannerError(
+                        f"off the path: lateral {out.lateral_error:+.3f} m, heading "
+                        f"{out.heading_error:+.3f} rad",
+                        code="off_path",
+                    )
+                if out.progress > 0.5:
+                    laterals.append(abs(out.lateral_error))
+                self.cmd.put(
+                    Twist(
+                        stamp=max(now, 0.0),
+                        frame_id="base_link",
+                        linear_x=out.linear,
+                        angular_z=out.angular,
+                    )
+                )
+                self.control_meter.tick()
+                if now >= next_feedback:
+                    next_feedback = now + self.feedback_period
+                    publish_feedback(
+                        Progress(
+                            goal_id=handle.goal_id,
+                            stamp=max(now, 0.0),
+                            fraction=float(np.clip(out.progress / follower.length, 0.0, 1.0)),
+                            detail="follow",
+                            values={"lateral_error": out.lateral_error, "linear": out.linear},
+                        )
+                    )
+        except BasePlannerError as exc:
+            self.ctx.health.error(f"{exc.code}: {exc.message}")
+            raise
+        finally:
+            self.stop_base()
+        final = self.current_pose()
+        return FollowResult(
+            stamp=max(now, 0.0),
+            final_pose=SE2(*final).to_pose(),
+            duration=max(0.0, now - started),
+            max_lateral_error=max(laterals) if laterals else 0.0,
+            p95_lateral_error=float(np.percentile(laterals, 95)) if laterals else 0.0,
+        )
+
 
 def body(ctx: NodeContext) -> None:
     """Wire the node and wait for the stop signal."""
@@ -348,10 +450,11 @@ def body(ctx: NodeContext) -> None:
     ctx.health.state = "ok"
     wait_for_stop(ctx.stop)
     ctx.health.state = "stopping"
-    current = node.action.current
-    if current is not None:
-        current.cancel_requested.set()
-        current.done.wait(2.0)
+    for action in (node.action, node.follow_action):
+        current = action.current
+        if current is not None:
+            current.cancel_requested.set()
+            current.done.wait(2.0)
     node.stop_base()
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import msgspec
 
 from amber.common.params import require
+from amber.services.base_planner.follow import FollowConfig
 from amber.services.base_planner.navigator import NavigatorConfig
 
 
@@ -21,6 +22,8 @@ class BasePlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     """Period of the navigate action's feedback, sim s."""
     navigator: NavigatorConfig = msgspec.field(default_factory=NavigatorConfig)
     """The navigate-to-pose core."""
+    follow: FollowConfig = msgspec.field(default_factory=FollowConfig)
+    """Path following at a given speed (the ``follow`` action)."""
 
     def __post_init__(self) -> None:
         require(self.rate > 0, "rate", "must be > 0")
