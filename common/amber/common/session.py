@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -90,8 +90,38 @@ class SessionOptions:
         return out
 
 
-def add_session_args(parser: argparse.ArgumentParser) -> None:
-    """Add the common flags ``--config --connect --listen --mode --user --password --robot``."""
+SESSION_MODES = ("peer", "client", "router")
+
+
+def _shared_mode_action(dest: str, values: Sequence[str]) -> type[argparse.Action]:
+    """An action for ``--mode`` that stores a value of ``values`` in ``dest`` and a session
+    mode in ``mode`` (the value sets are disjoint, so the value says which is meant)."""
+    other = frozenset(values)
+
+    class SharedMode(argparse.Action):
+        def __call__(
+            self,
+            parser: argparse.ArgumentParser,
+            namespace: argparse.Namespace,
+            value: object,
+            option_string: str | None = None,
+        ) -> None:
+            setattr(namespace, dest if value in other else self.dest, value)
+
+    return SharedMode
+
+
+def add_session_args(
+    parser: argparse.ArgumentParser,
+    *,
+    mode_shared: tuple[str, Sequence[str]] | None = None,
+) -> None:
+    """Add the common flags ``--config --connect --listen --mode --user --password --robot``.
+
+    ``mode_shared=(dest, values)``: the command's own setting ``dest`` is also spelled
+    ``--mode`` (e.g. ``amber mission start --mode stop``): ``--mode`` then takes ``values``
+    too and stores those in ``dest``, the session modes in ``mode`` as always.
+    """
     group = parser.add_argument_group("zenoh")
     group.add_argument("--config", help="Zenoh JSON5 config file")
     group.add_argument(
@@ -100,7 +130,17 @@ def add_session_args(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on (repeatable)"
     )
-    group.add_argument("--mode", choices=["peer", "client", "router"], help="Zenoh session mode")
+    if mode_shared is None:
+        group.add_argument("--mode", choices=SESSION_MODES, help="Zenoh session mode")
+    else:
+        dest, values = mode_shared
+        group.add_argument(
+            "--mode",
+            choices=(*values, *SESSION_MODES),
+            action=_shared_mode_action(dest, values),
+            help=f"{', '.join(values)} (the command's {dest}) or the Zenoh session mode "
+            f"({', '.join(SESSION_MODES)})",
+        )
     group.add_argument("--user", help="user name for authentication")
     group.add_argument("--password", help="password (or set AMBER_PASSWORD)")
     group.add_argument("--robot", help="robot key prefix (default amber)")

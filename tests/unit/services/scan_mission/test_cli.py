@@ -87,3 +87,33 @@ def test_progress_line() -> None:
         and "station 3/10" in line
         and "unreachable 2" in line
     )
+
+
+@pytest.mark.parametrize(
+    ("argv", "scan_mode", "session_mode"),
+    [
+        (["--mode", "stop"], "stop", None),
+        (["--scan-mode", "stop"], "stop", None),
+        (["--mode", "client"], None, "client"),
+        (["--mode", "client", "--mode", "sweep"], "sweep", "client"),
+        ([], None, None),
+    ],
+)
+def test_mission_start_mode_is_the_scan_mode_or_the_session_mode(
+    monkeypatch: pytest.MonkeyPatch,
+    argv: list[str],
+    scan_mode: str | None,
+    session_mode: str | None,
+) -> None:
+    seen: list[argparse.Namespace] = []
+    monkeypatch.setattr(cli, "_remote", lambda args: seen.append(args) or 0)
+    assert cli.main(["start", *argv]) == 0
+    (args,) = seen
+    assert (args.scan_mode, args.mode) == (scan_mode, session_mode)
+    assert cli._spec_from_args(args).mode == (scan_mode or "sweep")
+
+
+def test_mission_start_rejects_an_unknown_mode(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        cli.main(["start", "--mode", "zigzag"])
+    assert "invalid choice" in capsys.readouterr().err

@@ -72,16 +72,20 @@ def _spec_from_args(args: argparse.Namespace) -> MissionSpec:
     return spec_from_mapping(data, source="command line")
 
 
+SCAN_MODES = ("sweep", "stop")
+
+
 def add_scan_args(parser: argparse.ArgumentParser, *, mode_flag: bool = True) -> None:
     """The scan-layout flags shared by ``amber mission start`` and ``amber demo``.
 
-    ``--scan-mode`` always; ``--mode`` as its alias only where the command has no Zenoh
-    session flags (``amber mission start`` has: there ``--mode`` is the session mode).
+    ``--mode`` (alias ``--scan-mode``) is the scan mode. With ``mode_flag=False`` only
+    ``--scan-mode`` is added here: the command has Zenoh session flags, and their ``--mode``
+    takes the scan modes too (``add_session_args(..., mode_shared=...)``).
     """
     parser.add_argument(
-        *(("--scan-mode", "--mode") if mode_flag else ("--scan-mode",)),
+        *(("--mode", "--scan-mode") if mode_flag else ("--scan-mode",)),
         dest="scan_mode",
-        choices=("sweep", "stop"),
+        choices=SCAN_MODES,
         default=None,
         help="sweep: continuous rows at --sweep-speed (default); stop: stop and measure",
     )
@@ -215,7 +219,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.add_argument("--timeout", type=float, default=24 * 3600.0, help="wall s to follow")
     for p in sub.choices.values():
         if p is not report:
-            add_session_args(p)
+            # `amber mission start --mode stop` is the scan mode, `--mode client` the session's.
+            add_session_args(p, mode_shared=("scan_mode", SCAN_MODES) if p is start else None)
             p.add_argument("--json", action="store_true", help="print the reply as JSON")
     args = parser.parse_args(list(argv) if argv is not None else None)
     try:

@@ -471,7 +471,13 @@ class BusArm:
         except (RemoteError, msgspec.DecodeError, msgspec.ValidationError):
             # A result we cannot read changes nothing about the move: only its timing is lost.
             return MoveTiming(0.0, 0.0, 0.0)
-        return MoveTiming(result.started, result.duration_s, result.stamp, result.poses_reached)
+        return MoveTiming(
+            result.started,
+            result.duration_s,
+            result.stamp,
+            result.poses_reached,
+            result.stop_reason,
+        )
 
     def move_to(
         self, tool_pose: FloatArray, *, planner: str = "rrt_connect", ik_seed: int = 0

@@ -103,12 +103,14 @@ class MoveTiming:
         arrived: Sim time arrival was confirmed, s (after ``started + duration``: settling).
         reached: For a sweep, how many of its poses the executed path reached (``None``:
             all of them).
+        stop_reason: For a sweep cut short, why the planner stopped there ("" otherwise).
     """
 
     started: float
     duration: float
     arrived: float
     reached: int | None = None
+    stop_reason: str = ""
 
 
 class ArmMover(Protocol):
@@ -573,10 +575,11 @@ class MissionRunner:
             if timing is not None and timing.reached is not None:
                 if timing.reached < reached:
                     log.info(
-                        "station %d: sweep cut after %d of %d poses; moving on by RRT-Connect",
+                        "station %d: sweep cut after %d of %d poses (%s); moving on by RRT-Connect",
                         station.index,
                         timing.reached,
                         reached,
+                        timing.stop_reason or "no reason given",
                     )
                 reached = min(reached, timing.reached)
             readings = self._call(partial(self.sensors.readings_between, began, ended))
