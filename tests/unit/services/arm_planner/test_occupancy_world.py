@@ -49,7 +49,7 @@ def test_a_localisation_correction_re_anchors_what_was_seen() -> None:
 
 
 def test_keyframes_are_bounded_and_a_still_view_replaces_its_keyframe() -> None:
-    world = OccupancyWorld(OccupancyConfig(max_keyframes=3))
+    world = OccupancyWorld(OccupancyConfig(max_keyframes=3, drop_batch=2))
     for k in range(3):
         world.add_cloud(wall(1.5), ORIGIN, SE2(0.0, 0.0, 0.0), float(k))
     assert len(world.keyframes) == 1
@@ -59,6 +59,34 @@ def test_keyframes_are_bounded_and_a_still_view_replaces_its_keyframe() -> None:
     assert world.stats.dropped_keyframes == 4
     # What only the dropped keyframes saw is forgotten (bounded memory).
     assert world.labels(np.array([[1.5, 0.0, 1.0]]))[0] == -1
+
+
+def test_dropped_keyframes_are_forgotten_in_batches_not_one_rebuild_each() -> None:
+    world = OccupancyWorld(OccupancyConfig(max_keyframes=2, drop_batch=3))
+    # Each view 2 m further along y: its own patch of wall, no ray through another's.
+    for k in range(7):  # 5 drops: one rebuild (at the third), two dropped since
+        world.add_cloud(wall(1.5), ORIGIN, SE2(0.0, 2.0 * k, 0.0), float(k))
+    assert (world.stats.dropped_keyframes, world.stats.rebuilds) == (5, 1)
+    # The rebuild forgot the first views' walls; views 3 and 4, dropped since, are still in
+    # the octree until the next rebuild.
+    assert world.labels(np.array([[1.5, 0.0, 1.0], [1.5, 6.0, 1.0]])).tolist() == [-1, 1]
+    world.add_cloud(wall(1.5), ORIGIN, SE2(0.0, 14.0, 0.0), 7.0)
+    assert world.stats.rebuilds == 2
+    assert world.labels(np.array([[1.5, 6.0, 1.0], [1.5, 14.0, 1.0]])).tolist() == [-1, 1]
+
+
+def test_a_rebuild_labels_every_voxel_as_the_incremental_insertion_did() -> None:
+    world = OccupancyWorld()
+    for k in range(4):
+        world.add_cloud(wall(1.2 + 0.3 * k), ORIGIN, SE2(0.2 * k, 0.1 * k, 0.2 * k), float(k))
+    grid = np.stack(
+        np.meshgrid(np.arange(-0.5, 3.0, 0.04), np.arange(-1.0, 1.5, 0.04), [0.62, 1.0, 1.38]),
+        axis=-1,
+    ).reshape(-1, 3)
+    before = world.labels(grid)
+    world._rebuild()
+    assert np.array_equal(world.labels(grid), before)
+    assert {-1, 0, 1} <= set(before.tolist())
 
 
 @settings(max_examples=15, deadline=None)

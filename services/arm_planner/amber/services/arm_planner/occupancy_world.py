@@ -52,6 +52,11 @@ class OccupancyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         keyframe_distance_m, keyframe_angle_rad: A cloud taken farther than this from the
             last keyframe's base pose starts a new keyframe (else it replaces the last).
         max_keyframes: Keyframes kept (the bound on memory).
+        drop_batch: Keyframes dropped (beyond ``max_keyframes``) before the octree is
+            rebuilt without them. A rebuild re-inserts every keyframe (0.2–0.6 s each on the
+            2 shared cores), and planning waits for it: rebuilding on every drop made each
+            new view cost ``max_keyframes`` insertions once the bound was reached. Until the
+            rebuild, the octree still holds what the dropped keyframes saw.
         reanchor_m, reanchor_rad: A localisation correction of ``map_from_odom`` larger
             than this rebuilds the octree at the corrected poses.
         unknown_is_occupied: Never-observed space within ``region_radius`` of the shoulder
@@ -72,6 +77,7 @@ class OccupancyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     keyframe_distance_m: float = 0.10
     keyframe_angle_rad: float = 0.10
     max_keyframes: int = 48
+    drop_batch: int = 12
     reanchor_m: float = 0.01
     reanchor_rad: float = 0.005
     unknown_is_occupied: bool = True
@@ -132,6 +138,7 @@ class OccupancyWorld:
         self.stats = OccupancyStats()
         self.version = 0
         self.tree = self._new_tree()
+        self._dropped_since_rebuild = 0
 
     def _new_tree(self) -> octomap.OcTree:
         c = self.config
@@ -185,8 +192,10 @@ class OccupancyWorld:
         if len(self.keyframes) > c.max_keyframes:
             self.keyframes.pop(0)
             self.stats.dropped_keyframes += 1
-            self._rebuild()
-            return
+            self._dropped_since_rebuild += 1
+            if self._dropped_since_rebuild >= max(1, c.drop_batch):
+                self._rebuild()
+                return
         self._insert(keyframe)
         self.version += 1
         self.stats.keyframes = len(self.keyframes)
@@ -201,20 +210,29 @@ class OccupancyWorld:
 
     # -- octree -----------------------------------------------------------------------
 
-    def _insert(self, keyframe: Keyframe) -> None:
+    def _insert(self, keyframe: Keyframe, *, lazy: bool = False) -> None:
+        """Insert a keyframe's rays; ``lazy``: leave the inner nodes stale (the caller
+        calls ``updateInnerOccupancy`` once after a batch, OctoMap's ``lazy_eval``)."""
         pose = self.map_from_odom * keyframe.odom_pose
         transform = se2_to_matrix3d(pose)
         origin = transform[:3, :3] @ keyframe.origin_base + transform[:3, 3]
         if len(keyframe.points_base):
             points = keyframe.points_base @ transform[:3, :3].T + transform[:3, 3]
             self.tree.insertPointCloud(
-                np.ascontiguousarray(points), origin, maxrange=self.config.max_range
+                np.ascontiguousarray(points),
+                origin,
+                maxrange=self.config.max_range,
+                lazy_eval=lazy,
             )
 
     def _rebuild(self) -> None:
         self.tree = self._new_tree()
+        # Lazy insertion with one inner-node update at the end: the leaves (what labels
+        # read) are the same, in about a third of the time.
         for keyframe in self.keyframes:
-            self._insert(keyframe)
+            self._insert(keyframe, lazy=True)
+        self.tree.updateInnerOccupancy()
+        self._dropped_since_rebuild = 0
         self._built_with = self.map_from_odom
         self.stats.rebuilds += 1
         self.stats.keyframes = len(self.keyframes)
