@@ -73,7 +73,7 @@ PATH_PLANNERS.register(
         core.arm,
         core.collision,
         core.ik,
-        time_limit_s=core.config.rrt_time_limit_s,
+        check_budget=core.config.rrt_check_budget,
         seed=core.seed + 1,
     ),
 )
@@ -121,7 +121,10 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         voxel_size: Octree leaf size of the depth environment, m.
         robot_filter_margin: Depth points this close to the robot are the robot itself, m.
         validation_resolution: Joint step of the dense re-validation, rad.
-        rrt_time_limit_s: Budget of one RRT-Connect solve, wall s.
+        rrt_check_budget: Budget of one RRT-Connect attempt, in state validity checks
+            (its first two tries get half each). Counted, not timed, so a plan does not
+            depend on machine load or the sim's real-time factor; ≈ 0.8 CPU s on one core
+            of the project's machine (≈ 26 000 checks per CPU s against a wall cloud).
         rrt_attempts: RRT-Connect solves tried before ``plan_failed``.
         cartesian_max_distance: ``auto`` tries a Cartesian line for tool goals this close, m.
         time_parameterization: Time parameterisation plugin (``TIME_PARAMETERIZATIONS``):
@@ -140,7 +143,7 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     voxel_size: float = 0.04
     robot_filter_margin: float = 0.05
     validation_resolution: float = 0.01
-    rrt_time_limit_s: float = 1.0
+    rrt_check_budget: int = 20000
     rrt_attempts: int = 3
     cartesian_max_distance: float = 0.25
     time_parameterization: str = "topp"
@@ -153,9 +156,10 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def __post_init__(self) -> None:
         for name in ("environment_padding", "self_padding", "robot_filter_margin"):
             require(getattr(self, name) >= 0, name, "must be >= 0")
-        for name in ("voxel_size", "validation_resolution", "rrt_time_limit_s", "sample_dt"):
+        for name in ("voxel_size", "validation_resolution", "sample_dt"):
             require(getattr(self, name) > 0, name, "must be > 0")
         require(self.rrt_attempts >= 1, "rrt_attempts", "must be >= 1")
+        require(self.rrt_check_budget >= 2, "rrt_check_budget", "must be >= 2")
         require(
             self.time_parameterization in TIME_PARAMETERIZATIONS.names(),
             "time_parameterization",

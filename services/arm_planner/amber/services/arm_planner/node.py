@@ -567,9 +567,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         "(params: time_parameterization)",
     )
     parser.add_argument(
-        "--rrt-time-limit",
-        type=float,
-        help="RRT-Connect budget per attempt, wall s (params: rrt_time_limit_s)",
+        "--rrt-check-budget",
+        type=int,
+        help="RRT-Connect budget per attempt, state validity checks (params: rrt_check_budget)",
     )
     parser.add_argument(
         "--unknown-space",
@@ -588,7 +588,7 @@ def body(ctx: NodeContext) -> None:
         {
             "voxel_size": ctx.args.voxel_size,
             "time_parameterization": ctx.args.time_parameterization,
-            "rrt_time_limit_s": ctx.args.rrt_time_limit,
+            "rrt_check_budget": ctx.args.rrt_check_budget,
             "occupancy.resolution": ctx.args.voxel_size,
             "occupancy.unknown_is_occupied": None
             if ctx.args.unknown_space is None

@@ -286,7 +286,10 @@ class RrtConnectPlanner:
 
     Args:
         arm, collision, ik: Model, collision model, IK solver (for pose goals).
-        time_limit_s: Wall-clock budget of one RRT-Connect solve, s.
+        check_budget: State validity checks one RRT-Connect attempt may spend (its first
+            tries get half each). A budget in checks, not wall seconds, keeps the answer
+            independent of machine load and of the sim's real-time factor: the same
+            request with the same seed explores the same tree.
         extension_range: RRT-Connect step (``setRange``), rad.
         check_resolution: Joint-space resolution of OMPL's motion checks, rad (Euclidean).
         shortcut_iterations: Random partial-shortcut attempts after vertex reduction.
@@ -304,7 +307,7 @@ class RrtConnectPlanner:
         collision: CollisionModel,
         ik: LevenbergMarquardtIK,
         *,
-        time_limit_s: float = 1.0,
+        check_budget: int = 20000,
         extension_range: float = 0.8,
         check_resolution: float = 0.02,
         shortcut_iterations: int = 30,
@@ -321,7 +324,7 @@ class RrtConnectPlanner:
         self.arm = arm
         self.collision = collision
         self.ik = ik
-        self.time_limit_s = time_limit_s
+        self.check_budget = check_budget
         self.extension_range = extension_range
         self.check_resolution = check_resolution
         self.shortcut_iterations = shortcut_iterations
@@ -361,7 +364,7 @@ class RrtConnectPlanner:
             raw = (
                 np.array([start, goal])
                 if direct
-                else self._solve(start, goals, self.time_limit_s / 2.0)
+                else self._solve(start, goals, self.check_budget // 2)
             )
         except PlanFailed:
             if problem.goal_pose is not None:
@@ -381,7 +384,7 @@ class RrtConnectPlanner:
             # while the longer one passes behind it.
             goals = self._windings(goals)
             try:
-                raw = self._solve(start, goals, self.time_limit_s / 2.0)
+                raw = self._solve(start, goals, self.check_budget // 2)
             except PlanFailed:
                 # Last resort: retreat to home and go from there. A start wedged between the
                 # wall and the chassis can need a reconfiguration that a single tree rarely
@@ -389,8 +392,8 @@ class RrtConnectPlanner:
                 home = self.arm.home
                 if not self.collision.is_valid(home) or float(np.max(np.abs(start - home))) < 1e-6:
                     raise
-                to_home = self._solve(start, [home], self.time_limit_s)
-                from_home = self._solve(home, goals, self.time_limit_s)
+                to_home = self._solve(start, [home], self.check_budget)
+                from_home = self._solve(home, goals, self.check_budget)
                 raw = np.vstack([to_home, from_home[1:]])
         solved = time.perf_counter()
         path = self.shortcut(raw)
@@ -430,7 +433,7 @@ class RrtConnectPlanner:
                     out.append(v)
         return out
 
-    def _solve(self, start: FloatArray, goals: list[FloatArray], time_limit_s: float) -> FloatArray:
+    def _solve(self, start: FloatArray, goals: list[FloatArray], max_checks: int) -> FloatArray:
         ob, og = self._ob, self._og
         space = ob.RealVectorStateSpace(6)
         bounds = ob.RealVectorBounds(6)
@@ -459,16 +462,19 @@ class RrtConnectPlanner:
         planner = og.RRTConnect(info)
         planner.setRange(self.extension_range)
         setup.setPlanner(planner)
-        # Stop on the first exact solution (or the time limit): solve(seconds) would wait in
-        # its timer thread (docs/ARCHITECTURE.md, Library facts).
+        # Stop on the first exact solution or when the check budget is spent (RRT-Connect
+        # polls the condition every iteration); solve(seconds) would wait in its timer
+        # thread (docs/ARCHITECTURE.md, Library facts).
+        limit = self.checks + max_checks
         condition = ob.plannerOrTerminationCondition(
             ob.exactSolnPlannerTerminationCondition(setup.getProblemDefinition()),
-            ob.timedPlannerTerminationCondition(time_limit_s),
+            ob.PlannerTerminationCondition(lambda: self.checks >= limit),
         )
         status = setup.solve(condition)
         if status.getStatus() != ob.PlannerStatus.EXACT_SOLUTION:
             raise PlanFailed(
-                f"RRT-Connect found no path within {time_limit_s:.2f} s ({status.asString()})"
+                f"RRT-Connect found no path within {max_checks} validity checks "
+                f"({status.asString()})"
             )
         solution = setup.getSolutionPath()
         out = np.array(
