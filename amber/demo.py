@@ -15,7 +15,7 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ from amber.cli import LivelinessView, ensure_map, map_path_for
 from amber.common.errors import AmberError
 from amber.common.node import setup_logging
 from amber.common.session import SessionOptions, open_session
+from amber.cpu_meter import CpuMeter
 
 
 def _free_port() -> int:
@@ -123,9 +124,19 @@ def mission_spec(args: argparse.Namespace, world_name: str) -> Any:
     return spec_from_mapping(data, source="amber demo flags")
 
 
-def run_demo_mission(session: Any, args: argparse.Namespace, world_path: Path) -> int:
-    """Start the mission, follow it with a progress bar, then score and print the report."""
+def run_demo_mission(
+    session: Any,
+    args: argparse.Namespace,
+    world_path: Path,
+    pids: Callable[[], Mapping[str, int]] | None = None,
+) -> int:
+    """Start the mission, follow it with a progress bar, then score and print the report.
+
+    With ``pids`` (service name → pid), the services' CPU over the mission is measured
+    and written to ``cpu.json`` next to ``summary.json`` (:mod:`amber.cpu_meter`).
+    """
     from amber.common.bus import call
+    from amber.common.clock import SimClock
     from amber.common.keys import Keys
     from amber.common.messages.mission import MissionProgress, StartRequest
     from amber.services.scan_mission import cli as mission_cli
@@ -133,6 +144,18 @@ def run_demo_mission(session: Any, args: argparse.Namespace, world_path: Path) -
     world_name = world_path.stem
     keys = Keys(args.robot)
     spec = mission_spec(args, world_name)
+    clock, _clock_sub = SimClock.attach(session, keys)
+    meter = CpuMeter(pids, clock.now) if pids is not None else None
+    if meter is not None:
+        clock.wait_for(lambda: True, sim_timeout=0.0, wall_timeout=60.0)
+        meter.start()
+        ticking = threading.Event()
+
+        def tick() -> None:
+            while not ticking.wait(1.0):
+                meter.tick()
+
+        threading.Thread(target=tick, name="cpu-meter", daemon=True).start()
     started = call(
         session,
         keys.scan_mission_srv_start,
@@ -144,11 +167,24 @@ def run_demo_mission(session: Any, args: argparse.Namespace, world_path: Path) -
     # point count is in the progress that follows.
     print(f"mission {started.mission_id}: {started.state}", file=sys.stderr)
     final = mission_cli._follow(session, keys, started.mission_id, timeout=6 * 3600.0)
+    cpu: dict[str, Any] = {}
+    if meter is not None:
+        ticking.set()
+        meter.stop()
+        cpu = meter.report()
     # Score against the world's true sources (evaluation only: the pipeline never read them).
     mission_cli.main(
         ["report", final.mission_id, "--results-dir", str(args.out), "--world", str(world_path)]
     )
     folder = args.out / final.mission_id
+    if cpu:
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "cpu.json").write_text(json.dumps(cpu, indent=1))
+        per = ", ".join(f"{k} {v:.3f}" for k, v in cpu["cpu_s_per_sim_s"].items())
+        print(
+            f"  rtf achieved {cpu['real_time_factor_achieved']:.2f}; CPU s per sim s: {per}; "
+            f"load {cpu['load_average'][0]:.1f}–{cpu['load_average'][1]:.1f}"
+        )
     summary_path = folder / "summary.json"
     if summary_path.is_file():
         summary = json.loads(summary_path.read_text())
@@ -239,7 +275,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             watcher = threading.Thread(target=supervisor.run, name="supervisor", daemon=True)
             watcher.start()
             if any(s.name == "scan_mission" for s in specs):
-                return run_demo_mission(session, args, world_path)
+                return run_demo_mission(session, args, world_path, supervisor.pids)
             observe(session, args.robot, args.observe_s)
             return 0
         finally:

@@ -269,6 +269,14 @@ class Supervisor:
                 return
             self.stopping.wait(period_s)
 
+    def pids(self) -> dict[str, int]:
+        """Process id of each running service (name → pid)."""
+        return {
+            name: proc.popen.pid
+            for name, proc in self.processes.items()
+            if proc.popen is not None and proc.popen.poll() is None
+        }
+
     def all_alive(self) -> bool:
         """True when every supervised service's liveliness token is visible."""
         return all(self.is_alive(name) for name in self.processes)

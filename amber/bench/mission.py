@@ -32,6 +32,11 @@ Figures:
   ``max(distance / v_max, |Δyaw| / ω_max)``) plus the arm's own motion: the duration of
   every executed arm trajectory (time-optimal at the UR5 joint limits, sweeps at the
   constant tool speed) and every dwell. ``sim_over_lower_bound`` is the ratio.
+* ``real_time_factor_achieved``: the mission's sim seconds per wall second;
+  ``cpu_s_per_sim_s``: each service's CPU seconds (all its threads) per sim second,
+  ``cpu_s_per_sim_s_total`` their sum, ``cpu_cores_used`` CPU seconds per wall second,
+  ``load_average`` the machine's 1-minute load at the mission's start and end (from the
+  demo's ``cpu.json``, :mod:`amber.cpu_meter`).
 * ``area_coverage`` (overall share of the band's 10 × 10 cm cells with a measurement
   within 7.5 cm), ``band``, ``rows``, ``area_m2`` (walls × band) and
   ``area_rate_m2_per_h`` = covered area per sim hour.
@@ -103,6 +108,8 @@ def figures(results_dir: Path, mission_id: str) -> dict[str, Any]:
     arm_motion = budget["arm_transit"] + budget["sweep_dwell"]
     bound = motion_lower_bound(base_poses, 0, 0.0) + arm_motion
     area = summary.get("area_coverage") or {}
+    cpu_path = results_dir / mission_id / "cpu.json"
+    cpu = json.loads(cpu_path.read_text()) if cpu_path.is_file() else {}
     area_m2 = float(area.get("area_m2", 0.0))
     covered = area_m2 * float(area.get("overall", 0.0))
     return {
@@ -129,6 +136,11 @@ def figures(results_dir: Path, mission_id: str) -> dict[str, Any]:
         "motion_lower_bound_s": bound,
         "sim_over_lower_bound": header.sim_elapsed / bound if bound > 0 else None,
         "wall_duration_s": header.wall_elapsed,
+        "real_time_factor_achieved": cpu.get("real_time_factor_achieved"),
+        "cpu_s_per_sim_s": cpu.get("cpu_s_per_sim_s"),
+        "cpu_s_per_sim_s_total": cpu.get("cpu_s_per_sim_s_total"),
+        "cpu_cores_used": cpu.get("cpu_cores_used"),
+        "load_average": cpu.get("load_average"),
         "mode": header.spec.mode,
         "sweep_speed": header.spec.sweep_speed if header.spec.mode == "sweep" else None,
         "band": area.get("band"),
