@@ -1,8 +1,7 @@
 """CPU per service during a run: what ``amber demo`` writes to ``cpu.json``.
 
 The supervisor knows each service's process; :class:`CpuMeter` reads their CPU times
-(user + system, every thread, and any child processes the service started) with
-psutil at the start of the mission, every ``period_s`` wall seconds while it runs, and
+(user + system, every thread) with psutil at the start of the mission, every ``period_s`` wall seconds while it runs, and
 at its end, together with the sim time of the same moment. The figures that matter:
 
 * ``cpu_s_per_sim_s`` per service: CPU seconds spent per simulated second. A service
@@ -25,16 +24,13 @@ import psutil
 
 
 def process_cpu_s(pid: int) -> float:
-    """CPU seconds (user + system) of process ``pid`` and its live children; 0 if gone."""
+    """CPU seconds (user + system, every thread) of process ``pid``; 0 if it is gone.
+
+    A service runs in the process the supervisor started (``amber service NAME`` imports
+    the node in-process), so its children are not searched: listing them scans every
+    process on the machine, which cost more than the sample itself."""
     try:
-        proc = psutil.Process(pid)
-        total = sum(proc.cpu_times()[:2])
-        for child in proc.children(recursive=True):
-            try:
-                total += sum(child.cpu_times()[:2])
-            except psutil.Error:
-                continue
-        return float(total)
+        return float(sum(psutil.Process(pid).cpu_times()[:2]))
     except psutil.Error:
         return 0.0
 
