@@ -116,6 +116,10 @@ def _no_args(_ctx: LaunchContext) -> list[str]:
 
 PROCESSES: tuple[ProcessSpec, ...] = (
     ProcessSpec("sim", sim_args),
+    # SLAM alongside the mission: publishes mapping/pose and mapping/map (the live map) while
+    # localisation and the base planner keep to the saved map the mission was planned on
+    # (docs/ARCHITECTURE.md, "Mapping during a mission"). Nothing waits for it.
+    ProcessSpec("mapping", mapping_args, needs=("sim",)),
     ProcessSpec("localization", _localization_args, needs=("sim",)),
     ProcessSpec("base_planner", _map_args, needs=("localization",)),
     ProcessSpec("arm_planner", _no_args, needs=("sim",)),

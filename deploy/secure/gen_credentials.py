@@ -20,6 +20,7 @@ from pathlib import Path
 
 USERS = (
     "sim",
+    "mapping",
     "localization",
     "base_planner",
     "arm_planner",

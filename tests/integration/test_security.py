@@ -323,3 +323,85 @@ def test_only_the_operator_may_hold_a_console_token(secure: SecureStack) -> None
         # the viewer's token was declared first: had the router passed it, it would be here
         secure.wait_sim_time(secure.sim_time() + 1.0)
         assert seen == {"amber/operator/c1/console"}
+
+
+def test_mapping_runs_as_its_own_user_and_only_the_operator_saves(
+    secure: SecureStack, tmp_path: Path
+) -> None:
+    """The secured mapping service reads scan/odom and publishes its pose and map; anyone
+    may read the map, but only the operator may make it write a file."""
+    from amber.common.messages.core import OccupancyGrid, PoseWithCovariance
+    from amber.common.messages.mapping import SaveMapReply, SaveMapRequest
+
+    poses: Latest[PoseWithCovariance] = Latest()
+    maps: Latest[OccupancyGrid] = Latest()
+    _subs = [
+        subscribe(secure.router, KEYS.mapping_pose, PoseWithCovariance, poses),
+        subscribe(secure.router, KEYS.mapping_map, OccupancyGrid, maps),
+    ]
+    log_path = tmp_path / "mapping.log"
+    with log_path.open("wb") as log_file:
+        mapping = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "amber.cli",
+                "service",
+                "mapping",
+                "--mode",
+                "client",
+                "--connect",
+                secure.endpoint,
+                "--user",
+                "mapping",
+                "--initial-pose",
+                "3.0",
+                "2.5",
+                "0.0",
+            ],
+            cwd=ROOT,
+            stdout=log_file,
+            stderr=subprocess.STDOUT,
+            env=dict(os.environ, PYTHONUNBUFFERED="1", AMBER_PASSWORD=CREDENTIALS["mapping"]),
+            start_new_session=True,
+        )
+        try:
+            try:
+                # it received scans and odometry and published its pose and map
+                first = maps.wait(timeout=60.0)
+                # the pose of a later scan: the node holds that map for queries by then
+                poses.wait(lambda p: p.stamp > first.stamp, timeout=10.0)
+            except ServiceUnavailable:
+                raise AssertionError(
+                    f"secured mapping never published:\n{log_path.read_text()[-3000:]}"
+                ) from None
+            with open_session(secure.client("viewer")) as viewer:
+                grid = call(viewer, KEYS.mapping_srv_map, None, OccupancyGrid, timeout=10.0)
+                assert grid.info.width > 0 and grid.frame_id == "map"
+                denied = tmp_path / "viewer.yaml"
+                with pytest.raises(ServiceUnavailable):
+                    call(
+                        viewer,
+                        KEYS.mapping_srv_save,
+                        SaveMapRequest(path=str(denied)),
+                        SaveMapReply,
+                        timeout=2.0,
+                    )
+                assert not denied.exists()
+            with open_session(secure.client("operator")) as operator:
+                saved = tmp_path / "operator.yaml"
+                call(
+                    operator,
+                    KEYS.mapping_srv_save,
+                    SaveMapRequest(path=str(saved)),
+                    SaveMapReply,
+                    timeout=30.0,
+                )
+                assert saved.is_file()
+        finally:
+            os.killpg(mapping.pid, signal.SIGTERM)
+            try:
+                mapping.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(mapping.pid, signal.SIGKILL)
+                mapping.wait(5)

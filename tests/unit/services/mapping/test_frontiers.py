@@ -50,20 +50,65 @@ def test_an_open_doorway_is_a_frontier_with_a_goal_in_front_of_it() -> None:
     assert f.length_m > 3.5
     goal = Explorer().next_goal(grid, SE2(1.0, 1.0, 0.0))
     assert goal is not None
-    # on known free space, clear of walls and of the unknown, facing the frontier
+    # on known free space, clear of walls and of the unknown, facing into the unknown half
     cfg = ExploreConfig()
     c, r = np.floor(grid.world_to_grid(np.array([[goal.pose.x, goal.pose.y]]))[0]).astype(int)
     assert safe_cells(grid, cfg)[r, c]
     assert goal.pose.x < f.centroid[0] - cfg.unknown_clearance_m + 1e-9
-    assert (
-        abs(
-            math.cos(
-                goal.pose.yaw - math.atan2(f.centroid[1] - goal.pose.y, f.centroid[0] - goal.pose.x)
-            )
-            - 1
-        )
-        < 1e-6
+    assert math.cos(goal.pose.yaw) > math.cos(math.radians(45))
+    expected = grid.grid_to_world(goal.frontier.cells + 0.5)
+    assert (expected[:, 0] > f.centroid[0]).all()  # what it expects to see is unknown now
+    assert len(expected) * RES**2 >= cfg.min_gain_m2
+
+
+def _shadowed_room() -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """A 6 × 4 m room seen from its left half: a box at x 3.0–3.4 m, y 1.8–2.2 m and the
+    wedge behind it (to the wall) still unknown. Returns the data and the wedge's
+    (row0, row1, col0, col1) bounds."""
+    data = _room(6.0, 4.0)
+    box = (2 + 36, 2 + 44, 2 + 60, 2 + 68)  # rows, cols of the box's cells
+    data[box[0] : box[1], box[2] : box[3]] = OCCUPIED
+    wedge = (box[0] - 4, box[1] + 4, box[3], data.shape[1] - 2)
+    data[wedge[0] : wedge[1], wedge[2] : wedge[3]] = UNKNOWN
+    data[wedge[0] : wedge[1], -2] = UNKNOWN  # the wall behind it was not seen either
+    return data, wedge
+
+
+def test_a_shadow_behind_an_obstacle_gets_a_goal_beside_it() -> None:
+    data, (r0, r1, c0, c1) = _shadowed_room()
+    grid = OccupancyMap(data, RES)
+    robot = SE2(1.0, 2.0, 0.0)  # where the shadow was cast from, in line with the box
+    goal = Explorer().next_goal(grid, robot)
+    assert goal is not None
+    # a viewpoint off the robot–box line: from there the rays pass beside the box
+    assert abs(goal.pose.y - 2.0) > 0.5 or goal.pose.x > (c0 + 2) * RES
+    expected = np.floor(goal.frontier.cells).astype(int)
+    inside = (
+        (expected[:, 1] >= r0) & (expected[:, 1] < r1) & (expected[:, 0] >= c0) & (expected[:, 0] < c1)
     )
+    assert inside.mean() > 0.5
+    # once the wedge is seen, nothing is left
+    data[r0:r1, c0:c1] = FREE
+    data[r0:r1, -2] = OCCUPIED
+    assert Explorer().next_goal(OccupancyMap(data, RES), robot) is None
+
+
+def test_unknown_that_a_visit_did_not_resolve_stops_counting() -> None:
+    data, _ = _shadowed_room()
+    grid = OccupancyMap(data, RES)
+    explorer = Explorer()
+    robot = SE2(1.0, 2.0, 0.0)
+    goals = []
+    for _ in range(10):
+        goal = explorer.next_goal(grid, robot)
+        if goal is None:
+            break
+        goals.append(goal)
+        # the robot got there but saw nothing new (the cells lie out of the lidar's plane)
+        explorer.report(goal, succeeded=True, grid=grid)
+        robot = goal.pose
+    assert 1 <= len(goals) <= ExploreConfig().max_fruitless_goals
+    assert explorer.next_goal(grid, robot) is None
 
 
 def test_small_gaps_are_ignored_and_unreachable_frontiers_get_no_goal() -> None:

@@ -153,31 +153,49 @@ class ExploreConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         goal_clearance_m: A goal keeps this distance from occupied cells, m (the base
             must be able to turn in place there).
         unknown_clearance_m: ... and this distance from unknown cells, m.
-        view_distance_m: A goal sees its frontier from at most this far, m.
+        gain_range_m: Expected new area is counted out to this range from a goal, m
+            (well inside the lidar's 30 m and the grid's integration range).
+        gain_rays: Rays of the fan that counts it (over 360°: the base turns).
+        unknown_depth_m: A ray counts unknown cells up to this far past the frontier
+            it crosses, m (the optimistic guess of how far it will see).
+        min_gain_m2: Exploration ends when no reachable goal expects this much new
+            area, m².
+        distance_decay_per_m: λ of the utility gain · exp(−λ · path length), 1/m.
+        candidate_spacing_m: Candidate goals are the safe cells on a lattice this
+            coarse, m.
+        max_looks: An unknown cell that this many reached goals expected to see and
+            did not resolve no longer counts (one: a ray the optimistic model let
+            through and the real view did not is blocked out of the lidar's plane, or
+            by something now mapped, which the next fan stops at anyway).
         blacklist_radius_m: Goals within this distance of a failed goal are skipped, m.
+        fruitful_share, max_fruitless_goals: Exploration also ends after this many
+            reached goals in a row each made less than this share of the cells it
+            expected to see known.
         max_goal_failures: After this many failed goals in a row exploration stops.
         goal_timeout_s: Navigate timeout per goal, sim s.
         xy_tolerance_m, yaw_tolerance_rad: Goal tolerances handed to the navigator.
         settle_s: After a goal, wait this long (sim s) so the map reflects the new view.
-        size_weight_m: Cost bonus per metre of frontier length, m/m (prefers large
-            frontiers among similarly near ones).
-        max_sight_checks: Candidate goals per frontier checked for a line of sight to
-            it, cheapest first.
         planner_wait_s: Wall seconds to wait for the base planner to come up.
     """
 
     min_frontier_m: float = 0.30
     goal_clearance_m: float = 0.62
     unknown_clearance_m: float = 0.30
-    view_distance_m: float = 2.5
+    gain_range_m: float = 4.0
+    gain_rays: int = 72
+    unknown_depth_m: float = 1.0
+    min_gain_m2: float = 0.1
+    distance_decay_per_m: float = 0.3
+    candidate_spacing_m: float = 0.25
+    max_looks: int = 1
+    fruitful_share: float = 0.2
+    max_fruitless_goals: int = 3
     blacklist_radius_m: float = 0.4
     max_goal_failures: int = 6
     goal_timeout_s: float = 90.0
     xy_tolerance_m: float = 0.15
     yaw_tolerance_rad: float = 0.3
     settle_s: float = 1.0
-    size_weight_m: float = 0.3
-    max_sight_checks: int = 200
     planner_wait_s: float = 120.0
 
 

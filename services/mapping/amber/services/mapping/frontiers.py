@@ -1,19 +1,29 @@
 """Frontier exploration (Yamauchi, "A frontier-based approach for autonomous
-exploration", CIRA 1997), choosing the nearest reachable frontier first with a bonus
-for long frontiers and remembering goals that failed or saw nothing new.
+exploration", CIRA 1997) with goals ranked by information gain (González-Baños and
+Latombe, "Navigation strategies for exploring indoor environments", IJRR 2002: utility
+= expected new area × exp(−λ · path length)).
 
 A *frontier cell* is a known-free cell with an unknown 4-neighbour; frontier cells are
-grouped 8-connected into frontiers. A goal for a frontier is a free cell
+grouped 8-connected into frontiers. While frontiers are left, a goal is a free cell
 
 * at least ``goal_clearance_m`` from every occupied cell (the base can turn there),
 * at least ``unknown_clearance_m`` from every unknown cell (the footprint stays on known
   floor: unknown space is never free),
 * connected to the robot through such cells (so the base planner, which plans only on
   known free cells, can reach it),
-* within ``view_distance_m`` of the frontier,
 
-minimising the path length from the robot plus the distance to the frontier; its yaw
-faces the frontier's centroid. No bus here: :class:`Explorer` is driven by the node.
+maximising its utility, where the expected new area is the unknown cells a ray fan from
+the goal reaches over known free cells (through a frontier) and at most
+``unknown_depth_m`` into the unknown, within ``gain_range_m``. Ranking by what a pose
+would *see* rather than by the nearest frontier matters in the shadow of an obstacle: a
+frontier along the shadow's edge is close to the robot, but only a viewpoint beside the
+obstacle looks into it. Unknown cells that ``max_looks`` reached goals expected to see
+and did not resolve (out of the lidar's plane, e.g. under a table) no longer count, so
+exploration ends. It ends when no reachable goal expects at least ``min_gain_m2``, or
+after ``max_fruitless_goals`` reached goals in a row that each resolved less than
+``fruitful_share`` of what they expected.
+The yaw faces the mean direction of the expected cells (the lidar sees 270°).
+No bus here: :class:`Explorer` is driven by the node.
 """
 
 from __future__ import annotations
@@ -134,29 +144,94 @@ def _nearest_cell(mask: BoolArray, col: float, row: float) -> tuple[int, int] | 
     return int(cols[k]), int(rows[k])
 
 
+@dataclass(frozen=True)
+class GainModel:
+    """Where a ray fan from a cell reaches on a grid (shared by every candidate of one
+    goal choice).
+
+    Attributes:
+        occupied, unknown: Cell masks of the grid.
+        offsets: (K, S, 2) float sample offsets (col, row) of K rays at S half-cell
+            steps, cells.
+        step_m: Distance between samples along a ray, m.
+    """
+
+    occupied: BoolArray
+    unknown: BoolArray
+    offsets: FloatArray
+    step_m: float
+
+    @classmethod
+    def for_grid(cls, grid: OccupancyMap, config: ExploreConfig) -> GainModel:
+        """The fan of ``config.gain_rays`` rays out to ``config.gain_range_m``."""
+        res = grid.resolution
+        steps = np.arange(1, int(config.gain_range_m / (0.5 * res)) + 1) * 0.5
+        angles = np.linspace(0.0, 2.0 * math.pi, config.gain_rays, endpoint=False)
+        offsets = np.stack(
+            [
+                np.cos(angles)[:, None] * steps[None, :],
+                np.sin(angles)[:, None] * steps[None, :],
+            ],
+            axis=-1,
+        )
+        return cls(grid.occupied(), grid.unknown(), offsets, 0.5 * res)
+
+    def visible_unknown(self, cell: tuple[int, int], unknown_depth_m: float) -> NDArray[np.int64]:
+        """Flat indices of the unknown cells the fan from ``cell`` (row, col) reaches:
+        each ray stops at the first occupied cell, at the grid's edge, or
+        ``unknown_depth_m`` after it first enters the unknown."""
+        h, w = self.occupied.shape
+        r0, c0 = cell
+        cols = np.floor(c0 + 0.5 + self.offsets[..., 0]).astype(np.int64)
+        rows = np.floor(r0 + 0.5 + self.offsets[..., 1]).astype(np.int64)
+        inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+        cols_c = np.clip(cols, 0, w - 1)
+        rows_c = np.clip(rows, 0, h - 1)
+        blocked = self.occupied[rows_c, cols_c] | ~inside
+        alive = np.cumsum(blocked, axis=1) == 0
+        unknown = self.unknown[rows_c, cols_c] & alive
+        depth = np.cumsum(unknown, axis=1) * self.step_m
+        seen = unknown & (depth <= unknown_depth_m)
+        return np.unique(rows_c[seen] * w + cols_c[seen])
+
+
 @dataclass
 class Explorer:
-    """Chooses frontier goals and remembers what failed (see module docstring).
+    """Chooses goals by information gain and remembers what failed or stayed unknown
+    (see module docstring).
 
     Attributes:
         config: Exploration tunables.
         failed: Goal positions that the navigator rejected or aborted, ``map`` m.
-        reached: (goal position, frontier centroid) of goals reached, ``map`` m.
+        reached: (goal position, expected-cells centroid) of goals reached, ``map`` m.
         failures_in_row: Consecutive failed goals.
+        fruitless_in_row: Consecutive reached goals after which less than
+            ``fruitful_share`` of the cells they expected became known.
+        looks: How many reached goals expected to see each unknown cell, keyed by the
+            cell centre's lattice index in ``map`` (x, y) / resolution (the SLAM grid's
+            lattice is fixed by the start pose, so the key survives re-cropping).
     """
 
     config: ExploreConfig = field(default_factory=ExploreConfig)
     failed: list[tuple[float, float]] = field(default_factory=list)
     reached: list[tuple[tuple[float, float], tuple[float, float]]] = field(default_factory=list)
     failures_in_row: int = 0
+    looks: dict[tuple[int, int], int] = field(default_factory=dict)
+    fruitless_in_row: int = 0
+    _pending: list[tuple[int, int]] = field(default_factory=list)
 
     def next_goal(self, grid: OccupancyMap, robot: SE2) -> ExploreGoal | None:
         """The best goal on ``grid`` for a robot at ``robot``; None when no reachable
-        frontier is left (exploration is complete) or too many goals failed in a row."""
+        goal expects enough new area (exploration is complete) or too many goals failed
+        in a row."""
         cfg = self.config
         if self.failures_in_row >= cfg.max_goal_failures:
             return None
-        frontiers = [f for f in extract_frontiers(grid, cfg.min_frontier_m) if not self._spent(f)]
+        if self._pending:
+            self._judge_last_goal(grid)
+        if self.fruitless_in_row >= cfg.max_fruitless_goals:
+            return None
+        frontiers = extract_frontiers(grid, cfg.min_frontier_m)
         if not frontiers:
             return None
         safe = safe_cells(grid, cfg)
@@ -170,68 +245,98 @@ class Explorer:
         lengths += math.hypot(start[0] + 0.5 - rc[0], start[1] + 0.5 - rc[1]) * grid.resolution
         reachable = np.isfinite(lengths)
         for fx, fy in self.failed:
-            near = self._disc(grid, fx, fy, cfg.blacklist_radius_m)
-            reachable &= ~near
-        if not reachable.any():
+            reachable &= ~self._disc(grid, fx, fy, cfg.blacklist_radius_m)
+        # candidates on a coarse lattice (neighbouring cells see nearly the same)
+        stride = max(1, round(cfg.candidate_spacing_m / grid.resolution))
+        lattice = np.zeros_like(reachable)
+        lattice[::stride, ::stride] = True
+        model = GainModel.for_grid(grid, cfg)
+        countable = model.unknown & ~self._exhausted(grid)
+        # a ray reaches the unknown through a frontier cell: only cells within the fan's
+        # range of a frontier next to a countable unknown cell can expect anything
+        near_countable = ndimage.binary_dilation(
+            np.pad(countable, 1, constant_values=False), structure=_EIGHT
+        )[1:-1, 1:-1]
+        mask = frontier_mask(grid) & near_countable
+        if not mask.any():
             return None
-        best: ExploreGoal | None = None
-        best_cost = math.inf
-        for frontier in frontiers:
-            seed = np.ones(grid.data.shape, dtype=bool)
-            seed[frontier.cells[:, 1], frontier.cells[:, 0]] = False
-            to_frontier = ndimage.distance_transform_edt(seed) * grid.resolution
-            ok = reachable & (to_frontier <= cfg.view_distance_m)
-            if not ok.any():
+        to_frontier = ndimage.distance_transform_edt(~mask) * grid.resolution
+        rows, cols = np.nonzero(reachable & lattice & (to_frontier <= cfg.gain_range_m))
+        if len(rows) == 0:
+            return None
+        area = grid.resolution**2
+        best: tuple[float, int, int, NDArray[np.int64]] | None = None
+        for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+            seen = model.visible_unknown((r, c), cfg.unknown_depth_m)
+            seen = seen[countable.flat[seen]]
+            gain = len(seen) * area
+            if gain < cfg.min_gain_m2:
                 continue
-            cost = np.where(ok, lengths + to_frontier, np.inf)
-            cell = self._visible_best(grid, cost, frontier)
-            if cell is None:
-                continue
-            r, c = cell
-            total = float(cost[r, c]) - cfg.size_weight_m * frontier.length_m
-            if total < best_cost:
-                x, y = grid.grid_to_world(np.array([[c + 0.5, r + 0.5]]))[0]
-                yaw = math.atan2(frontier.centroid[1] - y, frontier.centroid[0] - x)
-                best_cost = total
-                best = ExploreGoal(SE2(float(x), float(y), yaw), frontier, float(lengths[r, c]))
-        return best
+            utility = gain * math.exp(-cfg.distance_decay_per_m * float(lengths[r, c]))
+            if best is None or utility > best[0]:
+                best = (utility, r, c, seen)
+        if best is None:
+            return None
+        _, r, c, seen = best
+        w = grid.data.shape[1]
+        cells = np.column_stack([seen % w, seen // w])
+        centres = grid.grid_to_world(cells + 0.5)
+        x, y = grid.grid_to_world(np.array([[c + 0.5, r + 0.5]]))[0]
+        direction = centres - np.array([x, y])
+        direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-9)
+        yaw = math.atan2(float(direction[:, 1].sum()), float(direction[:, 0].sum()))
+        cx, cy = centres.mean(axis=0)
+        target = Frontier(cells, (float(cx), float(cy)), len(seen) * grid.resolution)
+        return ExploreGoal(SE2(float(x), float(y), yaw), target, float(lengths[r, c]))
 
-    def _visible_best(
-        self, grid: OccupancyMap, cost: FloatArray, frontier: Frontier
-    ) -> tuple[int, int] | None:
-        """The cheapest cell (row, col) with a line of sight over free cells to some
-        frontier cell (a goal behind an obstacle would not see the frontier); among the
-        ``max_sight_checks`` cheapest."""
-        flat = np.argsort(cost, axis=None)[: self.config.max_sight_checks]
-        free = grid.free()
-        fc = frontier.cells
-        for k in flat:
-            if not np.isfinite(cost.flat[k]):
-                break
-            r, c = np.unravel_index(int(k), cost.shape)
-            d = np.hypot(fc[:, 0] - c, fc[:, 1] - r)
-            # the nearest few frontier cells: one visible is enough
-            for j in np.argsort(d)[:5]:
-                if _line_free(free, (int(c), int(r)), (int(fc[j, 0]), int(fc[j, 1]))):
-                    return int(r), int(c)
-        return None
-
-    def report(self, goal: ExploreGoal, succeeded: bool) -> None:
-        """Record a goal's outcome."""
+    def report(self, goal: ExploreGoal, succeeded: bool, grid: OccupancyMap | None = None) -> None:
+        """Record a goal's outcome; a reached goal counts one look at each cell it
+        expected to see (``grid`` is the map the goal was chosen on)."""
         if succeeded:
             self.failures_in_row = 0
             self.reached.append(((goal.pose.x, goal.pose.y), goal.frontier.centroid))
+            if grid is not None:
+                self._pending = self._keys(grid, goal.frontier.cells)
+                for key in self._pending:
+                    self.looks[key] = self.looks.get(key, 0) + 1
         else:
             self.failures_in_row += 1
             self.failed.append((goal.pose.x, goal.pose.y))
 
-    def _spent(self, frontier: Frontier) -> bool:
-        """A frontier that two reached goals already looked at without resolving it (out
-        of the lidar's reach, e.g. under a table) is not worth a third visit."""
-        r = self.config.blacklist_radius_m
-        fx, fy = frontier.centroid
-        visits = sum(1 for _, (cx, cy) in self.reached if math.hypot(cx - fx, cy - fy) <= r)
-        return visits >= 2
+    def _judge_last_goal(self, grid: OccupancyMap) -> None:
+        """Count the last reached goal as fruitless if little of what it expected to
+        see is known on ``grid`` (the first map after it)."""
+        centres = np.asarray(self._pending, dtype=np.float64) * grid.resolution
+        cells = np.floor(grid.world_to_grid(centres)).astype(np.int64)
+        h, w = grid.data.shape
+        ok = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
+        unknown = np.ones(len(cells), dtype=bool)
+        unknown[ok] = grid.unknown()[cells[ok, 1], cells[ok, 0]]
+        resolved = 1.0 - float(unknown.mean())
+        self._pending = []
+        if resolved < self.config.fruitful_share:
+            self.fruitless_in_row += 1
+        else:
+            self.fruitless_in_row = 0
+
+    @staticmethod
+    def _keys(grid: OccupancyMap, cells: NDArray[np.int64]) -> list[tuple[int, int]]:
+        centres = grid.grid_to_world(np.asarray(cells, dtype=np.float64) + 0.5)
+        lattice = np.round(centres / grid.resolution).astype(np.int64)
+        return [(int(a), int(b)) for a, b in lattice]
+
+    def _exhausted(self, grid: OccupancyMap) -> BoolArray:
+        """Cells that ``max_looks`` reached goals expected to see."""
+        mask = np.zeros(grid.data.shape, dtype=bool)
+        keys = [k for k, n in self.looks.items() if n >= self.config.max_looks]
+        if not keys:
+            return mask
+        centres = np.asarray(keys, dtype=np.float64) * grid.resolution
+        cells = np.floor(grid.world_to_grid(centres)).astype(np.int64)
+        h, w = mask.shape
+        ok = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
+        mask[cells[ok, 1], cells[ok, 0]] = True
+        return mask
 
     @staticmethod
     def _disc(grid: OccupancyMap, x: float, y: float, radius: float) -> BoolArray:
@@ -258,6 +363,7 @@ def explored_area_m2(grid: OccupancyMap) -> float:
 __all__ = [
     "ExploreGoal",
     "Explorer",
+    "GainModel",
     "Frontier",
     "explored_area_m2",
     "extract_frontiers",

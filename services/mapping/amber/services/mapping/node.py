@@ -10,7 +10,7 @@ statement of where the robot stands, as for AMCL); the grid is aligned to it.
 
 With ``--explore`` the node also runs the frontier explorer: it sends goals to the base
 planner's ``navigate`` action (the base planner must plan on ``mapping/map`` and follow
-``mapping/pose``) until no reachable frontier is left, then reports ``done``.
+``mapping/pose``) until no reachable goal expects new area, then reports ``done``.
 
 Zenoh callbacks only buffer; a worker thread runs the SLAM, another the explorer.
 """
@@ -288,7 +288,7 @@ class MappingNode:
                     done = explorer.failures_in_row < cfg.max_goal_failures
                     self.state.exploration = "done" if done else "failed"
                     self.state.detail = (
-                        "no reachable frontier left"
+                        "no reachable goal expects new area"
                         if done
                         else f"{explorer.failures_in_row} goals failed in a row"
                     )
@@ -304,7 +304,7 @@ class MappingNode:
                     began = self.clock.now()
                 self.state.exploration = "exploring"
                 ok = self._navigate(client, goal)
-                explorer.report(goal, ok)
+                explorer.report(goal, ok, grid)
                 if ok:
                     self.state.goals_reached += 1
                 else:
@@ -327,11 +327,11 @@ class MappingNode:
         g = goal.pose
         self.state.frontier = f"({goal.frontier.centroid[0]:.2f}, {goal.frontier.centroid[1]:.2f})"
         ctx.log.info(
-            "goal (%.2f, %.2f, %.2f) for a %.2f m frontier at %s",
+            "goal (%.2f, %.2f, %.2f) expecting %.2f m² of unknown around %s",
             g.x,
             g.y,
             g.yaw,
-            goal.frontier.length_m,
+            len(goal.frontier.cells) * self.config.grid.resolution_m**2,
             self.state.frontier,
         )
         request = NavigateGoal(
