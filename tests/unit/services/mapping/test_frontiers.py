@@ -84,7 +84,10 @@ def test_a_shadow_behind_an_obstacle_gets_a_goal_beside_it() -> None:
     assert abs(goal.pose.y - 2.0) > 0.5 or goal.pose.x > (c0 + 2) * RES
     expected = np.floor(goal.frontier.cells).astype(int)
     inside = (
-        (expected[:, 1] >= r0) & (expected[:, 1] < r1) & (expected[:, 0] >= c0) & (expected[:, 0] < c1)
+        (expected[:, 1] >= r0)
+        & (expected[:, 1] < r1)
+        & (expected[:, 0] >= c0)
+        & (expected[:, 0] < c1)
     )
     assert inside.mean() > 0.5
     # once the wedge is seen, nothing is left

@@ -333,7 +333,7 @@ class Explorer:
             return mask
         centres = np.asarray(keys, dtype=np.float64) * grid.resolution
         cells = np.floor(grid.world_to_grid(centres)).astype(np.int64)
-        h, w = mask.shape
+        h, w = grid.data.shape
         ok = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
         mask[cells[ok, 1], cells[ok, 0]] = True
         return mask
@@ -363,8 +363,8 @@ def explored_area_m2(grid: OccupancyMap) -> float:
 __all__ = [
     "ExploreGoal",
     "Explorer",
-    "GainModel",
     "Frontier",
+    "GainModel",
     "explored_area_m2",
     "extract_frontiers",
     "frontier_mask",
