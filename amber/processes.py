@@ -85,11 +85,20 @@ def _localization_args(ctx: LaunchContext) -> list[str]:
     return args
 
 
+MISSION_MAPPING_SCAN_PERIOD_S = 0.1
+"""Beside a mission the SLAM takes one scan per this many sim s (10 of the lidar's 20 Hz):
+the base moves slowly there, and localisation and the planners share the cores."""
+
+
 def mapping_args(ctx: LaunchContext) -> list[str]:
     """Arguments of the mapping service: the operator's start pose, which defines ``map``
     (the world file itself is never passed: only the sim reads it)."""
     x, y, yaw = ctx.world.start
     return ["--initial-pose", f"{x:g}", f"{y:g}", f"{yaw:g}"]
+
+
+def _mission_mapping_args(ctx: LaunchContext) -> list[str]:
+    return [*mapping_args(ctx), "--scan-period", f"{MISSION_MAPPING_SCAN_PERIOD_S:g}"]
 
 
 def _map_args(ctx: LaunchContext) -> list[str]:
@@ -119,7 +128,7 @@ PROCESSES: tuple[ProcessSpec, ...] = (
     # SLAM alongside the mission: publishes mapping/pose and mapping/map (the live map) while
     # localisation and the base planner keep to the saved map the mission was planned on
     # (docs/ARCHITECTURE.md, "Mapping during a mission"). Nothing waits for it.
-    ProcessSpec("mapping", mapping_args, needs=("sim",)),
+    ProcessSpec("mapping", _mission_mapping_args, needs=("sim",)),
     ProcessSpec("localization", _localization_args, needs=("sim",)),
     ProcessSpec("base_planner", _map_args, needs=("localization",)),
     ProcessSpec("arm_planner", _no_args, needs=("sim",)),

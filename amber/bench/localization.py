@@ -2,7 +2,8 @@
 
 Runs the MuJoCo sim core in-process (no Zenoh: fast and deterministic) with its default
 odometry noise (encoder noise, correlated slip, wheel-radius error) and lidar noise, on
-``default_room`` and ``l_room`` with their committed maps. Per world:
+``default_room`` and ``l_room`` (by default; also ``corridor`` and ``two_rooms``) with
+their committed maps (or those in ``--maps DIR``). Per world:
 
 * **drive**: from the start pose with the start pose given to the filter, a loop route is
   driven (steering on ground truth — the driver is the harness, not the pipeline)
@@ -14,7 +15,8 @@ odometry noise (encoder noise, correlated slip, wheel-radius error) and lidar no
 * **global**: fresh runs from a uniform prior (global localisation), one starting at each
   route waypoint, driving the route from there for ``--global-s``; the convergence time
   of a run is the sim time (from the prior) after which the error stays below 0.1 m and
-  3° for the rest of the run; the worst run is reported (NaN if any run fails).
+  3° for the rest of the run; the worst run is reported (NaN if any run fails;
+  ``--global-s 0`` skips it, e.g. in the corridor, whose two ends look alike).
 * **update_ms**: median wall time of one full filter update (predict, likelihood, KLD
   resampling when due, cluster estimate, Gauss–Newton refinement) with exactly 1000
   particles and 60 beams, on the drive's scans (a second filter fed the same data).
@@ -52,6 +54,19 @@ ROOT = Path(__file__).resolve().parents[2]
 ROUTES: dict[str, list[tuple[float, float]]] = {
     "default_room": [(3.0, 2.5), (5.0, 2.2), (5.0, 4.2), (2.5, 4.2), (2.5, 2.0)],
     "l_room": [(1.5, 1.5), (6.0, 1.6), (6.0, 2.3), (2.5, 2.3), (2.5, 5.0), (0.9, 5.0), (0.9, 1.5)],
+    # along the whole corridor and back, turning at the ends
+    "corridor": [(1.5, 1.3), (10.5, 1.2), (10.5, 1.4), (1.5, 1.4)],
+    # both rooms, through the 1.2 m door (y 1.4-2.6 m) twice
+    "two_rooms": [
+        (2.5, 1.5),
+        (4.2, 2.0),
+        (6.5, 2.0),
+        (6.5, 3.2),
+        (9.0, 3.0),
+        (9.0, 2.2),
+        (6.5, 2.0),
+        (4.2, 2.0),
+    ],
 }
 STATIONS: dict[str, list[tuple[float, float, float]]] = {
     "default_room": [
@@ -61,12 +76,34 @@ STATIONS: dict[str, list[tuple[float, float, float]]] = {
         (2.4, 2.5, math.pi),
     ],
     "l_room": [(6.0, 1.8, 0.0), (2.5, 4.4, 0.0), (1.0, 2.5, math.pi), (4.5, 2.2, math.pi / 2)],
+    # facing the long walls at every few metres (the direction along the corridor rests
+    # on the end walls alone) and one end wall
+    "corridor": [
+        (2.0, 0.9, -math.pi / 2),
+        (4.0, 0.9, -math.pi / 2),
+        (6.0, 0.9, -math.pi / 2),
+        (8.0, 0.9, -math.pi / 2),
+        (10.0, 0.9, -math.pi / 2),
+        (9.0, 1.7, math.pi / 2),
+        (5.0, 1.7, math.pi / 2),
+        (1.0, 1.3, math.pi),
+    ],
+    # facing the partition from both sides, then the far wall
+    "two_rooms": [
+        (4.0, 0.8, 0.0),
+        (4.0, 3.3, 0.0),
+        (6.15, 3.3, math.pi),
+        (6.15, 0.8, math.pi),
+        (9.1, 2.5, 0.0),
+    ],
 }
 #: Via points on the way to each station (the harness drives straight lines; these keep
 #: it off the reflex corner of the L).
 VIAS: dict[str, list[list[tuple[float, float]]]] = {
     "default_room": [[], [], [], []],
     "l_room": [[], [(2.5, 2.4)], [], []],
+    "corridor": [[], [], [], [], [], [], [], []],
+    "two_rooms": [[], [], [(4.3, 2.0), (5.8, 2.0)], [], []],
 }
 
 SCAN_PERIOD = 0.05
@@ -225,10 +262,13 @@ def _global_run(
     return converged_at
 
 
-def run_world(name: str, *, drive_m: float, seed: int, global_s: float) -> dict[str, Any]:
-    """All figures for one world."""
+def run_world(
+    name: str, *, drive_m: float, seed: int, global_s: float, maps: Path = ROOT / "maps"
+) -> dict[str, Any]:
+    """All figures for one world, on the map ``maps/<name>.yaml`` (``global_s`` ≤ 0
+    skips global localisation)."""
     world = load_world(ROOT / "worlds" / f"{name}.toml")
-    grid = load_map(ROOT / "maps" / f"{name}.yaml")
+    grid = load_map(maps / f"{name}.yaml")
     start = SE2(*world.start)
     main = LocalizationCore(grid, seed=seed)
     fixed = LocalizationCore(
@@ -278,9 +318,13 @@ def run_world(name: str, *, drive_m: float, seed: int, global_s: float) -> dict[
     # while driving the route.
     global_times = [
         _global_run(world, grid, route, k, seed=seed + 2 + k, duration=global_s)
-        for k in range(len(route))
+        for k in range(len(route) if global_s > 0 else 0)
     ]
-    converged_at = math.nan if any(math.isnan(t) for t in global_times) else max(global_times)
+    converged_at = (
+        math.nan
+        if not global_times or any(math.isnan(t) for t in global_times)
+        else max(global_times)
+    )
     return {
         "world": name,
         "drive_m": round(drive_distance, 2),
@@ -317,10 +361,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--global-s", type=float, default=30.0, help="sim seconds of the global run"
     )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--maps",
+        type=Path,
+        default=ROOT / "maps",
+        help="folder of the maps (<world>.yaml), e.g. explored against oracle maps",
+    )
     args = parser.parse_args(list(argv) if argv is not None else None)
     began = time.perf_counter()
     results = [
-        run_world(name, drive_m=args.drive_m, seed=args.seed, global_s=args.global_s)
+        run_world(
+            name, drive_m=args.drive_m, seed=args.seed, global_s=args.global_s, maps=args.maps
+        )
         for name in args.worlds
     ]
 

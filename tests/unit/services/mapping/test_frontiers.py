@@ -143,3 +143,24 @@ def test_failed_goals_are_not_retried_and_repeated_failures_stop() -> None:
         seen.append((goal.pose.x, goal.pose.y))
         explorer.report(goal, succeeded=False)
     assert explorer.next_goal(grid, SE2(1.0, 1.0, 0.0)) is None
+
+
+def test_a_goal_through_a_door_narrower_than_twice_the_goal_clearance() -> None:
+    """Two 4 × 4 m rooms joined by a 1.2 m door: the unknown corner behind the partition
+    is seen only from the second room, and the path there passes the door (0.6 m to each
+    jamb, less than the 0.62 m a goal keeps)."""
+    room = _room(8.15, 4.0)
+    wall0, wall1 = 2 + 80, 2 + 83  # the partition's cells, x 4.0–4.15 m
+    room[2:-2, wall0:wall1] = OCCUPIED
+    door0, door1 = 2 + 28, 2 + 52  # y 1.4–2.6 m
+    room[door0:door1, wall0:wall1] = FREE
+    corner = (2 + 66, 2 + 80, wall1, wall1 + 14)  # rows y 3.3–4.0, cols x 4.15–4.85 m
+    room[corner[0] : corner[1], corner[2] : corner[3]] = UNKNOWN
+    room[corner[0] : corner[1], wall1 - 1] = UNKNOWN  # the partition's face there too
+    grid = OccupancyMap(room, RES)
+    goal = Explorer().next_goal(grid, SE2(1.5, 2.0, 0.0))
+    assert goal is not None
+    assert goal.pose.x > (wall1 + 1) * RES  # in the second room
+    # the same with the door closed: nothing reachable sees the corner
+    room[door0:door1, wall0:wall1] = OCCUPIED
+    assert Explorer().next_goal(OccupancyMap(room, RES), SE2(1.5, 2.0, 0.0)) is None

@@ -153,6 +153,9 @@ class ExploreConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         goal_clearance_m: A goal keeps this distance from occupied cells, m (the base
             must be able to turn in place there).
         unknown_clearance_m: ... and this distance from unknown cells, m.
+        passage_clearance_m: The path to a goal keeps this distance from occupied
+            cells, m (the base's inscribed radius, 0.325 m, plus a margin: a 1.2 m door
+            is passable).
         gain_range_m: Expected new area is counted out to this range from a goal, m
             (well inside the lidar's 30 m and the grid's integration range).
         gain_rays: Rays of the fan that counts it (over 360°: the base turns).
@@ -181,6 +184,7 @@ class ExploreConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     min_frontier_m: float = 0.30
     goal_clearance_m: float = 0.62
     unknown_clearance_m: float = 0.30
+    passage_clearance_m: float = 0.42
     gain_range_m: float = 4.0
     gain_rays: int = 72
     unknown_depth_m: float = 1.0
@@ -209,6 +213,9 @@ class MappingConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         grid: Occupancy grid.
         explore: Frontier exploration.
         publish_period_s: Map publication period, sim s.
+        scan_period_s: Process at most one scan per this many sim s (0: every scan the
+            worker gets to). Beside a mission, where localisation and the planners
+            share the cores, ``amber up`` runs the service with ``--scan-period``.
     """
 
     matcher: MatcherConfig = msgspec.field(default_factory=MatcherConfig)
@@ -217,3 +224,4 @@ class MappingConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     grid: GridConfig = msgspec.field(default_factory=GridConfig)
     explore: ExploreConfig = msgspec.field(default_factory=ExploreConfig)
     publish_period_s: float = 1.0
+    scan_period_s: float = 0.0

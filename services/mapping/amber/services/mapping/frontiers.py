@@ -9,8 +9,9 @@ grouped 8-connected into frontiers. While frontiers are left, a goal is a free c
 * at least ``goal_clearance_m`` from every occupied cell (the base can turn there),
 * at least ``unknown_clearance_m`` from every unknown cell (the footprint stays on known
   floor: unknown space is never free),
-* connected to the robot through such cells (so the base planner, which plans only on
-  known free cells, can reach it),
+* connected to the robot through known free cells at least ``passage_clearance_m`` from
+  occupied ones (so the base planner, which plans only on known free cells, can reach it,
+  through a door narrower than twice the goal clearance),
 
 maximising its utility, where the expected new area is the unknown cells a ray fan from
 the goal reaches over known free cells (through a frontier) and at most
@@ -96,15 +97,21 @@ def extract_frontiers(grid: OccupancyMap, min_length_m: float) -> list[Frontier]
     return out
 
 
-def safe_cells(grid: OccupancyMap, config: ExploreConfig) -> BoolArray:
-    """Free cells far enough from occupied and from unknown cells to be goals."""
+def safe_cells(
+    grid: OccupancyMap, config: ExploreConfig, clearance_m: float | None = None
+) -> BoolArray:
+    """Free cells far enough from occupied and from unknown cells to be goals (or, with
+    ``clearance_m`` from occupied cells instead of the goal clearance, to drive
+    through)."""
     free = grid.free()
     res = grid.resolution
     d_occ = ndimage.distance_transform_edt(~grid.occupied()) * res
     d_unk = ndimage.distance_transform_edt(~np.pad(grid.unknown(), 1, constant_values=True))
     d_unk = d_unk[1:-1, 1:-1] * res
     return np.asarray(
-        free & (d_occ >= config.goal_clearance_m) & (d_unk >= config.unknown_clearance_m),
+        free
+        & (d_occ >= (config.goal_clearance_m if clearance_m is None else clearance_m))
+        & (d_unk >= config.unknown_clearance_m),
         dtype=bool,
     )
 
@@ -235,15 +242,18 @@ class Explorer:
         if not frontiers:
             return None
         safe = safe_cells(grid, cfg)
+        # paths may pass narrower places than a goal may sit in (a 1.2 m door leaves
+        # 0.6 m to each side: less than the goal clearance, more than the base needs)
+        passable = safe_cells(grid, cfg, cfg.passage_clearance_m) | safe
         rc = grid.world_to_grid(np.array([[robot.x, robot.y]]))[0]
-        # the robot itself may stand closer to a wall than the goal clearance: start the
+        # the robot itself may stand closer to a wall than the clearance: start the
         # search from the nearest cell that qualifies and is connected on free cells
-        start = _nearest_cell(safe, float(rc[0]), float(rc[1]))
+        start = _nearest_cell(passable, float(rc[0]), float(rc[1]))
         if start is None:
             return None
-        lengths = path_lengths(safe, start) * grid.resolution
+        lengths = path_lengths(passable, start) * grid.resolution
         lengths += math.hypot(start[0] + 0.5 - rc[0], start[1] + 0.5 - rc[1]) * grid.resolution
-        reachable = np.isfinite(lengths)
+        reachable = np.isfinite(lengths) & safe
         for fx, fy in self.failed:
             reachable &= ~self._disc(grid, fx, fy, cfg.blacklist_radius_m)
         # candidates on a coarse lattice (neighbouring cells see nearly the same)

@@ -25,6 +25,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from amber.common.bus import ActionClient, QueryServer, publisher_for, subscribe
@@ -69,6 +70,13 @@ def _add_args(parser: argparse.ArgumentParser) -> None:
     )
     add_params_args(parser, SERVICE)
     parser.add_argument(
+        "--scan-period",
+        type=float,
+        default=None,
+        metavar="S",
+        help="process at most one scan per S sim s (overrides the params' scan_period_s)",
+    )
+    parser.add_argument(
         "--explore",
         action="store_true",
         help="explore by frontiers through the base planner's navigate action",
@@ -99,7 +107,12 @@ class MappingNode:
         if not all(math.isfinite(v) for v in args.initial_pose):
             raise ConfigError("--initial-pose must be finite")
         self.ctx = ctx
-        self.config: MappingConfig = params_from_args(args, SERVICE, MappingConfig)
+        config: MappingConfig = params_from_args(args, SERVICE, MappingConfig)
+        if args.scan_period is not None:
+            if not (math.isfinite(args.scan_period) and args.scan_period >= 0.0):
+                raise ConfigError("--scan-period must be a finite number ≥ 0")
+            config = msgspec.structs.replace(config, scan_period_s=args.scan_period)
+        self.config = config
         self.slam = Slam(SE2(*args.initial_pose), self.config)
         self.lock = threading.Lock()
         # Wheel odometry (odom frame), interpolated at each scan's stamp.
@@ -196,11 +209,16 @@ class MappingNode:
     def slam_worker(self) -> None:
         ctx = self.ctx
         next_map = -math.inf
+        last_stamp = -math.inf
         while not ctx.stop.is_set():
             message = self.slot.get(timeout=0.2)
             if message is None:
                 continue
             stamp = message.stamp
+            # (a stamp that goes back is a sim reset: process it)
+            if last_stamp < stamp < last_stamp + self.config.scan_period_s:
+                continue
+            last_stamp = stamp
 
             def caught_up(stamp: float = stamp) -> bool:
                 return self.odom.newest_stamp >= stamp or ctx.stop.is_set()
