@@ -54,7 +54,7 @@ def test_double_sigterm_stops_the_demo_and_leaves_nothing(tmp_path: Path) -> Non
             assert demo.poll() is None, f"the demo ended early with {demo.returncode}"
             assert time.monotonic() < deadline, "the demo's mission did not start"
             time.sleep(0.5)  # poll interval for the demo's progress output
-        assert len(processes_with_marker(marker)) >= 6  # the demo and its five services
+        assert len(processes_with_marker(marker)) >= 7  # the demo and its six services
         demo.send_signal(signal.SIGTERM)
         demo.send_signal(signal.SIGTERM)
         demo.wait(timeout=EXIT_DEADLINE_S)  # raises if it does not stop in time
