@@ -283,7 +283,11 @@ class CollisionModel:
 
     def _link_capsules(self) -> list[Capsule]:
         """Bounding capsules of the moving bodies (for removing the robot from depth clouds)."""
-        capsules = []
+        return [_capsule_of(joint, points) for joint, points in self._link_points()]
+
+    def _link_points(self) -> list[tuple[int, FloatArray]]:
+        """Per moving body: its parent joint and its shape's points in that joint's frame."""
+        out = []
         for name in ARM_LINKS:
             obj = self.geometry.geometryObjects[self.geometry.getGeometryId(name)]
             shape = obj.geometry
@@ -300,9 +304,8 @@ class CollisionModel:
                     ]
                 )
             placement = obj.placement
-            in_joint = local @ placement.rotation.T + placement.translation
-            capsules.append(_capsule_of(obj.parentJoint, in_joint))
-        return capsules
+            out.append((obj.parentJoint, local @ placement.rotation.T + placement.translation))
+        return out
 
     def _rebuild_pairs(self) -> None:
         self.geometry.removeAllCollisionPairs()
@@ -440,12 +443,19 @@ class CollisionModel:
     def on_robot(self, points: FloatArray, q: FloatArray, margin: float) -> NDArray[np.bool_]:
         """Mask of ``points`` (N, 3, ``base_link``) within ``margin`` of the robot at ``q``."""
         pin.forwardKinematics(self.arm.model, self.data, np.asarray(q, dtype=np.float64))
-        mask = np.zeros(len(points), dtype=bool)
+        mask = self.on_fixed_bodies(points, margin)
         for capsule in self.capsules:
             joint = self.data.oMi[capsule.joint]
             a = joint.rotation @ capsule.a + joint.translation
             b = joint.rotation @ capsule.b + joint.translation
             mask |= _segment_distance(points, a, b) < capsule.radius + margin
+        return mask
+
+    def on_fixed_bodies(self, points: FloatArray, margin: float) -> NDArray[np.bool_]:
+        """Mask of ``points`` (N, 3, ``base_link``) within ``margin`` of the bodies fixed to
+        the base (chassis, pedestal, arm base): space the robot itself fills whatever the
+        arm does."""
+        mask = np.zeros(len(points), dtype=bool)
         for name in ("chassis", "pedestal", "ur5_base"):
             obj = self.geometry.geometryObjects[self.geometry.getGeometryId(name)]
             centre = obj.placement.translation

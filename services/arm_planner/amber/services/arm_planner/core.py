@@ -236,8 +236,7 @@ class ArmPlanner:
         # The shoulder (pan axis at the lift joint's height), centre of the planning region.
         pin.forwardKinematics(self.arm.model, self.collision.data, self.arm.home)
         self._shoulder = np.array(self.collision.data.oMi[1].translation, dtype=np.float64)
-        self._labels_key: tuple[int, float, float, float] | None = None
-        self._cells_key: tuple[int, tuple[float, ...], tuple[float, ...]] | None = None
+        self._cells_key: tuple[int, tuple[float, ...]] | None = None
 
     # -- inputs -----------------------------------------------------------------------
 
@@ -303,24 +302,26 @@ class ArmPlanner:
         """Make the collision environment the octree's cells to avoid around the arm, with
         the base at ``odom_pose`` and the arm at ``q`` (default: current joints).
 
-        The arm's own body at ``q`` is marked free in the octree first (nothing else can be
-        where the arm is), so the space it has occupied is never unknown again.
+        The never-observed voxels the arm's own body (its bounding capsules) fills at ``q``
+        are marked free first (nothing else can be there), so the space it has occupied is
+        never unknown again and the arm can start from where it stands. Voxels the sensors
+        observed keep their state, and no cell near the arm is dropped
+        from the collision world: a wall voxel next to the detector is a wall (dropping
+        those let each plan move the arm into the hole it left, millimetres at a time).
+        Only cells in the bodies fixed to the base (chassis, pedestal) are the robot's.
         """
         with self.lock:
             q = self.current() if q is None else np.asarray(q, dtype=np.float64)
             world = self.world
             base = world.base_in_map(odom_pose)
-            body = self._body_points_map(q, base)
-            if len(body) and np.any(world.labels(body) != 0):
-                world.tree.updateNodes(np.ascontiguousarray(body), False)
-                world.version += 1
-            key = (world.version, tuple(np.round(base.as_tuple(), 4)), tuple(np.round(q, 3)))
+            world.mark_unknown_free(self._body_points_map(q, base))
+            key = (world.version, tuple(np.round(base.as_tuple(), 4)))
             if key == self._cells_key:
                 return
             cells = world.collision_cells(
                 odom_pose,
                 self._shoulder,
-                lambda pts: self.collision.on_robot(pts, q, self.config.robot_filter_margin),
+                lambda pts: self.collision.on_fixed_bodies(pts, self.config.robot_filter_margin),
             )
             base_from_map = np.asarray(
                 np.linalg.inv(se2_to_matrix3d(cells.base_in_map)), dtype=np.float64

@@ -50,7 +50,8 @@ class OccupancyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             more certain than this, so it can change its mind within a few observations.
         max_range: Rays are inserted up to this length, m.
         keyframe_distance_m, keyframe_angle_rad: A cloud taken farther than this from the
-            last keyframe's base pose starts a new keyframe (else it replaces the last).
+            base pose of the same sensor's last keyframe starts a new keyframe (else it
+            replaces that one, if the scene changed).
         max_keyframes: Keyframes kept (the bound on memory).
         drop_batch: Keyframes dropped (beyond ``max_keyframes``) before the octree is
             rebuilt without them. A rebuild re-inserts every keyframe (0.2–0.6 s each on the
@@ -66,6 +67,18 @@ class OccupancyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         region_top: Planning region's upper bound above the floor, m.
         floor_margin: Cells whose centre is lower than this are the floor's, m (the floor is
             its own half-space in the collision model).
+        change_range_m: A cloud from the same view as the last keyframe is integrated only
+            if, within this distance of the sensor, it hits a voxel that is not next to one
+            the keyframe hit, or misses one the keyframe hit (the scene changed); farther
+            points are not compared (their depth noise exceeds a voxel), m.
+        change_min_voxels: Voxels that must differ (as above) for a same-view cloud to count
+            as a change.
+        same_view_period_s: A same-view cloud is integrated anyway when the sensor's
+            keyframe is this old (changes beyond ``change_range_m`` reach the octree), s.
+
+    A same-view cloud of an unchanged scene is skipped only once that view has been
+    integrated :attr:`OccupancyWorld.settle_clouds` times (so an object that left is
+    cleared, one that arrived is occupied, as with every cloud integrated).
     """
 
     resolution: float = 0.04
@@ -84,6 +97,9 @@ class OccupancyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     region_radius: float = 1.15
     region_top: float = 2.4
     floor_margin: float = 0.04
+    change_range_m: float = 2.0
+    change_min_voxels: int = 4
+    same_view_period_s: float = 10.0
 
 
 @dataclass
@@ -94,6 +110,8 @@ class Keyframe:
     origin_base: FloatArray
     odom_pose: SE2
     stamp: float
+    integrations: int = 1
+    """Clouds of this view integrated since the scene last changed (this one included)."""
 
 
 @dataclass
@@ -106,6 +124,8 @@ class OccupancyStats:
     reanchors: int = 0
     dropped_keyframes: int = 0
     octree_nodes: int = 0
+    unchanged_clouds: int = 0
+    relabels: int = 0
     last_cells_occupied: int = 0
     last_cells_unknown: int = 0
     last_cells_free: int = 0
@@ -127,6 +147,52 @@ def _angle(a: float) -> float:
     return abs(math.remainder(a, 2.0 * math.pi))
 
 
+_KEY_BITS = 21
+_KEY_OFFSET = 1 << (_KEY_BITS - 1)
+_NEIGHBOURS = np.array(
+    [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.int64
+)
+
+
+def _codes(keys: NDArray[np.int64]) -> NDArray[np.int64]:
+    """One int64 per integer voxel key (each axis within ±2²⁰ voxels)."""
+    k = keys + _KEY_OFFSET
+    return np.asarray((k[:, 0] << (2 * _KEY_BITS)) | (k[:, 1] << _KEY_BITS) | k[:, 2])
+
+
+def _voxel_codes(points: FloatArray, resolution: float) -> NDArray[np.int64]:
+    """Codes of the voxels (``resolution`` grid) the points fall in, unique."""
+    return np.unique(_codes(np.floor(points / resolution).astype(np.int64)))
+
+
+def _not_next_to(codes: NDArray[np.int64], other: NDArray[np.int64]) -> int:
+    """How many of ``codes`` (unique) are neither in ``other`` (unique) nor next to one of
+    its voxels (26-neighbourhood)."""
+    alone = np.setdiff1d(codes, other, assume_unique=True)
+    if not len(alone):
+        return 0
+    near = np.isin(_neighbours(alone), other).reshape(len(alone), -1).any(axis=1)
+    return int(np.count_nonzero(~near))
+
+
+def _keys(codes: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The integer voxel keys (N, 3) of ``codes``."""
+    mask = (1 << _KEY_BITS) - 1
+    return np.stack(
+        [
+            (codes >> (2 * _KEY_BITS)) - _KEY_OFFSET,
+            ((codes >> _KEY_BITS) & mask) - _KEY_OFFSET,
+            (codes & mask) - _KEY_OFFSET,
+        ],
+        axis=1,
+    )
+
+
+def _neighbours(codes: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The 27 codes of each voxel's 3×3×3 block, (N·27,) in voxel order."""
+    return _codes((_keys(codes)[:, None, :] + _NEIGHBOURS[None, :, :]).reshape(-1, 3))
+
+
 class OccupancyWorld:
     """Persistent map-frame occupancy octree fed with depth clouds (module docstring)."""
 
@@ -139,6 +205,9 @@ class OccupancyWorld:
         self.version = 0
         self.tree = self._new_tree()
         self._dropped_since_rebuild = 0
+        # Labels of the last planning region (its centre's voxel key, cells, labels, the
+        # octree version they reflect): the region is relabelled only when either changes.
+        self._region: tuple[tuple[int, ...], FloatArray, NDArray[np.int32], int] | None = None
 
     def _new_tree(self) -> octomap.OcTree:
         c = self.config
@@ -175,18 +244,38 @@ class OccupancyWorld:
         points = np.ascontiguousarray(points_base, dtype=np.float64).reshape(-1, 3)
         keyframe = Keyframe(points, np.asarray(origin_base, dtype=np.float64), odom_pose, stamp)
         self.stats.clouds += 1
-        last = self.keyframes[-1] if self.keyframes else None
+        # The newest keyframe of the same sensor (several cameras take turns).
+        index = next(
+            (
+                i
+                for i in range(len(self.keyframes) - 1, -1, -1)
+                if np.allclose(self.keyframes[i].origin_base, keyframe.origin_base)
+            ),
+            None,
+        )
+        last = None if index is None else self.keyframes[index]
         same_view = (
             last is not None
-            and np.allclose(last.origin_base, keyframe.origin_base)
             and math.hypot(odom_pose.x - last.odom_pose.x, odom_pose.y - last.odom_pose.y)
             < c.keyframe_distance_m
             and _angle(odom_pose.yaw - last.odom_pose.yaw) < c.keyframe_angle_rad
         )
         if same_view:
-            # Same sensor, same place: the new cloud updates the octree (a moved object
-            # is cleared) and replaces the keyframe used for a rebuild.
-            self.keyframes[-1] = keyframe
+            assert last is not None and index is not None
+            if not self._changed(last, keyframe):
+                if (
+                    last.integrations >= self.settle_clouds
+                    and stamp - last.stamp < c.same_view_period_s
+                ):
+                    # The same view of the same scene (up to depth noise), integrated often
+                    # enough for every voxel's state to follow it: one more would change no
+                    # label, and relabelling the region is what planning waits for.
+                    self.stats.unchanged_clouds += 1
+                    return
+                keyframe.integrations = last.integrations + 1
+            # Same sensor, same place: the new cloud updates the octree (a moved object is
+            # cleared) and replaces the keyframe used for a rebuild.
+            self.keyframes[index] = keyframe
         else:
             self.keyframes.append(keyframe)
         if len(self.keyframes) > c.max_keyframes:
@@ -200,6 +289,56 @@ class OccupancyWorld:
         self.version += 1
         self.stats.keyframes = len(self.keyframes)
         self.stats.octree_nodes = int(self.tree.size())
+
+    @property
+    def settle_clouds(self) -> int:
+        """Integrations of one view after which every voxel it sees has its state: enough
+        misses to free a voxel at ``clamp_max`` and hits to occupy one at ``clamp_min``."""
+        c = self.config
+
+        def logit(p: float) -> float:
+            return math.log(p / (1.0 - p))
+
+        frees = math.ceil(logit(c.clamp_max) / -logit(c.prob_miss))
+        occupies = math.ceil(-logit(c.clamp_min) / logit(c.prob_hit))
+        return max(1, frees, occupies)
+
+    def _changed(self, last: Keyframe, new: Keyframe) -> bool:
+        """Whether ``new`` (same view as ``last``) sees a different scene: within
+        ``change_range_m`` of the sensor, a voxel hit by one cloud and not next to a voxel
+        hit by the other (depth noise moves a point by less than a voxel there)."""
+        c = self.config
+
+        def near(points: FloatArray, origin: FloatArray) -> FloatArray:
+            return points[np.linalg.norm(points - origin, axis=1) <= c.change_range_m]
+
+        a = _voxel_codes(near(last.points_base, last.origin_base), c.resolution)
+        b = _voxel_codes(near(new.points_base, new.origin_base), c.resolution)
+        return _not_next_to(b, a) + _not_next_to(a, b) >= c.change_min_voxels
+
+    def mark_unknown_free(self, points_map: FloatArray) -> int:
+        """Mark the never-observed voxels holding ``points_map`` (map, m) free; returns how
+        many. Voxels already observed (free or occupied) keep their state: only what the
+        sensors never saw is taken from the arm's own body."""
+        if not len(points_map):
+            return 0
+        res = self.config.resolution
+        centres = (_keys(_voxel_codes(np.asarray(points_map), res)) + 0.5) * res
+        unknown = centres[self.labels(np.ascontiguousarray(centres)) == -1]
+        if not len(unknown):
+            return 0
+        # One miss makes an unknown voxel free (log-odds 0 → logit(prob_miss) < 0).
+        self.tree.updateNodes(np.ascontiguousarray(unknown), False)
+        self.version += 1
+        region = self._region
+        if region is not None and region[3] == self.version - 1:
+            centre, cells, labels, _ = region
+            cleared = _voxel_codes(unknown, res)
+            hit = np.isin(_codes(np.floor(cells / res).astype(np.int64)), cleared)
+            labels = labels.copy()
+            labels[hit] = 0
+            self._region = (centre, cells, labels, self.version)
+        return len(unknown)
 
     def clear(self) -> None:
         """Forget everything."""
@@ -246,11 +385,15 @@ class OccupancyWorld:
         return self.map_from_odom * odom_pose
 
     def region_cells(self, centre_map: FloatArray) -> FloatArray:
-        """Centres of the octree's cells within ``region_radius`` of ``centre_map`` (map, m),
-        between ``floor_margin`` and ``region_top``, on the octree's key grid."""
+        """Centres of the octree's cells within ``region_radius`` (plus half a voxel diagonal)
+        of the centre of ``centre_map``'s voxel (map, m), between ``floor_margin`` and
+        ``region_top``, on the octree's key grid."""
         c = self.config
         res = c.resolution
-        r = c.region_radius
+        # The sphere is centred on the centre's voxel (so a region is the same for every
+        # centre in one voxel, and its labels can be cached), grown by the snap.
+        centre_map = (np.floor(np.asarray(centre_map) / res) + 0.5) * res
+        r = c.region_radius + 0.5 * math.sqrt(3.0) * res
         low = np.floor((centre_map - r) / res)
         high = np.floor((centre_map + r) / res)
         low[2] = max(low[2], math.floor(c.floor_margin / res))
@@ -260,6 +403,19 @@ class OccupancyWorld:
         keep = np.sum((grid - centre_map) ** 2, axis=1) <= r * r
         keep &= grid[:, 2] >= c.floor_margin
         return np.ascontiguousarray(grid[keep])
+
+    def _region_labels(self, centre_map: FloatArray) -> tuple[FloatArray, NDArray[np.int32]]:
+        """The planning region's cells around ``centre_map`` and their labels (cached until
+        the octree or the region's centre voxel changes)."""
+        key = tuple(int(k) for k in np.floor(centre_map / self.config.resolution))
+        region = self._region
+        if region is not None and region[0] == key and region[3] == self.version:
+            return region[1], region[2]
+        cells = self.region_cells(centre_map)
+        labels = self.labels(cells)
+        self.stats.relabels += 1
+        self._region = (key, cells, labels, self.version)
+        return cells, labels
 
     def labels(self, points_map: FloatArray) -> NDArray[np.int32]:
         """Per point: 1 occupied, 0 free, −1 never observed."""
@@ -280,8 +436,7 @@ class OccupancyWorld:
         base = self.base_in_map(odom_pose)
         transform = se2_to_matrix3d(base)
         centre_map = transform[:3, :3] @ centre_base + transform[:3, 3]
-        cells = self.region_cells(centre_map)
-        labels = self.labels(cells)
+        cells, labels = self._region_labels(centre_map)
         avoid = labels == 1
         unknown = labels == -1
         if self.config.unknown_is_occupied:

@@ -781,6 +781,7 @@ class MissionRunner:
             self._arm_budget(timing, began, self._now(), "arm_transit")
         except MoveFailed as exc:
             self._spend("planner_wait", began)
+            log.warning("station %d: stow failed (%s)", self._station, exc.message)
             self._progress(f"stow failed: {exc.message}", exc.code)
 
     def _move_arm(self, tool: FloatArray, previous_ok: bool) -> str | None:

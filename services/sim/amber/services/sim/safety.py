@@ -29,6 +29,7 @@ everything is checked rarely, one moving close to a wall every physics step.
 from __future__ import annotations
 
 import math
+import logging
 from dataclasses import dataclass, field
 
 import msgspec
@@ -37,6 +38,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from amber.services.sim.model import ARM_GROUP, FLOOR_GROUP, ROBOT_GROUP, WORLD_GROUP
+
+log = logging.getLogger("amber.sim.safety")
 
 ARM_LEVER_M = 1.1
 """Largest distance of any arm point from any arm joint axis, m (UR5 reach 0.85 m plus the
@@ -204,6 +207,16 @@ class SafetyMonitor:
             )
         contact = distances <= cfg.contact_distance_m
         new = contact & ~group.in_contact
+        for k in np.flatnonzero(new):
+            log.warning(
+                "%s contact at t=%.3f s: %s / %s, %.1f mm (stop latched: %s)",
+                group.name,
+                now,
+                self.geom_name(int(group.first[k])),
+                self.geom_name(int(group.second[k])),
+                distances[k] * 1000,
+                state.protective_stop,
+            )
         group.in_contact[:] = contact
         fault = None
         if group.name == "chassis":
@@ -214,6 +227,15 @@ class SafetyMonitor:
         if best >= 0:
             clearance = float(distances[best])
             state.arm_clearance_m = clearance
+            if clearance < min(0.0, state.min_arm_clearance_m - 0.005):
+                log.warning(
+                    "deepest arm contact so far at t=%.3f s: %s / %s, %.1f mm (stop latched: %s)",
+                    now,
+                    self.geom_name(int(group.first[best])),
+                    self.geom_name(int(group.second[best])),
+                    clearance * 1000,
+                    state.protective_stop,
+                )
             state.min_arm_clearance_m = min(state.min_arm_clearance_m, clearance)
             state.window_min_arm_clearance_m = min(state.window_min_arm_clearance_m, clearance)
             state.closest = f"{self.geom_name(int(group.first[best]))}/{self.geom_name(int(group.second[best]))}"
