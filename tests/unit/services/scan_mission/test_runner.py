@@ -232,7 +232,46 @@ def test_station_pose_correction_from_wall_lines_fixes_measurement_positions(
     assert np.percentile(results[True], 95) < 0.01
 
 
-def test_a_failed_stow_is_reported_but_does_not_fail_the_mission(tmp_path: Path) -> None:
+def test_a_failed_stow_backs_the_arm_off_and_stows_before_the_base_drives(
+    tmp_path: Path,
+) -> None:
+    from amber.services.scan_mission.errors import MoveFailed
+
+    store, mid = _mission(tmp_path)
+    robot = _robot()
+    parts = fakes(robot)
+    stowed = parts["arm"].stow  # type: ignore[attr-defined]
+    events: list[str] = []
+    failures = [True]
+
+    def stow() -> None:
+        events.append("stow")
+        if failures and failures.pop():
+            raise MoveFailed("start configuration is in collision")
+        stowed()
+
+    def retreat() -> None:
+        events.append("retreat")
+
+    navigate = parts["base"].navigate  # type: ignore[attr-defined]
+
+    def drive(*args: object) -> None:
+        events.append("drive")
+        navigate(*args)
+
+    parts["arm"].stow = stow  # type: ignore[attr-defined]
+    parts["arm"].retreat = retreat  # type: ignore[attr-defined]
+    parts["base"].navigate = drive  # type: ignore[attr-defined]
+    progress: list[MissionProgress] = []
+    assert MissionRunner(store, mid, **parts, on_progress=progress.append).run() == "completed"  # type: ignore[arg-type]
+    assert any("stow failed" in p.detail for p in progress)
+    assert events[:4] == ["stow", "retreat", "stow", "drive"]
+    assert store.counts(mid).measured == store.counts(mid).planned
+
+
+def test_an_arm_that_cannot_be_stowed_stops_the_mission_before_the_base_drives(
+    tmp_path: Path,
+) -> None:
     from amber.services.scan_mission.errors import MoveFailed
 
     store, mid = _mission(tmp_path)
@@ -240,13 +279,12 @@ def test_a_failed_stow_is_reported_but_does_not_fail_the_mission(tmp_path: Path)
     parts = fakes(robot)
 
     def stow() -> None:
-        raise MoveFailed("goal configuration is in collision")
+        raise MoveFailed("start configuration is in collision")
 
     parts["arm"].stow = stow  # type: ignore[attr-defined]
-    progress: list[MissionProgress] = []
-    assert MissionRunner(store, mid, **parts, on_progress=progress.append).run() == "completed"  # type: ignore[arg-type]
-    assert any("stow failed" in p.detail for p in progress)
-    assert store.counts(mid).measured == store.counts(mid).planned
+    assert MissionRunner(store, mid, **parts).run() == "failed"  # type: ignore[arg-type]
+    assert robot.navigations == []
+    assert "could not be stowed" in store.mission(mid).detail
 
 
 def test_stale_localisation_pauses_and_retries_the_same_station(tmp_path: Path) -> None:

@@ -75,7 +75,7 @@ from amber.services.arm_planner.servo import (
     servo_trajectory,
 )
 from amber.services.arm_planner.servo_path import ServoPath
-from amber.services.arm_planner.timing import TimedTrajectory
+from amber.services.arm_planner.timing import TimedTrajectory, limit_ratio
 
 SERVICE = "arm_planner"
 ACCEPTED_FRAMES = ("", "base_link")
@@ -521,14 +521,29 @@ class ArmPlannerNode:
             raise ExecutionFailed(
                 f"the arm is {offsets[reached]:.2f} rad off its last path: no retreat along it"
             )
+        # Every executed sample, reversed: a subsampled path would cut the chords of the
+        # curve the arm actually traversed, through space nobody checked.
         back = positions[reached::-1]
-        stride = max(1, len(back) // 20)
-        waypoints = np.vstack([q_now, back[stride::stride], back[-1]])
+        waypoints = np.vstack([q_now, back])
         keep = np.r_[True, np.max(np.abs(np.diff(waypoints, axis=0)), axis=1) > 1e-6]
         waypoints = waypoints[keep]
         if len(waypoints) < 2:
             waypoints = np.vstack([q_now, q_now + 1e-4])
         self._last_sent = None
+        smooth = self.planner.smooth
+        if smooth is not None:
+            try:
+                timed = smooth.parameterize(waypoints)
+            except Exception:  # declared infeasible: the exact stop-at-waypoints profile
+                timed = None
+            if (
+                timed is not None
+                and limit_ratio(
+                    timed, self.planner.arm.velocity_limit, self.planner.arm.acceleration_limit
+                )
+                <= 1.0 + 1e-9
+            ):
+                return timed
         return self.planner.trapezoidal.parameterize(waypoints)
 
     def _hold(self) -> None:

@@ -29,6 +29,7 @@ unreachable with every attempt's reason — never with a copied value.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import logging
 import math
@@ -377,7 +378,7 @@ class MissionRunner:
     ) -> None:
         self._station, self._wall = station.index, station.wall_id
         self._progress(f"station {station.index + 1}/{len(self.plan.stations)}: driving")
-        self._stow()
+        self._stow_before_driving()
         reached, reasons = None, []
         began = self._now()
         for pose in [station.pose, *station.alternatives]:
@@ -772,17 +773,38 @@ class MissionRunner:
             self.store.add_time(self.mission_id, self._budget)
             self._budget = {}
 
-    def _stow(self) -> None:
-        """Stow the arm; a failed stow is reported in the progress, not fatal (the readings
-        do not depend on it, and the base planner still checks the footprint)."""
+    def _stow(self) -> str | None:
+        """Stow the arm; ``None`` on success, else the reason (also in the progress)."""
         began = self._now()
         try:
             timing = self._call(self.arm.stow, transient=ARM_DEPENDENCY_CODES)
             self._arm_budget(timing, began, self._now(), "arm_transit")
+            return None
         except MoveFailed as exc:
             self._spend("planner_wait", began)
             log.warning("station %d: stow failed (%s)", self._station, exc.message)
             self._progress(f"stow failed: {exc.message}", exc.code)
+            return exc.message
+
+    def _stow_before_driving(self) -> None:
+        """Stow the arm before the base drives, backing it off its last path first if a
+        stow fails. The base never drives with the arm out: the base planner's footprint
+        is the chassis, and a driving base would sweep an extended arm through the walls.
+
+        Raises:
+            MissionError: ``arm_not_stowed`` if the arm cannot be stowed.
+        """
+        reason = self._stow()
+        if reason is None:
+            return
+        with contextlib.suppress(MoveFailed):
+            self._call(self.arm.retreat, transient=ARM_DEPENDENCY_CODES)
+        again = self._stow()
+        if again is not None:
+            raise MissionError(
+                f"the arm could not be stowed ({again}); the base does not drive with the arm out",
+                code="arm_not_stowed",
+            )
 
     def _move_arm(self, tool: FloatArray, previous_ok: bool) -> str | None:
         """Try the arm moves; ``None`` on success, else the joined failure reasons."""

@@ -28,8 +28,8 @@ everything is checked rarely, one moving close to a wall every physics step.
 
 from __future__ import annotations
 
-import math
 import logging
+import math
 from dataclasses import dataclass, field
 
 import msgspec
