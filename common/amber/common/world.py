@@ -46,7 +46,12 @@ class Room:
 
 @dataclass(frozen=True)
 class Obstacle:
-    """A box (``size`` x, y, z extents) or a cylinder (``radius``, ``height``) on the floor."""
+    """A box (``size`` x, y, z extents) or a cylinder (``radius``, ``height``) on the floor.
+
+    ``sensed`` false: an obstacle no lidar or depth camera sees (glass, a thin mesh); the
+    robot's safety controller still measures it, so it stands for the space the planners
+    cannot know about.
+    """
 
     shape: Literal["box", "cylinder"]
     center: Point2
@@ -54,6 +59,7 @@ class Obstacle:
     radius: float = 0.0
     height: float = 0.0
     yaw: float = 0.0
+    sensed: bool = True
 
     @property
     def top(self) -> float:
@@ -194,12 +200,14 @@ class _BoxFile(msgspec.Struct, tag_field="shape", tag="box", forbid_unknown_fiel
     center: _XY
     size: tuple[_PositiveNumber, _PositiveNumber, _PositiveNumber]
     yaw: _Number = 0.0
+    sensed: bool = True
 
 
 class _CylinderFile(msgspec.Struct, tag_field="shape", tag="cylinder", forbid_unknown_fields=True):
     center: _XY
     radius: _PositiveNumber
     height: _PositiveNumber
+    sensed: bool = True
 
 
 class _SourceFile(msgspec.Struct, forbid_unknown_fields=True):
@@ -300,9 +308,17 @@ def parse_world(data: dict[str, Any], *, file: str = "<world>", path: Path | Non
         center = (float(shape.center[0]), float(shape.center[1]))
         if isinstance(shape, _BoxFile):
             sx, sy, sz = shape.size
-            obstacle = Obstacle("box", center, size=(sx, sy, sz), yaw=shape.yaw)
+            obstacle = Obstacle(
+                "box", center, size=(sx, sy, sz), yaw=shape.yaw, sensed=shape.sensed
+            )
         else:
-            obstacle = Obstacle("cylinder", center, radius=shape.radius, height=shape.height)
+            obstacle = Obstacle(
+                "cylinder",
+                center,
+                radius=shape.radius,
+                height=shape.height,
+                sensed=shape.sensed,
+            )
         if not point_in_polygon(obstacle.center, room.outline):
             raise _fail(file, f"obstacles[{i}].center", "is outside the room")
         obstacles.append(obstacle)

@@ -148,3 +148,62 @@ def test_a_plan_into_unseen_space_is_refused_until_the_cameras_have_seen_it() ->
     )
     body = body[body[:, 2] > planner.world.config.floor_margin + 0.02]
     assert np.count_nonzero(planner.world.labels(body) == -1) == 0
+
+
+def facing_wall(x: float, z: float) -> np.ndarray:
+    """Detector pose at (x, 0, z) in base_link with its axis along +x (into the wall)."""
+    pose = np.eye(4)
+    pose[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    pose[:3, 3] = (x, 0.0, z)
+    return pose
+
+
+def test_the_wall_next_to_the_detector_stays_in_the_collision_world() -> None:
+    """Standing 2.5 cm from a seen wall, a plan that pushes the probe 1 cm into it is refused
+    (the voxels next to the arm are not the arm's: dropping them let each plan from near a
+    wall move the detector into the hole the last one left)."""
+    sim = room([])
+    planner = ArmPlanner(seed=6)
+    station = SE2(6.0 - 0.82, 2.5, 0.0)  # base centre 0.82 m from the east wall's face
+    look(sim, planner, station)
+    tip = 0.035  # the probe reaches this far beyond the detector frame
+    near = planner.plan(goal_pose=facing_wall(0.82 - tip - 0.025, 1.0), start=planner.arm.home)
+    sim.safety.reset()
+    replay(sim, planner, near.trajectory)
+    assert not sim.protective_stop and sim.safety_status().min_arm_clearance_m >= 0.02
+    planner.refresh_world(station, near.goal_q)
+    with pytest.raises(ArmPlannerError):
+        planner.plan(goal_pose=facing_wall(0.82 - tip + 0.01, 1.0), start=near.goal_q)
+
+
+def test_two_cameras_taking_turns_keep_their_keyframes_and_the_memory() -> None:
+    """Clouds of the two cameras alternate: each replaces its own camera's keyframe, so a
+    long stay at one station evicts nothing seen from the earlier one; once a view has
+    settled, its repeats are skipped (no relabelling while the arm plans)."""
+    sim = room([BOX])
+    planner = ArmPlanner(seed=7)
+    look(sim, planner, STATION_A)
+    for _ in range(40):  # 20 s of clouds at 2 Hz per camera, more than max_keyframes
+        sim.advance(0.5)
+        look(sim, planner, STATION_B)
+    stats = planner.world.stats
+    assert stats.keyframes == 4 and stats.dropped_keyframes == 0
+    # Skipped: every repeat after the view settled, but one per same_view_period_s.
+    refreshes = int(40 * 0.5 // planner.world.config.same_view_period_s)
+    assert stats.unchanged_clouds >= 2 * (40 - planner.world.settle_clouds - refreshes)
+    top = np.array([[3.7, 2.7, 0.68], [3.65, 2.65, 0.68]])
+    assert np.all(planner.world.labels(top) == 1)
+
+
+def test_an_object_that_arrives_in_a_settled_view_is_integrated() -> None:
+    empty, boxed = room([]), room([BOX])
+    planner = ArmPlanner(seed=8)
+    for _ in range(planner.world.settle_clouds + 2):
+        look(empty, planner, STATION_A, (FRONT,))
+    top = np.array([[3.7, 2.7, 0.68]])
+    assert planner.world.labels(top)[0] == 0  # seen free through where the box will be
+    skipped = planner.world.stats.unchanged_clouds
+    assert skipped >= 1
+    for _ in range(planner.world.settle_clouds):
+        look(boxed, planner, STATION_A, (FRONT,))
+    assert planner.world.labels(top)[0] == 1

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from amber.common.robot import ARM_HOME
+from amber.common.robot import ARM_HOME, DEPTH_SENSORS
 from amber.services.sim.core import SimConfig, Simulation
 from amber.services.sim.errors import TrajectoryError
 
@@ -88,3 +88,24 @@ def test_free_motion_reports_clearance_without_contacts() -> None:
     assert 0.05 < status.min_arm_clearance_m <= sim.safety.config.query_range_m
     sim.reset()
     assert sim.safety_status().protective_stops == 0
+
+
+def test_an_obstacle_no_sensor_sees_still_stops_the_arm() -> None:
+    """A glass pane (``sensed = false``) 0.5 m in front of the robot: no lidar or depth ray
+    stops at it, but the arm driven into it is halted there."""
+    pane = {"shape": "box", "center": [4.45, 2.5], "size": [0.02, 0.6, 1.5], "sensed": False}
+    world = room_world([pane], robot={"start": [3.4, 2.5, 0.0]})
+    sim = Simulation(world, SimConfig().noiseless())
+    sim.advance(0.2)
+    for mount in DEPTH_SENSORS:
+        cloud = np.frombuffer(sim.points(mount).data, dtype="<f4").reshape(-1, 3)
+        in_base = cloud @ mount.transform()[:3, :3].T + mount.transform()[:3, 3]
+        ahead = in_base[(np.abs(in_base[:, 1]) < 0.25) & (in_base[:, 2] > 0.1)]  # not floor
+        assert len(ahead) and ahead[:, 0].min() > 1.1  # nothing at the pane (1.04 m ahead)
+    scan = sim.scan()
+    assert min(r for r in scan.ranges if np.isfinite(r)) > 1.0
+    end = sim.execute_trajectory(minimum_jerk(sim.arm_positions(), REACH_FORWARD, 0.5))
+    run_until(sim, end + 0.5)
+    status = sim.safety_status()
+    assert status.protective_stop and "obstacle_0" in status.fault
+    assert -0.01 < status.min_arm_clearance_m <= 0.0

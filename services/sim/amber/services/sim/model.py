@@ -54,6 +54,9 @@ ROBOT_GROUP = 2
 """Geom group of the chassis, wheels and casters."""
 ARM_GROUP = 3
 """Geom group of the arm and the detector probe (no physics contacts)."""
+UNSENSED_GROUP = 4
+"""Geom group of obstacles no sensor sees (``Obstacle.sensed`` false): solid, and measured
+by the safety controller, but no lidar or depth ray stops at them."""
 
 ARM_PREFIX = "ur5_"
 """Name prefix of every element of the attached UR5 spec inside the MuJoCo model."""
@@ -172,7 +175,7 @@ def _add_world(spec: mujoco.MjSpec, world: World) -> None:
                 size=[obstacle.size[0] / 2.0, obstacle.size[1] / 2.0, obstacle.size[2] / 2.0],
                 pos=[obstacle.center[0], obstacle.center[1], obstacle.size[2] / 2.0],
                 quat=_yaw_quat(obstacle.yaw),
-                group=WORLD_GROUP,
+                group=WORLD_GROUP if obstacle.sensed else UNSENSED_GROUP,
                 contype=SOLID_BIT,
                 conaffinity=SOLID_BIT,
                 rgba=[0.6, 0.4, 0.2, 1.0],
@@ -183,7 +186,7 @@ def _add_world(spec: mujoco.MjSpec, world: World) -> None:
                 type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                 size=[obstacle.radius, obstacle.height / 2.0, 0.0],
                 pos=[obstacle.center[0], obstacle.center[1], obstacle.height / 2.0],
-                group=WORLD_GROUP,
+                group=WORLD_GROUP if obstacle.sensed else UNSENSED_GROUP,
                 contype=SOLID_BIT,
                 conaffinity=SOLID_BIT,
                 rgba=[0.3, 0.5, 0.6, 1.0],

@@ -37,7 +37,13 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from amber.services.sim.model import ARM_GROUP, FLOOR_GROUP, ROBOT_GROUP, WORLD_GROUP
+from amber.services.sim.model import (
+    ARM_GROUP,
+    FLOOR_GROUP,
+    ROBOT_GROUP,
+    UNSENSED_GROUP,
+    WORLD_GROUP,
+)
 
 log = logging.getLogger("amber.sim.safety")
 
@@ -111,7 +117,7 @@ class SafetyMonitor:
     def __init__(self, model: mujoco.MjModel, config: SafetyConfig | None = None) -> None:
         self.model = model
         self.config = config or SafetyConfig()
-        world = _geoms(model, (WORLD_GROUP,))
+        world = _geoms(model, (WORLD_GROUP, UNSENSED_GROUP))
         floor = _geoms(model, (FLOOR_GROUP,))
         arm = _geoms(model, (ARM_GROUP,))
         chassis = [
