@@ -213,14 +213,14 @@ class SafetyMonitor:
             )
         contact = distances <= cfg.contact_distance_m
         new = contact & ~group.in_contact
-        for k in np.flatnonzero(new):
+        for j in (int(i) for i in np.flatnonzero(new)):
             log.warning(
                 "%s contact at t=%.3f s: %s / %s, %.1f mm (stop latched: %s)",
                 group.name,
                 now,
-                self.geom_name(int(group.first[k])),
-                self.geom_name(int(group.second[k])),
-                distances[k] * 1000,
+                self.geom_name(int(group.first[j])),
+                self.geom_name(int(group.second[j])),
+                distances[j] * 1000,
                 state.protective_stop,
             )
         group.in_contact[:] = contact
