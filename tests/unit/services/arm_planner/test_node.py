@@ -44,7 +44,9 @@ def test_a_retreat_goes_back_along_the_last_path_from_where_the_arm_stopped() ->
     timing = TrapezoidalParameterization(np.full(6, np.pi), np.full(6, 4.0))
     a, b, c = np.zeros(6), np.full(6, 0.3), np.array([0.6, 0.3, 0.3, 0.3, 0.3, 0.0])
     sent = timing.parameterize(np.array([a, b, c]))
-    node = SimpleNamespace(_last_sent=sent, planner=SimpleNamespace(trapezoidal=timing))
+    node = SimpleNamespace(
+        _last_sent=sent, planner=SimpleNamespace(trapezoidal=timing, smooth=None)
+    )
     stopped = sent.positions[int(0.7 * len(sent.positions))]  # halted 70 % along
     back = ArmPlannerNode._retreat(node, stopped)  # type: ignore[arg-type]
     assert np.allclose(back.positions[0], stopped) and np.allclose(back.positions[-1], a)
