@@ -20,10 +20,14 @@ from pathlib import Path
 from typing import Any
 
 from amber.cli import LivelinessView, ensure_map, map_path_for
+from amber.common.clock import parse_real_time_factor
 from amber.common.errors import AmberError
 from amber.common.node import setup_logging
 from amber.common.session import SessionOptions, open_session
 from amber.cpu_meter import CpuMeter
+
+DEFAULT_RTF = "4"
+"""``amber demo``'s real-time factor (a ``--rtf`` value)."""
 
 
 def _free_port() -> int:
@@ -48,7 +52,11 @@ def build_parser() -> argparse.ArgumentParser:
         add_scan_args(parser)
     parser.add_argument("--out", type=Path, default=Path("results"), help="results directory")
     parser.add_argument(
-        "--rtf", type=float, default=4.0, help="sim real-time factor (0 = as fast as possible)"
+        "--rtf",
+        type=parse_real_time_factor,
+        default=DEFAULT_RTF,
+        help="sim real-time factor: N, 0 (as fast as possible) or max (adaptive: as fast as "
+        "every service keeps up; see docs/ARCHITECTURE.md, Time) (default: %(default)s)",
     )
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--log-dir", type=Path, default=Path("logs"))

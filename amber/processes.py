@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from amber.common.clock import format_real_time_factor
 from amber.common.world import World
 
 
@@ -23,6 +24,7 @@ class LaunchContext:
     world_path: Path
     map_path: Path
     real_time_factor: float
+    """The sim's ``--rtf``: a factor, or ``amber.common.clock.RTF_MAX`` (adaptive)."""
     seed: int
     extra: dict[str, str] = field(default_factory=dict)
     """Per-launch settings: ``results_dir`` (the mission's store and reports) and
@@ -69,7 +71,7 @@ def sim_args(ctx: LaunchContext) -> list[str]:
         "--world",
         str(ctx.world_path),
         "--rtf",
-        f"{ctx.real_time_factor:g}",
+        format_real_time_factor(ctx.real_time_factor),
         "--seed",
         str(ctx.seed),
     ]

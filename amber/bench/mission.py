@@ -56,6 +56,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from amber.common.clock import format_real_time_factor, parse_real_time_factor
 from amber.common.robot import BASE
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -182,7 +183,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--world", type=Path, default=Path("worlds/default_room.toml"))
     parser.add_argument("--spacing", type=float, default=0.10, help="scan point spacing, m")
     parser.add_argument("--walls", default="all", help='"all" or comma-separated wall ids')
-    parser.add_argument("--rtf", type=float, default=4.0, help="sim real-time factor")
+    parser.add_argument(
+        "--rtf",
+        type=parse_real_time_factor,
+        default=None,
+        help="sim real-time factor: N or max (default: amber demo's)",
+    )
     parser.add_argument("--mode", choices=("sweep", "stop"), default=None)
     parser.add_argument("--row-pitch", type=float, default=None, help="m")
     parser.add_argument("--band", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"))
@@ -211,8 +217,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     args.walls,
                     "--spacing",
                     str(args.spacing),
-                    "--rtf",
-                    str(args.rtf),
+                    *([] if args.rtf is None else ["--rtf", format_real_time_factor(args.rtf)]),
                     "--out",
                     str(results_dir),
                     "--log-dir",
@@ -233,7 +238,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         result = {
             "world": world.stem,
             "spacing": args.spacing,
-            "rtf": args.rtf,
+            "rtf": demo.DEFAULT_RTF if args.rtf is None else format_real_time_factor(args.rtf),
             **figures(results_dir, mission_id),
             "bench_wall_s": bench_wall,
             "demo_exit_code": code,

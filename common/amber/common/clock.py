@@ -9,6 +9,8 @@ at a sim-time rate.
 
 from __future__ import annotations
 
+import argparse
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -19,6 +21,32 @@ from amber.common.bus import subscribe
 from amber.common.errors import TimeoutExpired
 from amber.common.keys import Keys
 from amber.common.messages.core import Clock
+
+RTF_MAX = math.inf
+"""``--rtf max``: the sim adapts its real-time factor to its consumers (the sim's
+``adaptive`` parameters), from its ceiling down to what they keep up with."""
+
+
+def parse_real_time_factor(text: str) -> float:
+    """A ``--rtf`` value: a factor ≥ 0 (0: as fast as possible) or ``max`` (:data:`RTF_MAX`).
+
+    Raises:
+        argparse.ArgumentTypeError: anything else (so argparse reports it as a usage error).
+    """
+    if text.strip().lower() == "max":
+        return RTF_MAX
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0 or max, got {text!r}")
+    return value
+
+
+def format_real_time_factor(value: float) -> str:
+    """The ``--rtf`` argument for ``value`` (``max`` for :data:`RTF_MAX`)."""
+    return "max" if math.isinf(value) else f"{value:g}"
 
 
 class SimClock:

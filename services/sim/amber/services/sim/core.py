@@ -52,6 +52,7 @@ from amber.common.robot import (
     DepthMount,
 )
 from amber.common.world import World
+from amber.services.sim.adapt import AdaptiveRateConfig
 from amber.services.sim.errors import SimConfigError, TrajectoryError
 from amber.services.sim.model import FLOOR_GROUP, WHEEL_JOINTS, WORLD_GROUP, build_model
 from amber.services.sim.odometry import OdometryNoise, WheelOdometry
@@ -107,6 +108,8 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         seed: Seed of every random draw (noise, counts).
         safety_hz: Publish rate of ``sim/safety``.
         safety: The safety controller (true-geometry clearance, protective stop).
+        adaptive: The adaptive real-time factor: the node slows down when a consumer's
+            stamps lag behind sim time (:mod:`~amber.services.sim.adapt`).
     """
 
     timestep: float = 0.005
@@ -140,6 +143,7 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     seed: int = 0
     safety_hz: float = 10.0
     safety: SafetyConfig = msgspec.field(default_factory=SafetyConfig)
+    adaptive: AdaptiveRateConfig = msgspec.field(default_factory=AdaptiveRateConfig)
 
     def __post_init__(self) -> None:
         self.validate()

@@ -29,18 +29,21 @@ from typing import Any
 import msgspec
 
 from amber.common.bus import QueryServer, TypedPublisher, publisher_for, subscribe
+from amber.common.clock import parse_real_time_factor
 from amber.common.errors import ConfigError
 from amber.common.messages.core import (
     Ack,
     ControlReply,
     ControlRequest,
     JointTrajectory,
+    PoseWithCovariance,
     Twist,
 )
 from amber.common.node import NodeContext, run_node
 from amber.common.params import add_params_args, params_from_args
 from amber.common.topics import published_by
 from amber.common.world import load_world
+from amber.services.sim.adapt import AdaptiveRate
 from amber.services.sim.core import MAX_LIDAR_HZ, SimConfig, Simulation
 from amber.services.sim.errors import SimError
 from amber.services.sim.runner import CommandInbox, Pacer, SimRunner
@@ -73,8 +76,10 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     add_params_args(parser, SERVICE)
     parser.add_argument(
         "--rtf",
-        type=float,
-        help="real-time factor: 1, N, or 0 for as fast as possible (params: real_time_factor)",
+        type=parse_real_time_factor,
+        help="real-time factor: 1, N, 0 for as fast as possible, or max: adaptive, from "
+        "adaptive.max_factor down to what the consumers keep up with (params: "
+        "real_time_factor, adaptive)",
     )
     parser.add_argument("--seed", type=int, help="seed of every noise draw (params: seed)")
     parser.add_argument(
@@ -87,8 +92,10 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:
-    """The :class:`SimConfig` of the params file with the flags on top."""
-    if args.rtf is not None and not (math.isfinite(args.rtf) and args.rtf >= 0.0):
+    """The :class:`SimConfig` of the params file with the flags on top (``--rtf max``:
+    adaptation on, starting at ``adaptive.max_factor``)."""
+    rtf_max = args.rtf is not None and math.isinf(args.rtf)
+    if args.rtf is not None and not rtf_max and not (math.isfinite(args.rtf) and args.rtf >= 0.0):
         raise ConfigError(f"--rtf must be >= 0, got {args.rtf}")
     config = params_from_args(
         args,
@@ -97,10 +104,13 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         {
             "timestep": args.timestep,
             "lidar_hz": args.lidar_hz,
-            "real_time_factor": args.rtf,
+            "real_time_factor": None if rtf_max else args.rtf,
             "seed": args.seed,
+            "adaptive.enabled": True if rtf_max else None,
         },
     )
+    if rtf_max:
+        config = msgspec.structs.replace(config, real_time_factor=config.adaptive.max_factor)
     if args.noiseless:
         config = config.noiseless()
     return config.validate()
@@ -123,12 +133,31 @@ class SimNode:
         self.pacer = Pacer(sim.config.real_time_factor)
         self.inbox = CommandInbox()
         self.trajectories_rejected = 0
+        adaptive = sim.config.adaptive
+        self.adapt = (
+            AdaptiveRate(adaptive, sim.config.real_time_factor or adaptive.max_factor)
+            if adaptive.enabled
+            else None
+        )
+        if self.adapt is not None:
+            self.runner.real_time_factor = self.adapt.factor
+            self.pacer.set_rate(self.adapt.factor, sim.time)
         self._subscribers = [
-            subscribe(session, keys.sim_cmd_base_velocity, Twist, self.inbox.post_twist),
+            subscribe(session, keys.sim_cmd_base_velocity, Twist, self.on_twist),
             subscribe(
                 session, keys.sim_cmd_arm_trajectory, JointTrajectory, self.inbox.post_trajectory
             ),
         ]
+        if self.adapt is not None:
+            # Localisation's pose carries the stamp of the scan it came from: its lag.
+            self._subscribers.append(
+                subscribe(
+                    session,
+                    keys.localization_pose,
+                    PoseWithCovariance,
+                    self.on_pose,
+                )
+            )
         self._servers = [
             QueryServer(
                 session, keys.sim_cmd_arm_trajectory, JointTrajectory, self.on_trajectory_query
@@ -146,6 +175,19 @@ class SimNode:
             self.ctx.health.sim_time = self.sim.time
 
     # -------------------------------------------------------------- handlers
+    def on_twist(self, twist: Twist) -> None:
+        """Bus callback: hand the command to the sim thread; its stamp is the base
+        planner's lag while the base is driven."""
+        self.inbox.post_twist(twist)
+        if self.adapt is not None:
+            moving = twist.linear_x != 0.0 or twist.angular_z != 0.0
+            self.adapt.observe("base_command", twist.stamp, time.monotonic(), active=moving)
+
+    def on_pose(self, pose: PoseWithCovariance) -> None:
+        """Bus callback: localisation's lag behind the scans."""
+        assert self.adapt is not None
+        self.adapt.observe("localization", pose.stamp, time.monotonic())
+
     def on_trajectory_query(self, trajectory: JointTrajectory) -> Ack:
         """Query worker: execute on the sim thread, reply Ack or raise the rejection."""
         end_time = self.inbox.call(lambda: self.sim.execute_trajectory(trajectory))
@@ -170,6 +212,8 @@ class SimNode:
             self.pacer.reanchor(self.sim.time)
         elif request.command == "reset":
             runner.reset()
+            if self.adapt is not None:
+                self.adapt.reset()
             self.pacer.reanchor(self.sim.time)
             log.info("reset to t=0")
         elif request.command == "unlock_protective_stop":
@@ -180,6 +224,8 @@ class SimNode:
             if request.real_time_factor is None:
                 raise SimError("set_rtf needs real_time_factor", code="invalid_request")
             runner.real_time_factor = request.real_time_factor
+            if self.adapt is not None:
+                self.adapt.factor = request.real_time_factor
             self.pacer.set_rate(request.real_time_factor, self.sim.time)
             log.info("real-time factor set to %g", request.real_time_factor)
         return ControlReply(
@@ -235,7 +281,17 @@ class SimNode:
                 stop.wait(0.005)
                 continue
             runner.step()
+            if self.adapt is not None:
+                self._adapt()
             self.pacer.wait(self.sim.time, stop)
+
+    def _adapt(self) -> None:
+        assert self.adapt is not None
+        new = self.adapt.update(self.sim.time, time.monotonic())
+        if new is not None:
+            self.runner.real_time_factor = new
+            self.pacer.set_rate(new, self.sim.time)
+            log.debug("real-time factor adapted to %.2f", new)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,144 @@
+"""Adaptive real-time factor: the sim slows down when a consumer falls behind.
+
+A controller that runs its loop in sim time (the base planner at 20 Hz, localisation at
+the scan rate) keeps its deadlines only while its work per period takes less wall time
+than ``period / rtf``. When it does not, it skips periods or drops scans, and the mission
+changes with the machine's load. The sim sees that from the stamps consumers send back:
+
+* ``base_command``: the sim stamp of the latest ``sim/cmd/base_velocity`` (the control
+  tick that produced it), counted while the base is being driven (a non-zero command);
+* ``localization``: the scan stamp of the latest ``localization/pose``.
+
+``lag = sim time − stamp`` of each source, in sim s. A source silent for ``stale_wall_s``
+wall seconds (a stopped service, an idle planner) is left out, so a dead consumer never
+stalls the sim. Every ``period_s`` sim seconds the largest lag sets the factor
+(multiplicative decrease, multiplicative increase):
+
+* ``lag > lag_high_s``: ``rtf ← max(min_factor, rtf × decrease)``;
+* ``lag < lag_low_s``: ``rtf ← min(max_factor, rtf × increase)``;
+* in between: unchanged (a dead band, so the factor does not hunt).
+
+The lag a consumer shows is about its processing latency × rtf, so the factor settles
+where each consumer's latency in sim time stays within ``lag_high_s``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+
+import msgspec
+
+from amber.common.params import require
+
+
+class AdaptiveRateConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The adaptation law's parameters (module docstring).
+
+    Attributes:
+        enabled: Adapt the real-time factor to the consumers' lag (``--rtf max`` turns it
+            on); off, the sim paces at ``real_time_factor`` whatever the consumers do.
+        min_factor: Lowest factor the law goes down to, sim s per wall s.
+        max_factor: Highest factor the law goes up to, sim s per wall s (``--rtf max``
+            starts there).
+        lag_high_s: A consumer lag above this slows the sim down, sim s (3 scan periods
+            at 20 Hz: localisation has dropped at most two scans).
+        lag_low_s: Every consumer's lag below this lets the sim speed up, sim s.
+        decrease: Factor applied to the rate when a lag is above ``lag_high_s`` (< 1).
+        increase: Factor applied to the rate when every lag is below ``lag_low_s`` (> 1).
+        period_s: Sim seconds between two updates of the rate.
+        stale_wall_s: A source that sent nothing for this many wall seconds is left out
+            (an idle or stopped consumer), wall s.
+    """
+
+    enabled: bool = False
+    min_factor: float = 1.0
+    max_factor: float = 40.0
+    lag_high_s: float = 0.15
+    lag_low_s: float = 0.075
+    decrease: float = 0.8
+    increase: float = 1.05
+    period_s: float = 0.25
+    stale_wall_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        require(
+            0.0 < self.min_factor <= self.max_factor, "min_factor", "must be in (0, max_factor]"
+        )
+        require(math.isfinite(self.max_factor), "max_factor", "must be finite")
+        require(0.0 <= self.lag_low_s < self.lag_high_s, "lag_low_s", "must be in [0, lag_high_s)")
+        require(0.0 < self.decrease < 1.0, "decrease", "must be in (0, 1)")
+        require(self.increase > 1.0, "increase", "must be > 1")
+        require(self.period_s > 0.0, "period_s", "must be > 0")
+        require(self.stale_wall_s > 0.0, "stale_wall_s", "must be > 0")
+
+
+@dataclass
+class _Source:
+    stamp: float
+    wall: float
+    active: bool
+
+
+class AdaptiveRate:
+    """The adaptation law on the sim thread (no clock of its own: callers pass times).
+
+    Args:
+        config: The law's parameters.
+        initial: Starting factor, sim s per wall s (clamped to the law's range).
+    """
+
+    def __init__(self, config: AdaptiveRateConfig, initial: float) -> None:
+        self.config = config
+        self.factor = min(max(initial, config.min_factor), config.max_factor)
+        self._sources: dict[str, _Source] = {}
+        self._lock = threading.Lock()  # observe() runs on bus callbacks, update() on the sim
+        self._next_update = -math.inf
+        self.updates = 0
+        self.decreases = 0
+        self.max_lag_seen = 0.0
+
+    def observe(self, name: str, stamp: float, wall: float, *, active: bool = True) -> None:
+        """A consumer's message stamped ``stamp`` (sim s) arrived at ``wall`` (wall s);
+        ``active`` False: the source has nothing to keep up with (e.g. a zero command)."""
+        with self._lock:
+            self._sources[name] = _Source(stamp, wall, active)
+
+    def lag(self, sim_now: float, wall_now: float) -> float:
+        """Largest lag of the fresh, active sources, sim s (0 if none)."""
+        with self._lock:
+            sources = list(self._sources.values())
+        lags = [
+            sim_now - s.stamp
+            for s in sources
+            if s.active and wall_now - s.wall <= self.config.stale_wall_s
+        ]
+        return max(lags, default=0.0)
+
+    def update(self, sim_now: float, wall_now: float) -> float | None:
+        """Apply the law if ``period_s`` sim seconds passed; the new factor if it changed."""
+        if sim_now < self._next_update:
+            return None
+        self._next_update = sim_now + self.config.period_s
+        self.updates += 1
+        cfg = self.config
+        lag = self.lag(sim_now, wall_now)
+        self.max_lag_seen = max(self.max_lag_seen, lag)
+        if lag > cfg.lag_high_s:
+            new = max(cfg.min_factor, self.factor * cfg.decrease)
+            self.decreases += 1
+        elif lag < cfg.lag_low_s:
+            new = min(cfg.max_factor, self.factor * cfg.increase)
+        else:
+            return None
+        if new == self.factor:
+            return None
+        self.factor = new
+        return new
+
+    def reset(self) -> None:
+        """Forget every source (the sim was reset: old stamps are from another timeline)."""
+        with self._lock:
+            self._sources.clear()
+        self._next_update = -math.inf
