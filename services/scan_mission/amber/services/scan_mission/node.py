@@ -495,6 +495,10 @@ class BusArm:
                 self.ctx.keys.arm_planner_srv_ik,
                 IkRequest(pose=pose, mode="5dof", max_solutions=8),
                 IkReply,
+                # A planning query: its wall time is CPU time (the collision world's refresh
+                # and the IK restarts), so it gets a move's guard, not a round trip's 5 s; a
+                # starved planner that misses 5 s would be asked again while still busy.
+                timeout=self.wall_timeout,
             )
         except ServiceUnavailable as exc:
             raise DependencyUnavailable(f"arm planner IK: {exc.message}") from exc
