@@ -26,8 +26,9 @@ from amber.common.node import setup_logging
 from amber.common.session import SessionOptions, open_session
 from amber.cpu_meter import CpuMeter
 
-DEFAULT_RTF = "4"
-"""``amber demo``'s real-time factor (a ``--rtf`` value)."""
+DEFAULT_RTF = "max"
+"""``amber demo``'s real-time factor (a ``--rtf`` value): adaptive, as fast as every
+service keeps up (docs/ARCHITECTURE.md, "Time", why)."""
 
 
 def _free_port() -> int:
