@@ -16,6 +16,7 @@ import pytest
 from amber.common.bus import publisher_for, subscribe
 from amber.common.messages.core import Clock, PoseWithCovariance
 from amber.common.topics import topic
+from amber.services.sim.adapt import AdaptiveRateConfig
 
 pytestmark = pytest.mark.integration
 
@@ -103,7 +104,7 @@ def test_the_sim_slows_down_for_a_lagging_consumer_and_speeds_up_again(stack: An
         # Slow to 0.04 wall s per answer: the factor comes down to where it keeps up.
         consumer.work_s = WORK_WALL_S
         slowed = consumer.wait_factor(lambda f: f <= 0.15 / WORK_WALL_S * 1.3, timeout=20)
-        assert slowed >= 1.0
+        assert slowed >= AdaptiveRateConfig().min_factor
         # Quiet (e.g. the consumer stopped): after stale_wall_s it no longer holds the sim.
         consumer.answering = False
         assert consumer.wait_factor(lambda f: f >= CEILING, timeout=30) == CEILING

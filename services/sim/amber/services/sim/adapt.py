@@ -39,7 +39,8 @@ class AdaptiveRateConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True
     Attributes:
         enabled: Adapt the real-time factor to the consumers' lag (``--rtf max`` turns it
             on); off, the sim paces at ``real_time_factor`` whatever the consumers do.
-        min_factor: Lowest factor the law goes down to, sim s per wall s.
+        min_factor: Lowest factor the law goes down to, sim s per wall s (below real
+            time: at a load of 38 on the 2 cores localisation fell behind even at 1×).
         max_factor: Highest factor the law goes up to, sim s per wall s (``--rtf max``
             starts there).
         lag_high_s: A consumer lag above this slows the sim down, sim s (3 scan periods
@@ -53,7 +54,7 @@ class AdaptiveRateConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True
     """
 
     enabled: bool = False
-    min_factor: float = 1.0
+    min_factor: float = 0.25
     max_factor: float = 40.0
     lag_high_s: float = 0.15
     lag_low_s: float = 0.075
