@@ -219,7 +219,8 @@ def run_demo_mission(
             )
         evaluation = summary.get("evaluation")
         if evaluation:
-            print(f"  evaluation: {json.dumps(evaluation)[:400]}")
+            shown = {k: v for k, v in evaluation.items() if k != "drive_detector_true"}
+            print(f"  evaluation: {json.dumps(shown)[:600]}")
     return 0 if final.state == "completed" else 1
 
 

@@ -131,6 +131,9 @@ def figures(results_dir: Path, mission_id: str) -> dict[str, Any]:
         "arm_contacts": evaluation.get("arm_contacts"),
         "min_arm_clearance_m": evaluation.get("min_arm_clearance_m"),
         "protective_stops": evaluation.get("protective_stops"),
+        # Drive mode: the TRUE detector standoff while driving (evaluation only).
+        "drive_standoff_error_m_p95": evaluation.get("drive_standoff_error_m_p95"),
+        "drive_standoff_error_m_max": evaluation.get("drive_standoff_error_m_max"),
         "stations_visited": len(base_poses),
         "sim_duration_s": header.sim_elapsed,
         "time_budget_s": budget,
@@ -143,7 +146,7 @@ def figures(results_dir: Path, mission_id: str) -> dict[str, Any]:
         "cpu_cores_used": cpu.get("cpu_cores_used"),
         "load_average": cpu.get("load_average"),
         "mode": header.spec.mode,
-        "sweep_speed": header.spec.sweep_speed if header.spec.mode == "sweep" else None,
+        "sweep_speed": header.spec.sweep_speed if header.spec.mode in ("sweep", "drive") else None,
         "band": area.get("band"),
         "rows": len(summary.get("heights", [])),
         "readings": summary.get("readings", 0),
@@ -189,7 +192,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=None,
         help="sim real-time factor: N or max (default: amber demo's)",
     )
-    parser.add_argument("--mode", choices=("sweep", "stop"), default=None)
+    parser.add_argument("--mode", choices=("sweep", "stop", "drive"), default=None)
     parser.add_argument("--row-pitch", type=float, default=None, help="m")
     parser.add_argument("--band", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"))
     parser.add_argument("--sweep-speed", type=float, default=None, help="m/s")

@@ -186,7 +186,11 @@ class ServoGoal(Message, kw_only=True):
     (task-space velocity IK every control period, as MoveIt Servo does).
 
     The target starts at ``poses[0]`` at ``start_time`` and moves along the polyline through
-    ``poses`` at ``speed``; it then holds the last pose for ``hold_s``. In ``map`` the
+    ``poses`` at ``speed``; it then holds the last pose for ``hold_s``. With an ``anchor``
+    (a point fixed to ``base_link``) the target is instead the point of the polyline
+    nearest the anchor, moving with it: the detector keeps pace with the base whatever
+    its speed (stops included), and the goal ends ``hold_s`` after the anchor passes the
+    polyline's end (``map`` only). In ``map`` the
     servo compensates the base's motion from the localised pose brought forward with
     odometry (50 Hz), so the detector stays on a map-frame line while the base drives.
 
@@ -199,6 +203,8 @@ class ServoGoal(Message, kw_only=True):
         max_error: The goal aborts (``tracking_error``) if the detector is farther than
             this from the target after ``settle_s``, m.
         settle_s: Sim seconds allowed to bring the detector onto the target first.
+        anchor: ``[x, y, z]`` in ``base_link``, m, or empty (time-driven target).
+        timeout: Give up after this many sim seconds (0: no limit), s.
     """
 
     frame_id: ServoFrame = "map"
@@ -208,6 +214,8 @@ class ServoGoal(Message, kw_only=True):
     hold_s: NonNegative = 0.0
     max_error: Positive = 0.05
     settle_s: NonNegative = 1.0
+    anchor: Annotated[list[Finite], Meta(max_length=3)] = msgspec.field(default_factory=list)
+    timeout: NonNegative = 0.0
 
 
 class ServoResult(Message, kw_only=True):

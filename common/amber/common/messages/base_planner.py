@@ -96,12 +96,12 @@ class FollowGoal(Message, kw_only=True):
     not used) at ``speed``, backwards when negative (facing against the path's
     direction), ramping up and down at the follower's acceleration, and succeeds at the
     end. It aborts (``off_path``) if the base gets farther from the path than the
-    follower's bounds, and stops on a stale pose (``localization_stale``).
+    follower's bounds; on a stale pose it stops and waits for a fresh one.
 
     Attributes:
         path: At least two poses.
         speed: Signed speed along the path, m/s.
-        timeout: Give up after this many sim seconds (0 = the path's duration × 3 + 10).
+        timeout: Give up after this many sim seconds (0 = the path's duration × 5 + 30).
     """
 
     frame_id: FrameId = "map"

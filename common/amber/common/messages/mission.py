@@ -42,8 +42,10 @@ of that wall part); the reason says so."""
 #: Largest number of scan heights a spec may ask for.
 MAX_HEIGHTS = 64
 
-ScanMode = Literal["sweep", "stop"]
-"""``sweep``: continuous rows at a constant detector speed; ``stop``: stop and measure."""
+ScanMode = Literal["sweep", "stop", "drive"]
+"""``sweep``: continuous rows at a constant detector speed; ``stop``: stop and measure;
+``drive``: the base drives along each straight, free wall section while the arm servoes
+the detector along the row (sweep stations where it cannot drive)."""
 
 #: Default detector speed along a sweep row, m/s (chosen by measurement:
 #: docs/scan_mission.md, "Sweep speed").
@@ -72,7 +74,11 @@ class MissionSpec(Message, kw_only=True):
             the plan and summary as ``band``). Area coverage is scored on this band.
         mode: ``sweep`` (default): the detector moves along each row at ``sweep_speed``
             and every 0.1 s reading is stored with its path; ``stop``: the seed's
-            stop-and-measure, ``dwell`` seconds at every point.
+            stop-and-measure, ``dwell`` seconds at every point; ``drive``: along each
+            straight, free wall section the base drives parallel to the wall at
+            ``sweep_speed`` while the arm servoes the detector along the row, one pass
+            per row; the rest (corners, obstacles, short sections) is swept from
+            stations as in ``sweep``.
         sweep_speed: Constant detector speed along the rows in ``sweep`` mode, m/s
             (docs/scan_mission.md says how the default was chosen).
         standoff: Detector centre to wall distance, m. 0.12 by default, the value the

@@ -71,7 +71,7 @@ def test_stops_at_once_on_a_stale_pose_or_stale_joints(planner: ArmPlanner) -> N
         assert np.all(cmd.velocity == 0.0)
         np.testing.assert_array_equal(cmd.positions, q)
     # the trajectory of a halt holds the measured joints
-    trajectory = servo_trajectory(q, fresh.velocity, stale_pose, servo.config, planner.arm)
+    trajectory = servo_trajectory(q, stale_pose, servo.config, planner.arm)
     np.testing.assert_allclose(trajectory.points[-1].positions, q)
 
 

@@ -73,7 +73,6 @@ def _run(
     sim.set_arm_configuration(q0)
     path = ServoPath([start, facing_south(x0 + 0.5 + 2.0, ROW_Z)], target_speed)
     servo = ArmServo(planner.arm, planner.collision)
-    last_velocity = np.zeros(6)
     standoff, along, speeds, statuses = [], [], [], []
     t0 = sim.time
     pose_stamp = t0
@@ -90,10 +89,7 @@ def _run(
             target, velocity, base, odom.twist.twist.linear.x, odom.twist.twist.angular.z
         )
         command = servo.step(q, rel, twist, now=now, pose_stamp=pose_stamp, joint_stamp=joint_stamp)
-        sim.execute_trajectory(
-            servo_trajectory(q, last_velocity, command, servo.config, planner.arm)
-        )
-        last_velocity = command.velocity
+        sim.execute_trajectory(servo_trajectory(q, command, servo.config, planner.arm))
         sim.advance(PERIOD)
         true = sim.detector_pose()
         target_after, _ = path.at(sim.time - t0)

@@ -412,14 +412,16 @@ class ArmPlannerNode:
         self.refresh_environment()
         now = self.clock.now()
         started = goal.start_time if goal.start_time > now else now
-        end = started + path.duration + goal.hold_s
+        anchor = np.array(goal.anchor, dtype=np.float64) if len(goal.anchor) == 3 else None
+        if anchor is not None and goal.frame_id != "map":
+            raise InvalidRequest("an anchored servo target needs frame_id 'map'")
+        end = np.inf if anchor is not None else started + path.duration + goal.hold_s
         rate = Rate(self.clock, config.rate_hz)
         halts: dict[str, int] = {}
         errors: list[float] = []
         steps = 0
         next_refresh = now + config.world_refresh_s
         next_feedback = now
-        last_velocity = np.zeros(len(ARM_JOINTS))
         q = self.planner.current()
         try:
             while True:
@@ -447,11 +449,21 @@ class ArmPlannerNode:
                         if now - localised > config.correction_timeout_s:
                             pose_stamp = min(pose_stamp, localised)
                         linear, angular = self._base_twist
+                        if anchor is not None:
+                            point, velocity = _anchor_in_map(anchor, base, linear, angular)
+                            target_pose, target_velocity, progress = path.nearest(point, velocity)
+                            if (
+                                progress >= path.length - config.anchor_end_tolerance
+                                and end == np.inf
+                            ):
+                                end = now + goal.hold_s
                         target, twist = relative_target(
                             target_pose, target_velocity, base, linear, angular
                         )
                 else:
                     target, twist = target_pose, target_velocity
+                if goal.timeout > 0.0 and now - started > goal.timeout:
+                    raise ExecutionFailed(f"servo goal not done within {goal.timeout:.1f} sim s")
                 if now >= next_refresh:
                     self.refresh_environment()
                     next_refresh = now + config.world_refresh_s
@@ -469,10 +481,7 @@ class ArmPlannerNode:
                             f"tracking error {command.position_error:.3f} m exceeds "
                             f"{goal.max_error:.3f} m ({command.status})"
                         )
-                self.trajectory_pub.put(
-                    servo_trajectory(q, last_velocity, command, config, self.planner.arm)
-                )
-                last_velocity = command.velocity
+                self.trajectory_pub.put(servo_trajectory(q, command, config, self.planner.arm))
                 if now >= next_feedback:
                     next_feedback = now + 0.5
                     feedback(
@@ -565,6 +574,18 @@ class ArmPlannerNode:
             call(self.ctx.session, self.ctx.keys.sim_cmd_arm_trajectory, hold, Ack, timeout=2.0)
         except AmberError as exc:
             self.ctx.log.warning("could not stop the arm: %s", exc)
+
+
+def _anchor_in_map(
+    anchor: np.ndarray, base: SE2, linear: float, angular: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A ``base_link`` point in ``map`` and its velocity (m, m/s) with the base moving at
+    ``linear`` (along its heading) and ``angular`` (rad/s)."""
+    c, s = np.cos(base.yaw), np.sin(base.yaw)
+    r = np.array([c * anchor[0] - s * anchor[1], s * anchor[0] + c * anchor[1], 0.0])
+    point = np.array([base.x, base.y, 0.0]) + r + np.array([0.0, 0.0, anchor[2]])
+    velocity = np.array([c * linear, s * linear, 0.0]) + np.cross([0.0, 0.0, angular], r)
+    return point, velocity
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:

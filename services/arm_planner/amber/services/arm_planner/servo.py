@@ -78,6 +78,9 @@ class ServoConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             old: odometry carries the 50 Hz base pose between localisation updates, s.
         world_refresh_s: The collision world around the moving base is rebuilt this often
             while servoing, sim s.
+        anchor_end_tolerance: An anchored target has reached its path's end when the
+            anchor's foot point is this close to it, m (the base stops within its own
+            end tolerance).
         mode: ``5dof`` (position + detector axis, roll free) or ``6dof``.
     """
 
@@ -98,6 +101,7 @@ class ServoConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     stale_timeout_s: float = 0.1
     correction_timeout_s: float = 1.0
     world_refresh_s: float = 0.5
+    anchor_end_tolerance: float = 0.03
     mode: str = "5dof"
 
     def __post_init__(self) -> None:
@@ -356,17 +360,18 @@ class ArmServo:
 
 def servo_trajectory(
     q: FloatArray,
-    start_velocity: FloatArray,
     command: ServoCommand,
     config: ServoConfig,
     arm: ArmModel,
 ) -> JointTrajectory:
     """The joint command of one servo period as a short ``JointTrajectory`` (start on receipt).
 
-    From the measured joints ``q`` at the last commanded velocity, one period at the new
-    velocity, then a stop within the rest of ``horizon_s``: a new command replaces it
-    before the stop begins, and if none comes (the servo died, the link dropped) the arm
-    comes to rest by itself.
+    One period at the new velocity from the measured joints ``q``, then a stop within the
+    rest of ``horizon_s``: a new command replaces it before the stop begins, and if none
+    comes (the servo died, the link dropped) the arm comes to rest by itself. There is no
+    point at time 0: the command reaches the sim some milliseconds after ``q`` was
+    measured, and the sim starts it from the arm's state on receipt (its position and
+    velocity), as a UR controller's servo interface takes the next set-point.
     """
     dt = config.period
     rest = max(config.horizon_s - dt, dt)
@@ -375,11 +380,6 @@ def servo_trajectory(
     q1 = np.clip(q0 + v * dt, arm.lower, arm.upper)
     q2 = np.clip(q1 + v * (0.5 * rest), arm.lower, arm.upper)  # linear slow-down to rest
     points = [
-        JointTrajectoryPoint(
-            positions=[float(x) for x in q0],
-            velocities=[float(x) for x in start_velocity],
-            time_from_start=0.0,
-        ),
         JointTrajectoryPoint(
             positions=[float(x) for x in q1], velocities=[float(x) for x in v], time_from_start=dt
         ),

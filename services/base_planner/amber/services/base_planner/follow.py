@@ -133,6 +133,10 @@ class PathFollower:
         self._segment = 0
         self._command = 0.0
 
+    def hold(self) -> None:
+        """The base was stopped (e.g. on a stale pose): ramp up again from rest."""
+        self._command = 0.0
+
     def project(self, x: float, y: float) -> PathProjection:
         """The pose's projection on the path (segments searched from the last one on, so a
         path that passes near itself is followed in order)."""

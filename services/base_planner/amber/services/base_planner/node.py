@@ -374,7 +374,7 @@ class BasePlannerNode:
         config = self.params.follow
         follower = PathFollower(self._follow_points(goal), goal.speed, config)
         started = self.clock.now()
-        timeout = goal.timeout or follower.length / abs(goal.speed) * 3.0 + 10.0
+        timeout = goal.timeout or follower.length / abs(goal.speed) * 5.0 + 30.0
         rate = Rate(self.clock, config.rate_hz)
         laterals: list[float] = []
         next_feedback = -math.inf
@@ -391,7 +391,15 @@ class BasePlannerNode:
                     raise BasePlannerError(
                         f"path not followed to its end within {timeout:.1f} sim s", code="timeout"
                     )
-                pose = self.current_pose()  # raises NoPose when stale: the finally stops
+                try:
+                    pose = self.current_pose()
+                except NoPose:
+                    # Stale localisation: stop and wait for it (as navigate does); the
+                    # follower ramps up again from rest.
+                    self.stop_base()
+                    follower.hold()
+                    previous = now
+                    continue
                 out = follower.step(pose, max(now - previous, 1e-3))
                 previous = now
                 if out.done:

@@ -72,7 +72,7 @@ def _spec_from_args(args: argparse.Namespace) -> MissionSpec:
     return spec_from_mapping(data, source="command line")
 
 
-SCAN_MODES = ("sweep", "stop")
+SCAN_MODES = ("sweep", "stop", "drive")
 
 
 def add_scan_args(parser: argparse.ArgumentParser, *, mode_flag: bool = True) -> None:
@@ -87,7 +87,7 @@ def add_scan_args(parser: argparse.ArgumentParser, *, mode_flag: bool = True) ->
         dest="scan_mode",
         choices=SCAN_MODES,
         default=None,
-        help="sweep: continuous rows at --sweep-speed (default); stop: stop and measure",
+        help="sweep: continuous rows at --sweep-speed (default); stop: stop and measure; drive: the base drives along free wall sections while the arm servoes the detector on the row",
     )
     parser.add_argument(
         "--row-pitch", type=float, default=None, help="largest distance between rows, m (0.10)"
@@ -318,7 +318,7 @@ def _report(args: argparse.Namespace) -> int:
         PoissonMLEstimator,
         readings_from_rows,
     )
-    from amber.services.scan_mission.report import write_report
+    from amber.services.scan_mission.report import drive_standoff_errors, write_report
 
     with ResultsStore(store_path) as store:
         mission_id = args.mission_id or store.latest_mission()
@@ -337,6 +337,15 @@ def _report(args: argparse.Namespace) -> int:
             safety = {k: kept[k] for k in SAFETY_KEYS if k in kept}
             if safety:
                 evaluation = {**(evaluation or {}), **safety}
+            driven = kept.get("drive_detector_true")
+            if driven and args.world:
+                evaluation = {
+                    **(evaluation or {}),
+                    "drive_detector_true": driven,
+                    **drive_standoff_errors(
+                        driven, args.world, store.mission(mission_id).spec.standoff
+                    ),
+                }
         files = write_report(store, mission_id, folder, estimate=estimate, evaluation=evaluation)
     print(files.summary.parent)
     return 0

@@ -44,11 +44,23 @@ from amber.common.bus import (
 )
 from amber.common.clock import SimClock
 from amber.common.errors import AmberError, RemoteError, ServiceUnavailable, TimeoutExpired
-from amber.common.geometry import SE2, matrix_to_pose
+from amber.common.geometry import SE2, matrix_to_pose, se2_to_matrix3d
 from amber.common.history import StampedHistory, interpolate_array, interpolate_se2
 from amber.common.messages.actions import ActionStatus
-from amber.common.messages.arm_planner import IkReply, IkRequest, MoveGoal, MoveResult
-from amber.common.messages.base_planner import NavigateGoal, NavigateResult
+from amber.common.messages.arm_planner import (
+    IkReply,
+    IkRequest,
+    MoveGoal,
+    MoveResult,
+    ServoGoal,
+    ServoResult,
+)
+from amber.common.messages.base_planner import (
+    FollowGoal,
+    FollowResult,
+    NavigateGoal,
+    NavigateResult,
+)
 from amber.common.messages.core import (
     ControlReply,
     JointState,
@@ -262,6 +274,47 @@ class SafetyTracker:
                 "min_arm_clearance_m": self._min_clearance,
                 "safety_statuses": self._seen,
             }
+
+
+class DriveTruth:
+    """The TRUE detector positions while driving, for the evaluation block only (the sim's
+    ground-truth base pose times the measured joints' forward kinematics; nothing on the
+    mission's path reads them). :meth:`add_pass` samples a pass every ``period`` sim s."""
+
+    def __init__(self, kinematics: DetectorKinematics, period: float = 0.1) -> None:
+        self._lock = threading.Lock()
+        self.kinematics = kinematics
+        self.period = period
+        self.truth = pose_history()
+        self.positions: list[list[float]] = []
+
+    def on_truth(self, message: Odometry) -> None:
+        """``sim/ground_truth`` callback."""
+        self.truth.add(message.stamp, SE2.from_pose(message.pose.pose))
+
+    def add_pass(self, start: float, end: float, joints: StampedHistory[np.ndarray]) -> None:
+        """Sample the detector's true position over ``[start, end]`` sim s."""
+        out = []
+        for t in np.arange(start, end, self.period):
+            base = self.truth.at(float(t), before=0.05, after=0.05)
+            q = joints.at(float(t), before=0.05, after=0.05)
+            if base is None or q is None:
+                continue
+            state = JointState(stamp=float(t), name=list(ARM_JOINTS), position=list(q))
+            world = se2_to_matrix3d(base) @ self.kinematics.detector_in_base(state)
+            out.append([round(float(v), 4) for v in world[:3, 3]])
+        with self._lock:
+            self.positions.extend(out)
+
+    def evaluation(self) -> dict[str, object]:
+        """``drive_detector_true``: the sampled positions (m, ``map``), if any."""
+        with self._lock:
+            return {"drive_detector_true": list(self.positions)} if self.positions else {}
+
+    def begin(self) -> None:
+        """Start a mission (or its resume)."""
+        with self._lock:
+            self.positions = []
 
 
 class BusSensors:
@@ -540,6 +593,93 @@ class BusArm:
         return self._move(MoveGoal(planner="retreat"))
 
 
+class BusDriver:
+    """:class:`~amber.services.scan_mission.runner.Driver`: the base planner's ``follow``
+    and the arm planner's ``servo`` goals, started together and waited for together."""
+
+    def __init__(
+        self,
+        ctx: NodeContext,
+        clock: SimClock,
+        wall_timeout: float,
+        operator: OperatorLink,
+        truth: tuple[DriveTruth, StampedHistory[np.ndarray]] | None = None,
+    ) -> None:
+        self.truth = truth
+        self.follow = ActionClient(ctx.session, ctx.keys.base_planner_follow, FollowResult)
+        self.servo = ActionClient(ctx.session, ctx.keys.arm_planner_servo, ServoResult)
+        self.clock = clock
+        self.wall_timeout = wall_timeout
+        self.operator = operator
+
+    def drive(
+        self,
+        base_path: Sequence[SE2],
+        speed: float,
+        tool_path: Sequence[FloatArray],
+        start_time: float,
+        anchor: tuple[float, float, float],
+    ) -> tuple[float, float]:
+        self.operator.check()
+        length = float(
+            np.linalg.norm(
+                np.array([base_path[-1].x - base_path[0].x, base_path[-1].y - base_path[0].y])
+            )
+        )
+        servo_goal = ServoGoal(
+            frame_id="map",
+            poses=[matrix_to_pose(p) for p in tool_path],
+            speed=abs(speed),
+            hold_s=0.2,
+            settle_s=max(0.0, start_time - self.clock.now()) + 0.5,
+            max_error=0.2,  # a gross failure only: readings carry their measured paths
+            anchor=list(anchor),
+            timeout=length / max(abs(speed), 1e-3) * 5.0 + 60.0,
+        )
+        try:
+            servo_id = self.servo.send(servo_goal)
+        except ServiceUnavailable as exc:
+            raise DependencyUnavailable(f"arm planner: {exc.message}") from exc
+        except RemoteError as exc:
+            raise MoveFailed(f"servo rejected: {exc.code}: {exc.message}", code=exc.code) from exc
+        clock = self.clock
+        with contextlib.suppress(AmberError):  # a stalled clock: the follow goal will say
+            clock.sleep_until(start_time, wall_timeout=60.0)
+        follow_goal = FollowGoal(path=[p.to_pose() for p in base_path], speed=speed)
+        try:
+            follow_id = self.follow.send(follow_goal)
+            follow = wait_goal(self.follow, follow_id, self.wall_timeout, self.operator)
+        except (ServiceUnavailable, RemoteError) as exc:
+            with contextlib.suppress(AmberError):
+                self.servo.cancel(servo_id)
+            if isinstance(exc, ServiceUnavailable):
+                raise DependencyUnavailable(f"base planner: {exc.message}") from exc
+            raise MoveFailed(f"follow rejected: {exc.code}: {exc.message}", code=exc.code) from exc
+        try:
+            servo = wait_goal(self.servo, servo_id, self.wall_timeout, self.operator)
+        except ServiceUnavailable as exc:
+            raise DependencyUnavailable(f"arm planner: {exc.message}") from exc
+        if follow.state != "succeeded":
+            raise MoveFailed(
+                f"follow {follow.state}: {follow.error_code} {follow.error_message}".strip(),
+                code=follow.error_code or "move_failed",
+            )
+        if servo.state != "succeeded":
+            raise MoveFailed(
+                f"servo {servo.state}: {servo.error_code} {servo.error_message}".strip(),
+                code=servo.error_code or "move_failed",
+            )
+        try:
+            result = self.servo.result(servo)
+            span = (result.started, result.stamp)
+        except (RemoteError, msgspec.DecodeError, msgspec.ValidationError):
+            span = (start_time, clock.now())
+        if self.truth is not None:  # evaluation only
+            tracker, joints = self.truth
+            tracker.add_pass(*span, joints)
+        return span
+
+
 class BusSafety:
     """:class:`~amber.services.scan_mission.runner.ArmSafety` over ``sim/safety`` and
     ``sim/srv/unlock_protective_stop`` (the UR dashboard's "unlock protective stop")."""
@@ -631,6 +771,11 @@ def body(ctx: NodeContext) -> None:
     base = BusBase(ctx, params.move_timeout, operator)
     arm = BusArm(ctx, params.move_timeout, operator)
     kinematics = DetectorKinematics()
+    drive_truth = DriveTruth(kinematics)
+    truth_sub = subscribe(ctx.session, ctx.keys.sim_ground_truth, Odometry, drive_truth.on_truth)
+    driver = BusDriver(
+        ctx, clock, params.move_timeout, operator, (drive_truth, sensors.joint_history)
+    )
     state_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/state"))
     measurement_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/measurements"))
     runner_config = params.runner
@@ -665,6 +810,7 @@ def body(ctx: NodeContext) -> None:
 
     def make_runner(store: ResultsStore, mission_id: str) -> MissionRunner:
         sensors.safety.begin()
+        drive_truth.begin()
         return MissionRunner(
             store,
             mission_id,
@@ -678,6 +824,7 @@ def body(ctx: NodeContext) -> None:
             on_measurement=measurement_pub.put,
             true_pose=sensors.true_pose,
             safety=BusSafety(ctx, sensors.safety),
+            driver=driver,
         )
 
     estimator = SOURCE_ESTIMATORS.create(params.source_estimator, params.estimator)
@@ -686,7 +833,10 @@ def body(ctx: NodeContext) -> None:
             results_dir=Path(args.results_dir),
             station=params.station,
             estimator=estimator,
-            evaluation=lambda _store, _mission, _estimate: sensors.safety.evaluation(),
+            evaluation=lambda _store, _mission, _estimate: {
+                **(sensors.safety.evaluation() or {}),
+                **drive_truth.evaluation(),
+            },
         ),
         get_map=get_map,
         get_pose=get_pose,
@@ -707,7 +857,7 @@ def body(ctx: NodeContext) -> None:
                 state_pub.put(service.status(MissionRef()))
     finally:
         service.shutdown()
-        del servers, clock_sub
+        del servers, clock_sub, truth_sub
 
 
 def main(argv: list[str] | None = None) -> int:

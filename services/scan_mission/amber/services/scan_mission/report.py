@@ -300,6 +300,32 @@ def evaluate_sources(estimate: Estimate | None, world_path: str | Path) -> dict[
     }
 
 
+def drive_standoff_errors(
+    positions: Sequence[Sequence[float]], world_path: str | Path, standoff: float
+) -> dict[str, Any]:
+    """Detector standoff error while driving against the world's TRUE wall faces
+    (evaluation only): the distance of each true detector position from the nearest face,
+    minus the spec's standoff."""
+    from amber.common.world import load_world
+
+    faces = load_world(world_path).room.walls()
+    if not positions:
+        return {}
+    xy = np.asarray(positions, dtype=np.float64)[:, :2]
+    nearest = np.full(len(xy), np.inf)
+    for a, b in faces:
+        a_, b_ = np.asarray(a), np.asarray(b)
+        ab = b_ - a_
+        t = np.clip(((xy - a_) @ ab) / float(ab @ ab), 0.0, 1.0)
+        nearest = np.minimum(nearest, np.linalg.norm(xy - (a_ + t[:, None] * ab), axis=1))
+    errors = np.abs(nearest - standoff)
+    return {
+        "drive_samples": len(errors),
+        "drive_standoff_error_m_p95": float(np.percentile(errors, 95)),
+        "drive_standoff_error_m_max": float(np.max(errors)),
+    }
+
+
 def localisation_errors(base_poses: Sequence[Mapping[str, Any]]) -> dict[str, Any] | None:
     """Localised vs true base pose at the stations (when the sim's ground truth was seen)."""
     pairs = [p for p in base_poses if p.get("true_x") is not None]

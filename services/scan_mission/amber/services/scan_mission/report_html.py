@@ -325,7 +325,7 @@ def render_report_html(
         '<h2 id="evaluation">Evaluation against ground truth</h2>'
         "<p class=\"note\">Scored against the world file's true sources and the simulator's "
         "true base pose (evaluation only: no part of the mission read them).</p>"
-        + _key_values(evaluation)
+        + _key_values({k: v for k, v in evaluation.items() if k != "drive_detector_true"})
         if isinstance(evaluation, Mapping)
         else ""
     )

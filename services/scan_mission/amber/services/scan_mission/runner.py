@@ -48,6 +48,7 @@ from amber.common.geometry import SE2, matrix_to_quat, se2_to_matrix3d
 from amber.common.messages.core import JointState, LaserScan, RadiationReading
 from amber.common.messages.mission import MeasurementRecord, MissionProgress, MissionState
 from amber.common.robot import ARM_JOINTS, MOUNTS
+from amber.services.scan_mission.drive import DrivePass
 from amber.services.scan_mission.errors import (
     ARM_DEPENDENCY_CODES,
     BASE_DEPENDENCY_CODES,
@@ -146,6 +147,25 @@ class ArmMover(Protocol):
 
     def retreat(self) -> MoveTiming | None:
         """Move back along the last executed path to its start (after a protective stop)."""
+        ...
+
+
+class Driver(Protocol):
+    """Drive mode: base and arm together; raises ``MoveFailed`` or ``DependencyUnavailable``."""
+
+    def drive(
+        self,
+        base_path: Sequence[SE2],
+        speed: float,
+        tool_path: Sequence[FloatArray],
+        start_time: float,
+        anchor: tuple[float, float, float],
+    ) -> tuple[float, float]:
+        """From ``start_time`` (sim s) drive the base along ``base_path`` (``map``) at the
+        signed ``speed`` (m/s) while the arm servoes the detector on ``tool_path`` (4×4
+        poses in ``map``) at the point nearest ``anchor`` (``base_link``, m), bringing it
+        there first; returns the sim times (start, end) of the motion once both are
+        done."""
         ...
 
 
@@ -288,7 +308,9 @@ class MissionRunner:
         on_measurement: Callable[[MeasurementRecord], None] | None = None,
         true_pose: Callable[[], SE2 | None] | None = None,
         safety: ArmSafety | None = None,
+        driver: Driver | None = None,
     ) -> None:
+        self.driver = driver
         self.store = store
         self.safety = safety
         self.protective_stops: list[str] = []
@@ -334,6 +356,11 @@ class MissionRunner:
             self._set_state("running", "started")
             for point_id, reason in sorted(self.plan.blocked.items()):
                 self._store_outcome(self._points[point_id], "skipped", reason)
+            if self.spec.mode == "drive" and self.driver is not None:
+                for index, section in enumerate(self.plan.passes):
+                    if self.canceled:
+                        break
+                    self._drive_section(index, section)
             deferred: dict[int, list[int]] = {}
             for station in self.plan.stations:
                 if self.canceled:
@@ -463,7 +490,7 @@ class MissionRunner:
                     point, self._walls[point.wall_id], fitted, self.spec.standoff
                 ).point
             targets[point_id] = world_to_base @ target.tool_pose()
-        if self.spec.mode == "sweep":
+        if self.spec.mode in ("sweep", "drive"):  # drive: stations are its sweep fallback
             failed = self._sweep_station(station, pending, targets)
         else:
             failed = self._stop_station(pending, targets)
@@ -591,6 +618,100 @@ class MissionRunner:
             if pid in left and pid not in reasons:
                 reasons[pid] = "sweep: no reading within the point's cell"
         return [(pid, reasons[pid]) for pid in pending if pid in left]
+
+    # -------------------------------------------------------------- drive
+
+    def _drive_section(self, index: int, section: DrivePass) -> None:
+        """Drive one wall section, one pass per row (alternating direction), storing every
+        reading with its measured path; points left without a reading stay pending for
+        the sweep stations."""
+        assert self.driver is not None
+        done = self.store.done_point_ids(self.mission_id)
+        pending = [pid for pid in section.point_ids if pid not in done]
+        if not pending:
+            return
+        wall = self._walls[section.wall_id]
+        station = Station(
+            index=len(self.plan.stations) + index,
+            wall_id=wall.wall_id,
+            pose=section.base_pose(wall, section.u_start),
+            alternatives=[],
+            point_ids=list(section.point_ids),
+        )
+        self._station, self._wall = station.index, wall.wall_id
+        label = f"drive section {index + 1}/{len(self.plan.passes)} (wall {wall.wall_id})"
+        rows = sorted({round(self._points[pid].v, 6) for pid in pending}, reverse=True)
+        speed = self.spec.sweep_speed
+        left = set(pending)
+        began = self._now()
+        self._progress(f"{label}: driving to the start")
+        self._stow()
+        try:
+            self._call(
+                partial(self.base.navigate, station.pose, self.config.tolerances),
+                transient=BASE_DEPENDENCY_CODES,
+                ready=self._localisation_fresh,
+            )
+        except MoveFailed as exc:
+            log.warning("%s: start not reached (%s); left to the stations", label, exc.message)
+            return
+        began = self._spend("base_motion", began)
+        self._correction = SE2(0.0, 0.0, 0.0)
+        here = section.u_start  # the base's end of the section (it reverses every row)
+        queue = list(rows)
+        retried: set[float] = set()
+        while queue:
+            v = queue.pop(0)
+            if self.canceled:
+                return
+            forward = here == section.u_start
+            a, b = (section.u_start, section.u_end) if forward else (section.u_end, section.u_start)
+            # Onto the row by the planner (RRT-Connect if need be): the high and the low
+            # rows need different IK branches, which a servo cannot switch between.
+            localised = self._call(partial(self.sensors.pose_at, self._call(self.clock.now)))
+            self._localised = localised
+            first = section.tool_pose(wall, a, v, self.spec.standoff)
+            error = self._move_arm(np.linalg.inv(se2_to_matrix3d(localised)) @ first, False)
+            began = self._spend("repark_settle", began)
+            if error is not None:
+                # Once more at the end: the space beside the base may not have been seen by
+                # the depth cameras yet (unknown space is an obstacle to the planner).
+                log.warning("%s: arm could not reach row %.2f (%s)", label, v, error)
+                if v not in retried:
+                    retried.add(v)
+                    queue.append(v)
+                continue
+            base_path = [section.base_pose(wall, a), section.base_pose(wall, b)]
+            tool_path = [
+                section.tool_pose(wall, a, v, self.spec.standoff),
+                section.tool_pose(wall, b, v, self.spec.standoff),
+            ]
+            self._progress(f"{label}: row at {v:.2f} m ({len(queue)} more)")
+            now = self._call(self.clock.now)
+            lead = 0.3  # the servo takes over the standing arm before the base moves
+            try:
+                start, end = self._call(
+                    partial(
+                        self.driver.drive,
+                        base_path,
+                        speed if forward else -speed,
+                        tool_path,
+                        now + lead,
+                        (section.ahead, -(section.offset - self.spec.standoff), 0.0),
+                    ),
+                    transient=ARM_DEPENDENCY_CODES | BASE_DEPENDENCY_CODES,
+                )
+            except MoveFailed as exc:
+                log.warning("%s: row %.2f failed (%s)", label, v, exc.message)
+                self._recover_from_stop()
+                self._spend("sweep_dwell", began)
+                return
+            here = b
+            self._spend("sweep_dwell", began)
+            began = self._now()
+            readings = self._call(partial(self.sensors.readings_between, start, end))
+            row_ids = [pid for pid in pending if round(self._points[pid].v, 6) == v]
+            self._store_sweep(station, row_ids, readings, left)
 
     def _sweep_path(
         self, rows: list[list[int]], targets: dict[int, FloatArray]

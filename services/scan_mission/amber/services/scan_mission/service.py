@@ -17,6 +17,7 @@ import uuid
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,8 @@ from amber.common.messages.mission import (
     StartRequest,
     valid_mission_id,
 )
+from amber.common.robot import BASE
+from amber.services.scan_mission.drive import plan_passes
 from amber.services.scan_mission.errors import MissionBusy, MissionError, UnknownMission
 from amber.services.scan_mission.estimate import (
     PoissonMLEstimator,
@@ -40,7 +43,12 @@ from amber.services.scan_mission.estimate import (
 )
 from amber.services.scan_mission.report import write_report
 from amber.services.scan_mission.runner import MissionRunner
-from amber.services.scan_mission.stations import GridMap, StationConfig, plan_room
+from amber.services.scan_mission.stations import (
+    GridMap,
+    StationConfig,
+    footprint_free,
+    plan_room,
+)
 from amber.services.scan_mission.store import ResultsStore
 
 log = logging.getLogger("amber.scan_mission")
@@ -164,6 +172,18 @@ class MissionService:
             grid = self.get_map()
             pose = self.get_pose()
             plan = plan_room(grid, request.spec, pose, config=self.config.station)
+            if request.spec.mode == "drive":
+                turn_radius = BASE.circumscribed_radius + self.config.station.turn_clearance
+                plan.passes = plan_passes(
+                    partial(footprint_free, grid),
+                    lambda pose: bool(
+                        grid.clearance_at(np.array([[pose.x, pose.y]]))[0] >= turn_radius
+                    ),
+                    plan.walls,
+                    plan.points,
+                    request.spec,
+                    self.config.station.drive,
+                )
             if not plan.points:
                 raise MissionError("the plan has no scan points", code="planning_failed")
             with self._lock:

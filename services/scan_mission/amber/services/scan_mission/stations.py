@@ -36,6 +36,7 @@ from amber.common.geometry import SE2, quaternion_to_yaw
 from amber.common.messages.core import OccupancyGrid
 from amber.common.messages.mission import MissionSpec
 from amber.common.robot import BASE, MOUNTS, arm_base_transform
+from amber.services.scan_mission.drive import DriveConfig, DrivePass
 from amber.services.scan_mission.errors import PlanningError
 from amber.services.scan_mission.lines import LineSegment, SplitAndMerge, intersect_lines
 from amber.services.scan_mission.scan_points import ScanPoint, Wall, layout_chain, wall_ranges
@@ -338,6 +339,7 @@ class StationConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             narrowest row), so the base moves more often: at 0.30 the reach model gives
             0.40–1.62 m (13 rows at 0.10 m) and sections about 0.68 m apart.
         reach: The reach model stations are laid out with.
+        drive: Drive mode's wall sections (:mod:`.drive`).
     """
 
     front_clearance: float | None = None
@@ -349,6 +351,7 @@ class StationConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     max_alternatives: int = 4
     min_half_width: float = 0.40
     reach: ReachModel = msgspec.field(default_factory=ReachModel)
+    drive: DriveConfig = msgspec.field(default_factory=DriveConfig)
 
 
 @dataclass
@@ -393,6 +396,7 @@ class RoomPlan:
         ranges: Scannable (u0, u1) per wall id after corner trimming.
         heights: Row heights of the layout, m.
         band: Survey band ``(low, high)``, m (area coverage is scored on it).
+        passes: Drive mode's wall sections (:mod:`.drive`), driven before the stations.
     """
 
     walls: list[Wall]
@@ -403,6 +407,7 @@ class RoomPlan:
     ranges: dict[int, tuple[float, float]]
     heights: list[float] = field(default_factory=list)
     band: tuple[float, float] | None = None
+    passes: list[DrivePass] = field(default_factory=list)
 
 
 def footprint_free(grid: GridMap, pose: SE2, clearance: float) -> bool:

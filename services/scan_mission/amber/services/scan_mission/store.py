@@ -45,6 +45,7 @@ from amber.common.messages.mission import (
     MissionState,
     PointCounts,
 )
+from amber.services.scan_mission.drive import DrivePass
 from amber.services.scan_mission.errors import StoreError, UnknownMission
 from amber.services.scan_mission.scan_points import ScanPoint, Wall
 from amber.services.scan_mission.stations import BlockedPart, RoomPlan, Station
@@ -601,6 +602,7 @@ def plan_to_json(plan: RoomPlan) -> dict[str, Any]:
         "ranges": {str(k): list(v) for k, v in plan.ranges.items()},
         "heights": list(plan.heights),
         "band": list(plan.band) if plan.band is not None else None,
+        "passes": [p.to_json() for p in plan.passes],
     }
 
 
@@ -630,6 +632,7 @@ def plan_from_json(data: dict[str, Any]) -> RoomPlan:
         ranges={int(k): (float(v[0]), float(v[1])) for k, v in data["ranges"].items()},
         heights=[float(h) for h in data.get("heights") or []],
         band=(float(data["band"][0]), float(data["band"][1])) if data.get("band") else None,
+        passes=[DrivePass.from_json(p) for p in data.get("passes") or []],
     )
 
 

@@ -524,7 +524,8 @@ class Simulation:
 
         Timing: ``time_from_start`` counts from ``trajectory.stamp`` if that is in the
         future, else from now. A new trajectory replaces a running one, starting from the
-        arm's current configuration.
+        arm's current configuration (and, if its first point is in the future, its current
+        velocity: a streamed servo command continues the motion).
 
         Raises:
             TrajectoryError: (``unknown_joint``, ``joint_limit``, ``velocity_limit``,
@@ -545,6 +546,7 @@ class Simulation:
             position_range=self.index.arm_range,
             velocity_limit=ARM_VELOCITY_LIMIT,
             start_time=start,
+            current_velocities=np.array(self.data.qvel[self._arm_v]),
         )
         plan.set_feedforward_gain(self._arm_kv_over_kp)
         self._setpoints = SetpointTable(plan, now, self._dt)

@@ -158,6 +158,7 @@ def validate_trajectory(
     position_range: FloatArray,
     velocity_limit: FloatArray,
     start_time: float,
+    current_velocities: FloatArray | None = None,
 ) -> ArmTrajectory:
     """Check ``message`` and turn it into an :class:`ArmTrajectory` starting at ``start_time``.
 
@@ -167,6 +168,10 @@ def validate_trajectory(
         position_range: (6, 2) lower/upper joint limits, rad.
         velocity_limit: (6,) joint speed limits, rad/s.
         start_time: Sim time at which ``time_from_start`` = 0, s.
+        current_velocities: Arm joint velocities now, rad/s: the start knot's velocity
+            when the first point lies in the future and the points carry velocities (a
+            streamed command, e.g. a servo's, then continues the motion smoothly instead
+            of starting from rest); default rest.
 
     Raises:
         TrajectoryError: naming the point and joint of the first violation.
@@ -228,7 +233,12 @@ def validate_trajectory(
     else:
         knots_t = np.concatenate([[0.0], offsets])
         knots_q = np.vstack([current, positions])
-        knots_v = None if velocities is None else np.vstack([np.zeros(len(current)), velocities])
+        start_v = (
+            np.zeros(len(current))
+            if current_velocities is None
+            else np.asarray(current_velocities, dtype=np.float64)
+        )
+        knots_v = None if velocities is None else np.vstack([start_v, velocities])
 
     durations = np.diff(knots_t)
     if len(durations):
