@@ -465,7 +465,12 @@ class ArmPlannerNode:
                 if goal.timeout > 0.0 and now - started > goal.timeout:
                     raise ExecutionFailed(f"servo goal not done within {goal.timeout:.1f} sim s")
                 if now >= next_refresh:
-                    self.refresh_environment()
+                    # Only the cells around the arm at the base's new pose: integrating
+                    # clouds (and re-anchoring the octree on every localisation correction)
+                    # while driving would rebuild the octree every period.
+                    newest = self.odom.newest()
+                    if newest is not None:
+                        self.planner.refresh_world(newest[1])
                     next_refresh = now + config.world_refresh_s
                 with self.planner.lock:
                     command = servo.step(
