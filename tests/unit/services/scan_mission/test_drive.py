@@ -48,7 +48,8 @@ def test_every_wall_has_one_section_clear_of_the_corners() -> None:
         for u in (section.u_start, section.u_end):
             pose = section.base_pose(wall, u)
             assert grid.clearance_at(np.array([[pose.x, pose.y]]))[0] >= BASE.circumscribed_radius
-        assert section.u_start > 0.5 and section.u_end <= wall.length - spec.standoff
+        # the arm ahead of the detector keeps clear of the next wall
+        assert section.u_start > 0.5 and section.u_end <= wall.length - 0.3
         # the detector stays at the standoff on the wall's face, facing it
         tool = section.tool_pose(wall, section.u_start, 0.9, spec.standoff)
         assert abs(wall.distance(tool[:3, 3]) - spec.standoff) < 1e-9

@@ -298,7 +298,9 @@ class ArmPlanner:
         with self.lock:
             return self.world.set_map_from_odom(map_from_odom)
 
-    def refresh_world(self, odom_pose: SE2, q: FloatArray | None = None) -> None:
+    def refresh_world(
+        self, odom_pose: SE2, q: FloatArray | None = None, *, clear_body: bool = True
+    ) -> None:
         """Make the collision environment the octree's cells to avoid around the arm, with
         the base at ``odom_pose`` and the arm at ``q`` (default: current joints).
 
@@ -309,12 +311,14 @@ class ArmPlanner:
         from the collision world: a wall voxel next to the detector is a wall (dropping
         those let each plan move the arm into the hole it left, millimetres at a time).
         Only cells in the bodies fixed to the base (chassis, pedestal) are the robot's.
+        ``clear_body`` False skips the marking (the servo's periodic refresh while driving).
         """
         with self.lock:
             q = self.current() if q is None else np.asarray(q, dtype=np.float64)
             world = self.world
             base = world.base_in_map(odom_pose)
-            world.mark_unknown_free(self._body_points_map(q, base))
+            if clear_body:
+                world.mark_unknown_free(self._body_points_map(q, base))
             key = (world.version, tuple(np.round(base.as_tuple(), 4)))
             if key == self._cells_key:
                 return

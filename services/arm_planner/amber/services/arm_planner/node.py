@@ -470,7 +470,7 @@ class ArmPlannerNode:
                     # while driving would rebuild the octree every period.
                     newest = self.odom.newest()
                     if newest is not None:
-                        self.planner.refresh_world(newest[1])
+                        self.planner.refresh_world(newest[1], q, clear_body=False)
                     next_refresh = now + config.world_refresh_s
                 with self.planner.lock:
                     command = servo.step(

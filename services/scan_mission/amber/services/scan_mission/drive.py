@@ -46,6 +46,9 @@ class DriveConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         clearance: Base footprint margin kept free in the map along a section, m.
         step: Sampling step of the free-space check along the wall, m.
         min_length: Shorter sections are left to the sweep stations, m.
+        arm_ahead: The footprint shifted this far ahead must be free too, m: reaching to
+            the side, the UR5's elbow and forearm stand ahead of the detector, so a
+            section ends that much before a wall or obstacle ahead.
     """
 
     detector_ahead: float = 0.55
@@ -53,11 +56,13 @@ class DriveConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     clearance: float = 0.08
     step: float = 0.05
     min_length: float = 1.0
+    arm_ahead: float = 0.35
 
     def __post_init__(self) -> None:
         for name in ("detector_side", "step", "min_length"):
             require(getattr(self, name) > 0, name, "must be > 0")
         require(self.clearance >= 0, "clearance", "must be >= 0")
+        require(self.arm_ahead >= 0, "arm_ahead", "must be >= 0")
 
 
 @dataclass
@@ -138,7 +143,11 @@ def plan_passes(
         hi = max(p.u for p in mine)
         us = np.arange(lo, hi + 1e-9, c.step)
         probe = DrivePass(wall.wall_id, lo, hi, offset, c.detector_ahead)
-        free = [bool(is_free(probe.base_pose(wall, float(u)), c.clearance)) for u in us]
+        free = [
+            bool(is_free(probe.base_pose(wall, float(u)), c.clearance))
+            and bool(is_free(probe.base_pose(wall, float(u) + c.arm_ahead), c.clearance))
+            for u in us
+        ]
         run_start: float | None = None
         for u, ok in zip([*us, math.inf], [*free, False], strict=True):
             if ok and run_start is None:
