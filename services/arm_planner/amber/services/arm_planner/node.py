@@ -194,11 +194,15 @@ class ArmPlannerNode:
             return None
         return correction * newest[1], newest[0], stamp
 
-    def refresh_environment(self) -> None:
-        """Integrate each camera's newest cloud (if new) and rebuild the collision cells."""
+    def refresh_environment(self, *, reanchor: bool = True, clear_body: bool = True) -> None:
+        """Integrate each camera's newest cloud (if new) and rebuild the collision cells.
+
+        ``reanchor``: apply the localisation's newest ``map → odom`` first (rebuilds the
+        octree on a correction; the servo skips it while driving, where corrections come
+        every period). ``clear_body``: see :meth:`ArmPlanner.refresh_world`."""
         with self._map_lock:
             correction = self._map_from_odom
-        if correction is not None and self.planner.set_map_from_odom(correction):
+        if reanchor and correction is not None and self.planner.set_map_from_odom(correction):
             self.ctx.log.debug("occupancy octree re-anchored to %s", correction)
         for frame, latest in self.clouds.items():
             count = latest.count
@@ -214,7 +218,7 @@ class ArmPlannerNode:
             self._clouds_used[frame] = count
         newest = self.odom.newest()
         if newest is not None:
-            self.planner.refresh_world(newest[1])
+            self.planner.refresh_world(newest[1], clear_body=clear_body)
             self.ctx.log.debug("occupancy: %s", self.planner.world.stats)
 
     # -- services ---------------------------------------------------------------------
@@ -465,12 +469,11 @@ class ArmPlannerNode:
                 if goal.timeout > 0.0 and now - started > goal.timeout:
                     raise ExecutionFailed(f"servo goal not done within {goal.timeout:.1f} sim s")
                 if now >= next_refresh:
-                    # Only the cells around the arm at the base's new pose: integrating
-                    # clouds (and re-anchoring the octree on every localisation correction)
-                    # while driving would rebuild the octree every period.
-                    newest = self.odom.newest()
-                    if newest is not None:
-                        self.planner.refresh_world(newest[1], q, clear_body=False)
+                    # The cameras' new clouds and the cells around the arm at the base's
+                    # new pose; no re-anchoring (a rebuild of the octree on every
+                    # localisation correction while driving) and no clearing of the arm's
+                    # body (it would clear the wall's cells a few centimetres away).
+                    self.refresh_environment(reanchor=False, clear_body=False)
                     next_refresh = now + config.world_refresh_s
                 with self.planner.lock:
                     command = servo.step(

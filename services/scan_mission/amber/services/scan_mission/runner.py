@@ -255,6 +255,8 @@ class RunnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             not continue from (so its cell is measured before the arm moves on).
         line_extractor: Line extractor plugin of the station lidar fit (``LINE_EXTRACTORS``).
         lines: Split-and-merge parameters of the station lidar fit.
+        drive_look_rad: Drive mode: the base first stops at a section's start turned
+            this far towards the wall, so the depth cameras see the space beside it, rad.
     """
 
     tolerances: Tolerances = msgspec.field(default_factory=Tolerances)
@@ -275,6 +277,7 @@ class RunnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     still_readings_s: float = 0.3
     line_extractor: str = "split_and_merge"
     lines: SplitAndMerge = msgspec.field(default_factory=SplitAndMerge)
+    drive_look_rad: float = 0.6
 
 
 class MissionRunner:
@@ -646,12 +649,18 @@ class MissionRunner:
         began = self._now()
         self._progress(f"{label}: driving to the start")
         self._stow()
+        # First facing the wall diagonally, so the depth cameras see the space beside the
+        # base the arm is about to reach into (the planner treats unseen space as an
+        # obstacle); the stow request integrates that view. The ends are turnable poses.
+        look = SE2(station.pose.x, station.pose.y, station.pose.yaw - self.config.drive_look_rad)
         try:
-            self._call(
-                partial(self.base.navigate, station.pose, self.config.tolerances),
-                transient=BASE_DEPENDENCY_CODES,
-                ready=self._localisation_fresh,
-            )
+            for pose in (look, station.pose):
+                self._call(
+                    partial(self.base.navigate, pose, self.config.tolerances),
+                    transient=BASE_DEPENDENCY_CODES,
+                    ready=self._localisation_fresh,
+                )
+                self._stow()
         except MoveFailed as exc:
             log.warning("%s: start not reached (%s); left to the stations", label, exc.message)
             return
