@@ -1096,8 +1096,10 @@ def router_failure(
 
 # --------------------------------------------------------------------- network
 #: The link between the robot and the operator host: one-way delay, jitter, loss (each
-#: direction; ``tc netem`` on both ends of the veth pair).
+#: direction; ``tc netem`` on both ends of the veth pair, or the TAP relay's equivalent).
 NETEM = ("delay", "50ms", "10ms", "loss", "2%")
+#: The same link for :mod:`amber.bench.linkemu` (where the kernel has no netem).
+LINK = {"delay_ms": 50.0, "jitter_ms": 10.0, "loss": 0.02}
 #: Wall seconds the link stays down in the partition.
 PARTITION_S = 20.0
 #: Wall seconds after the cut by which the robot must have stopped: the Zenoh lease
@@ -1106,23 +1108,40 @@ STOP_GRACE_S = 6.0
 #: Displacement (m) and joint motion (rad) below which the robot counts as standing still.
 STILL_M = 0.01
 STILL_RAD = 0.01
+#: TCP connects timed across the link (its round trip, ``link_rtt_ms``).
+RTT_PROBES = 20
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30)
 
 
+def _ip_steps(steps: Sequence[Sequence[str]]) -> None:
+    for step in steps:
+        result = _ip(*step)
+        if result.returncode != 0:
+            raise RuntimeError(f"ip {' '.join(step)}: {result.stderr.strip()}")
+
+
 @dataclass
 class OperatorHost:
-    """A network namespace joined to this one by a veth pair (the operator's host)."""
+    """A network namespace joined to this one by an emulated link (the operator's host).
+
+    ``emulator`` says how the link's delay and loss are made: ``"netem"`` (a veth pair
+    with ``tc netem`` on both ends) or ``"tap_relay"`` (a TAP in each namespace and
+    :mod:`amber.bench.linkemu` forwarding frames between them, where the kernel has no
+    netem); ``netem_error`` is why netem could not be used.
+    """
 
     namespace: str
     robot_if: str
     operator_if: str
     robot_ip: str
     operator_ip: str
-    netem: bool = False
+    emulator: str = ""
     netem_error: str = ""
+    relay: subprocess.Popen[bytes] | None = None
+    relay_stats_file: Path | None = None
 
     def run(self, argv: Sequence[str], **kwargs: Any) -> subprocess.Popen[bytes]:
         """Start ``argv`` inside the operator's namespace."""
@@ -1135,6 +1154,56 @@ class OperatorHost:
         if result.returncode != 0:
             raise RuntimeError(f"ip link set {self.robot_if}: {result.stderr.strip()}")
 
+    def round_trips(self, count: int = RTT_PROBES) -> list[float | None]:
+        """Times (ms) of ``count`` TCP connects from the operator's side to a listener on
+        the robot's side: one round trip of the link each (None: the connect failed)."""
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as server:
+            server.bind((self.robot_ip, 0))
+            server.listen(count)
+            port = server.getsockname()[1]
+            probe = subprocess.Popen(
+                [
+                    "ip",
+                    "netns",
+                    "exec",
+                    self.namespace,
+                    sys.executable,
+                    "-m",
+                    "amber.bench.linkemu",
+                    "--probe",
+                    f"{self.robot_ip}:{port}",
+                    "--count",
+                    str(count),
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.DEVNULL,
+            )
+            server.settimeout(1.0)
+            while probe.poll() is None:
+                with contextlib.suppress(TimeoutError):
+                    conn, _ = server.accept()
+                    conn.close()
+            stdout = probe.stdout.read() if probe.stdout else b""
+        times = json.loads(stdout or b"[]")
+        return [None if t is None else round(1000.0 * t, 1) for t in times]
+
+    def stop_relay(self) -> dict[str, Any]:
+        """Stop the TAP relay (if any) and return its counters."""
+        if self.relay is None:
+            return {}
+        if self.relay.poll() is None:
+            self.relay.terminate()
+            try:
+                self.relay.wait(10)
+            except subprocess.TimeoutExpired:
+                self.relay.kill()
+                self.relay.wait(10)
+        self.relay = None
+        try:
+            return dict(json.loads(self.relay_stats_file.read_text()))  # type: ignore[union-attr]
+        except (OSError, ValueError):
+            return {}
+
 
 def namespaces_unavailable() -> str:
     """Why network namespaces cannot be made here ("" if they can)."""
@@ -1145,46 +1214,99 @@ def namespaces_unavailable() -> str:
     return ""
 
 
+def _netem_link(host: OperatorHost, netem: Sequence[str]) -> str:
+    """A veth pair with ``tc netem`` on both ends; "" on success, else why not (the
+    veth is removed again)."""
+    _ip_steps(
+        [
+            ["link", "add", host.robot_if, "type", "veth", "peer", "name", host.operator_if],
+            ["link", "set", host.operator_if, "netns", host.namespace],
+        ]
+    )
+    errors = []
+    for prefix, dev in (
+        ([], host.robot_if),
+        (["ip", "netns", "exec", host.namespace], host.operator_if),
+    ):
+        result = subprocess.run(
+            [*prefix, "tc", "qdisc", "add", "dev", dev, "root", "netem", *netem],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+        if result.returncode != 0:
+            errors.append(f"tc netem on {dev}: {result.stderr.strip()}")
+    if errors:
+        _ip("link", "del", host.robot_if)  # removes its peer too
+    return "; ".join(errors)
+
+
+def _tap_link(host: OperatorHost, log_dir: Path, seed: int) -> None:
+    """A TAP on each side and the relay between them (:mod:`amber.bench.linkemu`)."""
+    host.relay_stats_file = log_dir / f"linkemu-{host.robot_if}.json"
+    host.relay = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "amber.bench.linkemu",
+            "--tap",
+            host.robot_if,
+            "--tap",
+            host.operator_if,
+            "--delay-ms",
+            f"{LINK['delay_ms']:g}",
+            "--jitter-ms",
+            f"{LINK['jitter_ms']:g}",
+            "--loss",
+            f"{LINK['loss']:g}",
+            "--seed",
+            str(seed),
+            "--stats-file",
+            str(host.relay_stats_file),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+    )
+    ready = host.relay.stdout.readline() if host.relay.stdout else b""
+    if ready.strip() != b"ready":
+        err = host.relay.stderr.read().decode(errors="replace") if host.relay.stderr else ""
+        host.stop_relay()
+        raise RuntimeError(f"the TAP relay did not start: {err.strip()[-300:]}")
+    _ip_steps([["link", "set", host.operator_if, "netns", host.namespace]])
+
+
 @contextlib.contextmanager
-def operator_host(rng: random.Random, netem: Sequence[str] = NETEM) -> Iterator[OperatorHost]:
-    """Make the operator's namespace and the veth link; remove both on exit."""
+def operator_host(
+    rng: random.Random, log_dir: Path, netem: Sequence[str] = NETEM
+) -> Iterator[OperatorHost]:
+    """Make the operator's namespace and the emulated link (netem where the kernel has
+    it, else the TAP relay); remove both on exit."""
     tag = f"{rng.randrange(16**6):06x}"
     subnet = f"10.{rng.randrange(100, 250)}.{rng.randrange(256)}"
     host = OperatorHost(f"amber-op-{tag}", f"amr{tag}", f"amo{tag}", f"{subnet}.1", f"{subnet}.2")
     ns = ["netns", "exec", host.namespace, "ip"]
-    steps = [
-        ["netns", "add", host.namespace],
-        ["link", "add", host.robot_if, "type", "veth", "peer", "name", host.operator_if],
-        ["link", "set", host.operator_if, "netns", host.namespace],
-        ["addr", "add", f"{host.robot_ip}/24", "dev", host.robot_if],
-        ["link", "set", host.robot_if, "up"],
-        [*ns, "addr", "add", f"{host.operator_ip}/24", "dev", host.operator_if],
-        [*ns, "link", "set", host.operator_if, "up"],
-        [*ns, "link", "set", "lo", "up"],
-    ]
     try:
-        for step in steps:
-            result = _ip(*step)
-            if result.returncode != 0:
-                raise RuntimeError(f"ip {' '.join(step)}: {result.stderr.strip()}")
-        errors = []
-        for prefix, dev in (
-            ([], host.robot_if),
-            (["ip", "netns", "exec", host.namespace], host.operator_if),
-        ):
-            result = subprocess.run(
-                [*prefix, "tc", "qdisc", "add", "dev", dev, "root", "netem", *netem],
-                capture_output=True,
-                text=True,
-                timeout=30,
-            )
-            if result.returncode != 0:
-                errors.append(f"tc netem on {dev}: {result.stderr.strip()}")
-        host.netem = not errors
-        host.netem_error = "; ".join(errors)
+        _ip_steps([["netns", "add", host.namespace]])
+        host.netem_error = _netem_link(host, netem)
+        if host.netem_error:
+            _tap_link(host, log_dir, rng.randrange(2**31))
+            host.emulator = "tap_relay"
+        else:
+            host.emulator = "netem"
+        _ip_steps(
+            [
+                ["addr", "add", f"{host.robot_ip}/24", "dev", host.robot_if],
+                ["link", "set", host.robot_if, "up"],
+                [*ns, "addr", "add", f"{host.operator_ip}/24", "dev", host.operator_if],
+                [*ns, "link", "set", host.operator_if, "up"],
+                [*ns, "link", "set", "lo", "up"],
+            ]
+        )
         yield host
     finally:
-        _ip("link", "del", host.robot_if)  # removes its peer too
+        host.stop_relay()
+        _ip("link", "del", host.robot_if)  # removes its peer too (veth; a TAP goes with the relay)
         _ip("netns", "del", host.namespace)
 
 
@@ -1210,21 +1332,29 @@ def network(
     timeout_s: float = 1800.0,
     spec: mission.MissionSpec = KILL_SPEC,
     partition_s: float = PARTITION_S,
+    *,
+    rtf: float = 4.0,
+    one_mission: bool = False,
 ) -> dict[str, Any]:
     """The robot and the operator on two hosts: this namespace and one made for the
-    operator, joined by a veth pair with ``tc netem`` (:data:`NETEM`) on both ends.
+    operator, joined by an emulated link (:data:`NETEM`: ``tc netem`` on a veth pair
+    where the kernel has netem, else the TAP relay of :mod:`amber.bench.linkemu`;
+    ``link_emulator`` says which). ``link_rtt_ms`` are TCP connect times across it.
 
     The robot's stack runs here (router in this process, also listening on the robot's
     end of the link); the operator's console is ``amber mission start --wait`` in its
     namespace, a Zenoh client of the robot's router (``deploy/MULTI_HOST.md``). The
     mission service runs with ``--require-operator``.
 
-    * ``netem_mission_completed``: a mission started from the operator's side completes
-      (the console exits 0) with every planned point stored once.
+    * ``netem_mission_completed``: a mission started from the operator's side across the
+      emulated link completes (the console exits 0) with every planned point stored once.
     * ``partition_recovered``: during a second mission the link is cut for
       ``partition_s`` (robot end down). The mission must pause, the robot (sim ground
       truth, joint states) stand still from :data:`STOP_GRACE_S` after the cut until the
       link returns, and the mission complete after it with every point stored once.
+
+    ``one_mission`` (the integration test, to stay short): the cut happens during the
+    first mission, so one mission shows both.
     """
     from amber.processes import launch_pose_file
 
@@ -1233,6 +1363,7 @@ def network(
         return {"network_skipped": why}
     rng = random.Random(seed)
     results_dir = log_dir / "results"
+    log_dir.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
     out: dict[str, Any] = {}
     extra = {
@@ -1241,21 +1372,29 @@ def network(
         "require_operator": "1",
     }
     try:
-        host_cm = operator_host(rng)
+        host_cm = operator_host(rng, log_dir)
         host = host_cm.__enter__()
     except RuntimeError as exc:
         return {"network_skipped": f"cannot make the operator's namespace: {exc}"}
     try:
         port = int(free_endpoint().rsplit(":", 1)[1])
         robot_endpoint = f"tcp/{host.robot_ip}:{port}"
-        out["netem_applied"] = host.netem
-        if not host.netem:
+        out["link_emulator"] = host.emulator
+        out["link_spec"] = " ".join(NETEM)
+        if host.netem_error:
             out["netem_error"] = host.netem_error
+        rtt = host.round_trips()
+        finite = sorted(t for t in rtt if t is not None)
+        out.update(
+            link_rtt_ms=rtt,
+            link_rtt_ms_median=finite[len(finite) // 2] if finite else None,
+            link_rtt_failed=sum(t is None for t in rtt),
+        )
         with running_stack(
             KILL_SERVICES,
             log_dir,
             robot="relnet",
-            rtf=4.0,
+            rtf=rtf,
             extra=extra,
             listen_extra=[robot_endpoint],
         ) as stack:
@@ -1326,96 +1465,110 @@ def network(
                     return None
                 return proc.returncode
 
-            # --- a whole mission across the link
-            mission_id = f"netem-{uuid.uuid4().hex[:8]}"
-            proc, _log = console(mission_id)
-            code = finish(proc)
-            status = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
-            figures = store_figures(results_dir, mission_id, "netem")
-            completed = (
-                code == 0
-                and status is not None
-                and status.state == "completed"
-                and figures["lost_measurements"] == 0
-                and figures["duplicated_measurements"] == 0
-            )
-            lost = figures.pop("lost_measurements")
-            duplicated = figures.pop("duplicated_measurements")
-            out.update(
-                netem_mission_id=mission_id,
-                netem_console_exit=code,
-                netem_mission_state=status.state if status else "unknown",
-                netem_mission_completed=completed if host.netem else None,
-                veth_mission_completed=completed,
-                **figures,
-                netem_lost_measurements=lost,
-                netem_duplicated_measurements=duplicated,
-            )
+            def cut_during(mission_id: str) -> dict[str, Any]:
+                """Cut the link for ``partition_s`` after a third of the mission's points."""
+                states: list[str] = []
 
-            # --- the same mission with the link cut for partition_s
-            mission_id = f"cut-{uuid.uuid4().hex[:8]}"
-            proc, _log = console(mission_id)
-            states: list[str] = []
+                def poll(predicate: Callable[[mission.MissionProgress], bool]) -> bool:
+                    key = stack.keys.scan_mission_srv_status
+                    progress = _mission_call(stack, key, mission_id)
+                    if progress is not None and (not states or states[-1] != progress.state):
+                        states.append(progress.state)
+                    return progress is not None and predicate(progress)
 
-            def poll(predicate: Callable[[mission.MissionProgress], bool]) -> bool:
-                progress = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
-                if progress is not None and (not states or states[-1] != progress.state):
-                    states.append(progress.state)
-                return progress is not None and predicate(progress)
+                end_states = ("completed", "canceled", "failed")
+                if not _supervise_until(
+                    stack,
+                    lambda: poll(lambda p: p.points.planned > 0 or p.state in end_states),
+                    600.0,
+                ):
+                    return {"network_error": "the partition mission was not planned"}
+                planned = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
+                target = max(1, (planned.points.planned if planned else 3) // 3)
+                _supervise_until(
+                    stack,
+                    lambda: poll(lambda p: p.points.done >= target or p.state in end_states),
+                    timeout_s,
+                )
+                cut_at = time.monotonic()
+                host.link(up=False)
+                paused_during_cut = False
+                try:
+                    # Waits for the pause (a condition); the cut itself lasts partition_s.
+                    while time.monotonic() - cut_at < partition_s:
+                        stack.supervisor.poll()
+                        paused_during_cut |= poll(lambda p: p.state == "paused")
+                        time.sleep(0.5)  # status poll period during the cut
+                finally:
+                    host.link(up=True)
+                restored_at = time.monotonic()
+                moved, turned = _still(samples, cut_at + STOP_GRACE_S, restored_at)
+                return {
+                    "paused": paused_during_cut,
+                    "moved": moved,
+                    "turned": turned,
+                    "states": states,
+                }
 
-            end_states = ("completed", "canceled", "failed")
-            if not _supervise_until(
-                stack, lambda: poll(lambda p: p.points.planned > 0 or p.state in end_states), 600.0
-            ):
-                return {**out, "network_error": "the partition mission was not planned"}
-            planned = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
-            target = max(1, (planned.points.planned if planned else 3) // 3)
-            _supervise_until(
-                stack,
-                lambda: poll(lambda p: p.points.done >= target or p.state in end_states),
-                timeout_s,
-            )
-            cut_at = time.monotonic()
-            host.link(up=False)
-            paused_during_cut = False
-            try:
-                while time.monotonic() - cut_at < partition_s:
-                    stack.supervisor.poll()
-                    paused_during_cut |= poll(lambda p: p.state == "paused")
-                    time.sleep(0.5)  # status poll period during the cut
-            finally:
-                host.link(up=True)
-            restored_at = time.monotonic()
-            moved, turned = _still(samples, cut_at + STOP_GRACE_S, restored_at)
-            code = finish(proc)
-            status = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
-            figures = store_figures(results_dir, mission_id, "partition")
-            lost = figures.pop("lost_measurements")
-            duplicated = figures.pop("duplicated_measurements")
-            still = moved <= STILL_M and turned <= STILL_RAD
-            out.update(
-                partition_mission_id=mission_id,
-                partition_s=partition_s,
-                partition_paused=paused_during_cut,
-                partition_robot_still=still,
-                partition_moved_m=round(moved, 4),
-                partition_joints_moved_rad=round(turned, 4),
-                partition_console_exit=code,
-                partition_mission_state=status.state if status else "unknown",
-                partition_states_seen=states,
-                **figures,
-                partition_lost_measurements=lost,
-                partition_duplicated_measurements=duplicated,
-                partition_recovered=paused_during_cut
-                and still
-                and code == 0
-                and status is not None
-                and status.state == "completed"
-                and lost == 0
-                and duplicated == 0,
-            )
+            def run_mission(prefix: str, cut: bool) -> dict[str, Any]:
+                mission_id = f"{prefix}-{uuid.uuid4().hex[:8]}"
+                proc, _log = console(mission_id)
+                partition = cut_during(mission_id) if cut else {}
+                if "network_error" in partition:
+                    finish(proc)
+                    return partition
+                code = finish(proc)
+                status = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
+                figures = store_figures(results_dir, mission_id, prefix)
+                lost = figures.pop("lost_measurements")
+                duplicated = figures.pop("duplicated_measurements")
+                completed = (
+                    code == 0
+                    and status is not None
+                    and status.state == "completed"
+                    and lost == 0
+                    and duplicated == 0
+                )
+                result: dict[str, Any] = {
+                    f"{prefix}_mission_id": mission_id,
+                    f"{prefix}_console_exit": code,
+                    f"{prefix}_mission_state": status.state if status else "unknown",
+                    **figures,
+                    f"{prefix}_lost_measurements": lost,
+                    f"{prefix}_duplicated_measurements": duplicated,
+                    f"{prefix}_completed": completed,
+                }
+                if cut:
+                    still = partition["moved"] <= STILL_M and partition["turned"] <= STILL_RAD
+                    result.update(
+                        partition_s=partition_s,
+                        partition_paused=partition["paused"],
+                        partition_robot_still=still,
+                        partition_moved_m=round(partition["moved"], 4),
+                        partition_joints_moved_rad=round(partition["turned"], 4),
+                        partition_states_seen=partition["states"],
+                        partition_recovered=partition["paused"] and still and completed,
+                    )
+                return result
+
+            # --- a whole mission across the emulated link (with the cut: one_mission)
+            first = run_mission("netem", cut=one_mission)
+            out.update(first)
+            if "network_error" in first:
+                return out
+            out["netem_mission_completed"] = first["netem_completed"]
+            if not one_mission:
+                # --- the same mission with the link cut for partition_s
+                out.update(run_mission("partition", cut=True))
+        out["link_relay_counters"] = host.stop_relay()
     finally:
         host_cm.__exit__(None, None, None)
+    counters = out.get("link_relay_counters") or {}
+    frames = sum(counters.get(d, {}).get("frames_in", 0) for d in ("a_to_b", "b_to_a"))
+    dropped = sum(counters.get(d, {}).get("dropped", 0) for d in ("a_to_b", "b_to_a"))
+    if frames:
+        out["link_frames"] = frames
+        out["link_loss_observed"] = round(dropped / frames, 4)
     out["network_wall_s"] = round(time.monotonic() - started, 1)
     return out
 

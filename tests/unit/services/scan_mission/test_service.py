@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -206,3 +207,90 @@ def test_resume_right_after_cancel_waits_for_the_report_instead_of_failing(
         gate.set()
         report_gate.set()
         service.shutdown()
+
+
+class FillingArm(FakeArm):
+    """Fills the store's "disk" after ``after`` arm moves: SQLite's ``max_page_count``
+    set to the database's size, so the next write that needs a page fails with
+    SQLITE_FULL, the error a full file system gives."""
+
+    def __init__(self, robot: FakeRobot, store: ResultsStore, after: int) -> None:
+        super().__init__(robot)
+        self.store, self.after, self.moves = store, after, 0
+
+    def move_to(
+        self, tool_pose: np.ndarray, *, planner: str = "rrt_connect", ik_seed: int = 0
+    ) -> None:
+        self.moves += 1
+        if self.moves == self.after:
+            pages = self.store._db.execute("PRAGMA page_count").fetchone()[0]
+            self.store._db.execute(f"PRAGMA max_page_count = {pages}")
+        super().move_to(tool_pose, planner=planner, ik_seed=ik_seed)
+
+
+def test_a_full_disk_stops_the_mission_naming_the_disk_and_resume_completes_it(
+    tmp_path: Path,
+) -> None:
+    robot = FakeRobot(
+        outline=ROOM, sources=[PointSource((3.03, 1.2, 0.9), 5.0)], pose=SE2(1.5, 1.2, 0.0)
+    )
+    grid = rasterise(ROOM)
+    fill = [True]
+
+    def make_runner(store: ResultsStore, mission_id: str) -> MissionRunner:
+        parts = fakes(robot)
+        if fill[0]:
+            parts["arm"] = FillingArm(robot, store, after=4)
+        return MissionRunner(store, mission_id, **parts)  # type: ignore[arg-type]
+
+    service = MissionService(
+        ServiceConfig(results_dir=tmp_path),
+        get_map=lambda: grid,  # type: ignore[arg-type,return-value]
+        get_pose=lambda: robot.pose,
+        make_runner=make_runner,
+    )
+    try:
+        service.start(StartRequest(spec=SPEC, mission_id="full"))
+        assert service.wait(60)
+        status = service.status(MissionRef(mission_id="full"))
+        assert status.state == "failed" and status.error_code == "disk_full", status
+        assert "results disk full" in status.detail and str(tmp_path.resolve()) in status.detail
+        assert "free of" in status.detail  # the file system's free space is stated
+        assert [m.state for m in service.list(ListRequest()).missions] == ["failed"]
+        assert 0 < status.points.done < status.points.planned
+        assert not (tmp_path / "full" / "report.html").exists()  # no report on a full disk
+        db = service.store._db
+        assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        # space freed: the same mission resumes from its stored points and completes
+        db.execute("PRAGMA max_page_count = 1073741823")
+        fill[0] = False
+        service.resume(MissionRef(mission_id="full"))
+        assert service.wait(60)
+        final = service.status(MissionRef(mission_id="full"))
+        assert final.state == "completed" and final.points.done == final.points.planned
+        ids = [int(r["point_id"]) for r in service.store.rows("full")]
+        assert len(ids) == len(set(ids)) == final.points.planned  # none lost, none doubled
+        assert (tmp_path / "full" / "report.html").is_file()
+    finally:
+        service.shutdown()
+
+
+def test_a_stop_does_not_wait_for_a_report_longer_than_its_budget(tmp_path: Path) -> None:
+    service = _service(tmp_path)
+    service.config.stop_report_wait_s = 0.5
+    drawing, release = threading.Event(), threading.Event()
+
+    def stuck_report(mission_id: str, out_dir: Path | None = None) -> Path:
+        drawing.set()
+        release.wait(60)  # a report that takes long (matplotlib on a busy machine)
+        return tmp_path
+
+    service.write_report = stuck_report  # type: ignore[method-assign]
+    service.start(StartRequest(spec=SPEC, mission_id="s"))
+    assert drawing.wait(60)
+    began = time.monotonic()
+    service.shutdown(timeout=5.0)
+    try:
+        assert time.monotonic() - began < 2.0  # the report's 0.5 s, not its minute
+    finally:
+        release.set()

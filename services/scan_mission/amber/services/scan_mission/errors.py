@@ -23,6 +23,16 @@ class StoreError(MissionError):
     code = "store_error"
 
 
+class DiskFull(StoreError):
+    """The results store's file system is full: nothing more can be stored.
+
+    The message names the directory, the file system it is on and its free space. The
+    mission stops (its stored state stays resumable: ``resume`` once space is freed).
+    """
+
+    code = "disk_full"
+
+
 class UnknownMission(MissionError):
     """No mission with that id is stored."""
 

@@ -53,6 +53,7 @@ from amber.services.scan_mission.errors import (
     ARM_DEPENDENCY_CODES,
     BASE_DEPENDENCY_CODES,
     DependencyUnavailable,
+    DiskFull,
     MissionError,
     MoveFailed,
 )
@@ -340,6 +341,8 @@ class MissionRunner:
         self._correction = SE2(0.0, 0.0, 0.0)
         self._budget: dict[str, float] = {}
         self._localised = SE2(0.0, 0.0, 0.0)
+        self.unstored_end: MissionProgress | None = None
+        """How the run ended when that could not be stored (a full disk), else None."""
 
     # ------------------------------------------------------------ control
 
@@ -353,7 +356,33 @@ class MissionRunner:
         return self._cancel.is_set()
 
     def run(self) -> MissionState:
-        """Visit every station with points that have no row yet; return the final state."""
+        """Visit every station with points that have no row yet; return the final state.
+
+        A full results disk stops the run at the first write that fails: ``failed`` with
+        code ``disk_full`` and the disk named, told through ``on_progress`` and
+        :attr:`unstored_end` only (the store cannot take it). The stored state is the last
+        one written, so ``resume`` continues once space is freed; no point is lost or
+        doubled (each row is one transaction).
+        """
+        try:
+            return self._run()
+        except DiskFull as exc:
+            progress = msgspec.structs.replace(
+                self.store.progress(self.mission_id),  # reads still work on a full disk
+                state="failed",
+                stamp=max(0.0, self._now()),
+                station=self._station,
+                stations=len(self.plan.stations),
+                wall_id=self._wall,
+                detail=f"{exc.message[:4000]}; free space, then resume",
+                error_code=exc.code,
+            )
+            self.unstored_end = progress
+            if self.on_progress is not None:
+                self.on_progress(progress)
+            return "failed"
+
+    def _run(self) -> MissionState:
         sim_start, wall_start = self._now(), time.monotonic()
         try:
             self._set_state("running", "started")
@@ -389,6 +418,8 @@ class MissionRunner:
             self._stow()
             self._finish("completed", "all stations visited", "", sim_start, wall_start)
             return "completed"
+        except DiskFull:
+            raise
         except MissionError as exc:
             self._finish("failed", exc.message, exc.code, sim_start, wall_start)
             return "failed"

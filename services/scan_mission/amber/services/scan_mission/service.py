@@ -11,11 +11,12 @@ and ``make_runner`` (a runner wired to the base, arm and sensors). When a missio
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 import time
 import uuid
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -71,6 +72,48 @@ def mission_readings(rows: list[dict[str, Any]], sweep_readings: list[dict[str, 
     )
 
 
+class ReportWorker:
+    """One daemon thread that draws every report, in order.
+
+    One thread because matplotlib caches an open font per thread (its font cache is
+    keyed by thread id): drawing each report on its mission's own thread left one more
+    font file open, and its memory held, per mission (seen in the reliability soak). A
+    daemon thread, not a ``ThreadPoolExecutor``, because the executor's workers are
+    joined at interpreter exit: a SIGTERM while a report was drawn (seconds on a busy
+    machine) then outlasted the supervisor's stop deadline and got the service SIGKILLed.
+    """
+
+    def __init__(self) -> None:
+        self._queue: queue.Queue[tuple[Future[Any], Callable[[], Any]] | None] = queue.Queue()
+        self._thread = threading.Thread(target=self._work, name="report", daemon=True)
+        self._thread.start()
+
+    def submit(self, fn: Callable[[], Any]) -> Future[Any]:
+        """Queue ``fn``; its future holds the result or the exception."""
+        future: Future[Any] = Future()
+        self._queue.put((future, fn))
+        return future
+
+    def _work(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            future, fn = item
+            if not future.set_running_or_notify_cancel():
+                continue
+            try:
+                future.set_result(fn())
+            except BaseException as exc:  # handed to whoever waits on the future
+                future.set_exception(exc)
+
+    def shutdown(self, timeout: float) -> bool:
+        """Stop after the queued reports, waiting at most ``timeout`` wall s; True if done."""
+        self._queue.put(None)
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+
 #: File name of the results database inside the results directory.
 STORE_NAME = "results.sqlite"
 #: Wall seconds a start/resume waits for the ended mission's report to be written.
@@ -87,12 +130,16 @@ class ServiceConfig:
         estimator: Source estimator (algorithm slot).
         evaluation: Optional callable giving a report's ``evaluation`` block (ground truth
             is only available in simulation; never used by the pipeline itself).
+        stop_report_wait_s: Wall seconds a stop (SIGTERM) waits for a report still being
+            drawn before the service exits without it (``amber mission report`` redraws
+            it from the store); below the supervisor's stop deadline.
     """
 
     results_dir: Path = Path("results")
     station: StationConfig = field(default_factory=StationConfig)
     estimator: SourceEstimator = field(default_factory=PoissonMLEstimator)
     evaluation: Callable[[ResultsStore, str, Any], dict[str, Any] | None] | None = None
+    stop_report_wait_s: float = 3.0
 
 
 class MissionService:
@@ -119,14 +166,12 @@ class MissionService:
         self._latest: dict[str, MissionProgress] = {}
         # Missions accepted but not (yet) stored: planning, or planning failed.
         self._unplanned: dict[str, MissionProgress] = {}
+        # Missions whose end could not be stored (a full disk): their state until resumed.
+        self._unstored: dict[str, MissionProgress] = {}
         self._cancel_planning = threading.Event()
         # Set once the running mission has ended and only its report is left to write.
         self._reporting = threading.Event()
-        # Every report is drawn on this one thread: matplotlib caches an open font per
-        # thread (its font cache is keyed by thread id), so drawing each report on its
-        # mission's own thread left one more font file open, and its memory held, per
-        # mission (seen in the reliability soak).
-        self._report_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="report")
+        self._report_thread = ReportWorker()
 
     # ------------------------------------------------------------ handlers
 
@@ -251,6 +296,9 @@ class MissionService:
         latest = self._latest.get(mission_id)
         if latest is not None and mission_id == self._current and self._alive():
             return latest
+        unstored = self._unstored.get(mission_id)
+        if unstored is not None:
+            return unstored
         return self.store.progress(mission_id)
 
     def note_progress(self, progress: MissionProgress) -> None:
@@ -274,7 +322,10 @@ class MissionService:
     def list(self, request: ListRequest) -> MissionListing:
         """Stored missions, newest first."""
         unplanned = list(reversed(self._unplanned.values()))
-        stored = [self.store.progress(m) for m in self.store.mission_ids(request.limit)]
+        stored = [
+            self._unstored.get(m) or self.store.progress(m)
+            for m in self.store.mission_ids(request.limit)
+        ]
         return MissionListing(missions=(unplanned + stored)[: request.limit])
 
     # ------------------------------------------------------------- running
@@ -287,14 +338,27 @@ class MissionService:
         return not self._alive()
 
     def shutdown(self, timeout: float = 30.0) -> None:
-        """Cancel the running mission, wait for it, close the store."""
+        """Cancel the running mission, wait (at most ``timeout`` wall s) for it to end,
+        give a report being drawn ``stop_report_wait_s``, close the store."""
         with self._lock:
             runner = self._runner
             self._cancel_planning.set()
         if runner is not None and self._alive():
             runner.cancel()
-        self.wait(timeout)
-        self._report_thread.shutdown(wait=True)
+        deadline = time.monotonic() + timeout
+        thread = self._thread
+        while thread is not None and thread.is_alive() and not self._reporting.is_set():
+            thread.join(min(0.1, max(0.0, deadline - time.monotonic())))
+            if time.monotonic() >= deadline:
+                break
+        if not self._report_thread.shutdown(self.config.stop_report_wait_s):
+            log.warning(
+                "stopping without the report of mission %s (still being drawn): "
+                "`amber mission report %s` draws it from the store",
+                self._current,
+                self._current,
+            )
+            return  # the report thread still reads the store: the process exit closes it
         self.store.close()
 
     def _alive(self) -> bool:
@@ -322,6 +386,7 @@ class MissionService:
         return latest
 
     def _launch(self, mission_id: str) -> None:
+        self._unstored.pop(mission_id, None)
         runner = self.make_runner(self.store, mission_id)
         self._runner = runner
         self._current = mission_id
@@ -341,8 +406,12 @@ class MissionService:
                 mission_id, "failed", "internal error (see the service log)", "internal_error"
             )
         self._reporting.set()
+        if runner.unstored_end is not None:
+            self._unstored[mission_id] = runner.unstored_end
+            log.error("mission %s stopped: %s", mission_id, runner.unstored_end.detail)
+            return  # no report: it could not be written either (resume writes it)
         try:
-            self._report_thread.submit(self.write_report, mission_id).result()
+            self._report_thread.submit(lambda: self.write_report(mission_id)).result()
         except Exception:
             log.exception("report of mission %s failed", mission_id)
 

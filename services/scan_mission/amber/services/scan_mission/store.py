@@ -25,12 +25,14 @@ mission planned before sweeps existed) reads back as ``mode = "stop"``, which is
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import sqlite3
 import threading
 import time
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,7 +48,7 @@ from amber.common.messages.mission import (
     PointCounts,
 )
 from amber.services.scan_mission.drive import DrivePass
-from amber.services.scan_mission.errors import StoreError, UnknownMission
+from amber.services.scan_mission.errors import DiskFull, StoreError, UnknownMission
 from amber.services.scan_mission.scan_points import ScanPoint, Wall
 from amber.services.scan_mission.stations import BlockedPart, RoomPlan, Station
 
@@ -202,7 +204,17 @@ class ResultsStore:
             self._db.execute("PRAGMA foreign_keys=ON")
             self._db.executescript(SCHEMA)
         except sqlite3.Error as exc:
-            raise StoreError(f"{self.path}: {exc}") from exc
+            raise self._error(exc) from exc
+
+    def _error(self, exc: sqlite3.Error) -> StoreError:
+        """The store error for ``exc``: :class:`DiskFull` (naming the disk) if the file
+        system is full."""
+        full = getattr(exc, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL or (
+            isinstance(exc.__context__, OSError) and exc.__context__.errno == errno.ENOSPC
+        )
+        if full:
+            return DiskFull(f"results disk full: {describe_disk(self.path.parent)} ({exc})")
+        return StoreError(f"{self.path}: {exc}")
 
     def close(self) -> None:
         """Close the connection."""
@@ -222,12 +234,16 @@ class ResultsStore:
                 self._db.execute("BEGIN IMMEDIATE")
                 try:
                     yield self._db
+                    self._db.execute("COMMIT")
                 except BaseException:
-                    self._db.execute("ROLLBACK")
+                    # SQLite may have rolled back already (a full disk does: SQLITE_FULL);
+                    # the original error is the one to report.
+                    if self._db.in_transaction:
+                        with suppress(sqlite3.Error):
+                            self._db.execute("ROLLBACK")
                     raise
-                self._db.execute("COMMIT")
             except sqlite3.Error as exc:
-                raise StoreError(f"{self.path}: {exc}") from exc
+                raise self._error(exc) from exc
 
     # ------------------------------------------------------------- missions
 
@@ -581,6 +597,39 @@ class ResultsStore:
 
 
 # ----------------------------------------------------------- plan serialisation
+
+
+def describe_disk(directory: Path) -> str:
+    """``directory`` with the file system it is on (mount point, type) and its free
+    space, for an error a user can act on, e.g. ``/data/results on tmpfs mounted at
+    /data: 0 B free of 8.0 MiB``."""
+
+    def size(n: float) -> str:
+        for unit in ("B", "KiB", "MiB", "GiB"):
+            if n < 1024 or unit == "GiB":
+                return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+            n /= 1024
+        return f"{n:.1f} TiB"  # pragma: no cover - the loop returns
+
+    path = directory.resolve()
+    mount = path
+    while not os.path.ismount(mount) and mount != mount.parent:
+        mount = mount.parent
+    fs_type = ""
+    with suppress(OSError):
+        for line in Path("/proc/self/mounts").read_text().splitlines():
+            fields = line.split()
+            if len(fields) >= 3 and fields[1] == str(mount):
+                fs_type = fields[2]  # the last entry for a mount point is the visible one
+    where = f"{fs_type} mounted at {mount}" if fs_type else f"the file system at {mount}"
+    try:
+        stat = os.statvfs(path)
+        free = (
+            f"{size(stat.f_bavail * stat.f_frsize)} free of {size(stat.f_blocks * stat.f_frsize)}"
+        )
+    except OSError:
+        free = "free space unknown"
+    return f"{path} on {where}: {free}"
 
 
 def plan_to_json(plan: RoomPlan) -> dict[str, Any]:
