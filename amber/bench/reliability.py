@@ -48,6 +48,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import errno
 import itertools
 import json
 import math
@@ -1573,6 +1574,218 @@ def network(
     return out
 
 
+# ------------------------------------------------------------------- full disk
+#: Size of the tmpfs the full-disk phase puts the results directory on.
+DISK_SIZE = "16m"
+#: Chunk the filler file grows by until the file system is full, bytes.
+FILL_CHUNK = 64 * 1024
+
+
+def mount_namespace_unavailable() -> str:
+    """Why a private mount namespace with a tmpfs cannot be made here ("" if it can)."""
+    if os.geteuid() != 0:
+        return "mounting a tmpfs needs root (CI runs as root)"
+    if shutil.which("unshare") is None:
+        return "unshare (util-linux) is not installed"
+    return ""
+
+
+def fill_disk(path: Path) -> int:
+    """Grow ``path`` until its file system is full (ENOSPC); returns the bytes written."""
+    written = 0
+    chunk = b"\0" * FILL_CHUNK
+    with path.open("wb", buffering=0) as filler:
+        while True:
+            try:
+                written += filler.write(chunk) or 0
+            except OSError as exc:
+                if exc.errno != errno.ENOSPC:
+                    raise
+                break
+    # The last partial chunk: fill to the last byte.
+    with path.open("ab", buffering=0) as filler:
+        for size in (4096, 512, 1):
+            while True:
+                try:
+                    written += filler.write(b"\0" * size) or 0
+                except OSError:
+                    break
+    return written
+
+
+def disk_full(
+    log_dir: Path,
+    seed: int,
+    timeout_s: float = 1800.0,
+    spec: mission.MissionSpec = KILL_SPEC,
+    *,
+    rtf: float = 4.0,
+) -> dict[str, Any]:
+    """The results directory on a small tmpfs that fills during a mission.
+
+    Runs in a private mount namespace (``unshare --mount``: the tmpfs is visible to this
+    phase's processes only and vanishes with them). After a third of the mission's
+    points the tmpfs is filled to the last byte. Shown: the mission stops ``failed``
+    with code ``disk_full`` and a detail naming the directory and its file system
+    (``disk_full_error``); ``PRAGMA integrity_check`` of the store is ``ok``; after the
+    filler is removed, ``resume`` completes the mission with every planned point stored
+    once. ``disk_full_clean_error`` is all of these.
+    """
+    why = mount_namespace_unavailable()
+    if why:
+        return {"disk_full_skipped": why}
+    log_dir.mkdir(parents=True, exist_ok=True)
+    code = (
+        "import json, sys\n"
+        "from pathlib import Path\n"
+        "from amber.bench.reliability import _disk_full_inside\n"
+        "from amber.common.messages.mission import MissionSpec\n"
+        "import msgspec\n"
+        "spec = msgspec.json.decode(sys.argv[5].encode(), type=MissionSpec)\n"
+        "print('RESULT ' + json.dumps(_disk_full_inside(Path(sys.argv[1]), int(sys.argv[2]),"
+        " float(sys.argv[3]), spec, rtf=float(sys.argv[4]))), flush=True)\n"
+    )
+    argv = [
+        "unshare",
+        "--mount",
+        "--propagation",
+        "private",
+        "--",
+        sys.executable,
+        "-c",
+        code,
+        str(log_dir),
+        str(seed),
+        f"{timeout_s:g}",
+        f"{rtf:g}",
+        msgspec.json.encode(spec).decode(),
+    ]
+    result = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, check=False)
+    for line in result.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return dict(json.loads(line.removeprefix("RESULT ")))
+    if "unshare" in result.stderr and result.returncode != 0 and "RESULT" not in result.stdout:
+        tail = result.stderr.strip()[-400:]
+        if "Operation not permitted" in tail:
+            return {"disk_full_skipped": f"cannot make a mount namespace: {tail}"}
+    return {"disk_full_error": f"phase exited {result.returncode}: {result.stderr.strip()[-800:]}"}
+
+
+def _disk_full_inside(
+    log_dir: Path, seed: int, timeout_s: float, spec: mission.MissionSpec, *, rtf: float
+) -> dict[str, Any]:
+    """The full-disk phase's body, run inside its private mount namespace."""
+    import sqlite3
+
+    from amber.common.bus import call
+    from amber.processes import launch_pose_file
+    from amber.services.scan_mission.service import STORE_NAME
+
+    started = time.monotonic()
+    disk = log_dir / "disk"
+    disk.mkdir(parents=True, exist_ok=True)
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={DISK_SIZE}", "amber-results", str(disk)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if mounted.returncode != 0:
+        return {"disk_full_skipped": f"cannot mount a tmpfs: {mounted.stderr.strip()}"}
+    results_dir = disk / "results"
+    mission_id = f"disk-{uuid.uuid4().hex[:8]}"
+    out: dict[str, Any] = {"disk_full_mission_id": mission_id, "disk_size": DISK_SIZE}
+    extra = {"results_dir": str(results_dir), "pose_file": launch_pose_file(log_dir)}
+    end_states = ("completed", "canceled", "failed")
+    filler = disk / "filler"
+    with running_stack(KILL_SERVICES, log_dir, robot="reldisk", rtf=rtf, extra=extra) as stack:
+        if not stack.wait_all_alive(180.0):
+            return {**out, "disk_full_error": "stack did not come alive"}
+        call(
+            stack.session,
+            stack.keys.scan_mission_srv_start,
+            mission.StartRequest(spec=spec, mission_id=mission_id),
+            mission.MissionProgress,
+            timeout=30.0,
+        )
+        latest: list[mission.MissionProgress | None] = [None]
+
+        def poll(predicate: Callable[[mission.MissionProgress], bool]) -> bool:
+            latest[0] = (
+                _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id) or latest[0]
+            )
+            return latest[0] is not None and predicate(latest[0])
+
+        if not _supervise_until(
+            stack, lambda: poll(lambda p: p.points.planned > 0 or p.state in end_states), 600.0
+        ):
+            return {**out, "disk_full_error": "the mission was not planned"}
+        assert latest[0] is not None
+        planned = latest[0].points.planned
+        target = max(1, planned // 3)
+        _supervise_until(
+            stack,
+            lambda: poll(lambda p: p.points.done >= target or p.state in end_states),
+            timeout_s,
+        )
+        out["disk_full_points_before_fill"] = latest[0].points.done if latest[0] else -1
+        out["disk_filled_bytes"] = fill_disk(filler)
+        filled_at = time.monotonic()
+        stopped = _supervise_until(stack, lambda: poll(lambda p: p.state in end_states), timeout_s)
+        status = latest[0]
+        out["disk_full_stop_after_s"] = round(time.monotonic() - filled_at, 1)
+        out["disk_full_state"] = status.state if status else "unknown"
+        out["disk_full_error_code"] = status.error_code if status else ""
+        out["disk_full_detail"] = status.detail if status else ""
+        out["disk_full_points_at_stop"] = status.points.done if status else -1
+        named = (
+            str(disk.resolve()) in out["disk_full_detail"] and "tmpfs" in out["disk_full_detail"]
+        )
+        out["disk_full_error"] = bool(
+            stopped
+            and status is not None
+            and status.state == "failed"
+            and status.error_code == "disk_full"
+            and named
+        )
+        # The store on the full disk, read-only (the service still holds it open).
+        with contextlib.closing(
+            sqlite3.connect(f"file:{results_dir / STORE_NAME}?mode=ro", uri=True)
+        ) as db:
+            out["disk_full_integrity"] = str(db.execute("PRAGMA integrity_check").fetchone()[0])
+            out["disk_full_rows_at_stop"] = int(
+                db.execute(
+                    "SELECT COUNT(*) FROM measurements WHERE mission_id = ?", (mission_id,)
+                ).fetchone()[0]
+            )
+        filler.unlink()
+        resumed = _mission_call(stack, stack.keys.scan_mission_srv_resume, mission_id, timeout=30.0)
+        out["disk_full_resumed"] = resumed is not None
+        # running again (the failed state was only held in memory), then to its end
+        finished = (
+            resumed is not None
+            and _supervise_until(stack, lambda: poll(lambda p: p.state not in end_states), 60.0)
+            and _supervise_until(stack, lambda: poll(lambda p: p.state in end_states), timeout_s)
+        )
+        out["disk_full_resume_state"] = latest[0].state if latest[0] and finished else "unknown"
+        report = results_dir / mission_id / "report.html"
+        out["disk_full_report_written"] = _supervise_until(
+            stack, lambda: report.exists() and report.stat().st_size > 0, 300.0
+        )
+    figures = store_figures(results_dir, mission_id, "disk_full")
+    out.update(figures)
+    out["disk_full_clean_error"] = bool(
+        out["disk_full_error"]
+        and out["disk_full_integrity"] == "ok"
+        and out["disk_full_resume_state"] == "completed"
+        and figures["lost_measurements"] == 0
+        and figures["duplicated_measurements"] == 0
+    )
+    subprocess.run(["umount", str(disk)], capture_output=True, check=False)
+    out["disk_full_wall_s"] = round(time.monotonic() - started, 1)
+    return out
+
+
 # ------------------------------------------------------------------------ soak
 #: The soak's mission: every wall of default_room at the mission's default heights.
 SOAK_SPEC = mission.MissionSpec(walls="all", name="soak")
@@ -1719,7 +1932,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--skip",
         default="",
-        help="comma list of kills,router,network,soak,fuzz,security,cycles to skip",
+        help="comma list of kills,router,network,disk,simrestart,soak,fuzz,security,cycles "
+        "to skip",
     )
     args = parser.parse_args(list(argv) if argv is not None else None)
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
@@ -1753,6 +1967,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             for phase in ("netem", "partition"):
                 totals[name] += net.get(f"{phase}_{name}", 0)
         report.update(net)
+    if "disk" not in skip:
+        add_mission_phase("disk_full", disk_full(args.log_dir / "disk", args.seed))
     if "soak" not in skip:
         spec = msgspec.structs.replace(SOAK_SPEC, spacing=args.soak_spacing)
         figures = soak(args.log_dir / "soak", args.soak_missions, spec)
