@@ -281,7 +281,12 @@ def open_stack(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     environment, read from the dictionary).
     """
     from amber.common.world import load_world
-    from amber.processes import LaunchContext, available_processes, launch_pose_file
+    from amber.processes import (
+        LaunchContext,
+        available_processes,
+        launch_pose_file,
+        launch_sim_state_file,
+    )
 
     world_path = _resolve(args.world)
     world = load_world(world_path)
@@ -304,7 +309,10 @@ def open_stack(args: argparse.Namespace) -> tuple[Any, Any, Any]:
         map_path=map_path,
         real_time_factor=args.rtf,
         seed=args.seed,
-        extra={"pose_file": launch_pose_file(args.log_dir)},
+        extra={
+            "pose_file": launch_pose_file(args.log_dir),
+            "sim_state_file": launch_sim_state_file(args.log_dir),
+        },
     )
     options = SessionOptions.from_args(args)
     secure_dir: Path | None = getattr(args, "secure", None)

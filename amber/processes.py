@@ -27,8 +27,10 @@ class LaunchContext:
     """The sim's ``--rtf``: a factor, or ``amber.common.clock.RTF_MAX`` (adaptive)."""
     seed: int
     extra: dict[str, str] = field(default_factory=dict)
-    """Per-launch settings: ``results_dir`` (the mission's store and reports) and
-    ``pose_file`` (localisation's last pose, unique to this launch), ``require_operator``
+    """Per-launch settings: ``results_dir`` (the mission's store and reports),
+    ``pose_file`` (localisation's last pose, unique to this launch), ``sim_state_file``
+    (the sim's clock, base pose and arm joints, so a restarted sim continues where the
+    robot is; unique to this launch), ``require_operator``
     (any non-empty value: the mission moves only while an operator console is connected)."""
 
 
@@ -66,8 +68,8 @@ class ProcessSpec:
 
 
 def sim_args(ctx: LaunchContext) -> list[str]:
-    """Arguments of the sim: the world, the real-time factor and the seed."""
-    return [
+    """Arguments of the sim: the world, the real-time factor, the seed (and the state file)."""
+    args = [
         "--world",
         str(ctx.world_path),
         "--rtf",
@@ -75,6 +77,9 @@ def sim_args(ctx: LaunchContext) -> list[str]:
         "--seed",
         str(ctx.seed),
     ]
+    if "sim_state_file" in ctx.extra:
+        args += ["--state-file", ctx.extra["sim_state_file"]]
+    return args
 
 
 def _localization_args(ctx: LaunchContext) -> list[str]:
@@ -112,6 +117,13 @@ def launch_pose_file(log_dir: Path) -> str:
     import uuid
 
     return str(log_dir / f"localization-pose-{uuid.uuid4().hex[:12]}.json")
+
+
+def launch_sim_state_file(log_dir: Path) -> str:
+    """A sim state file unique to one launch of the stack, under ``log_dir``."""
+    import uuid
+
+    return str(log_dir / f"sim-state-{uuid.uuid4().hex[:12]}.json")
 
 
 def _mission_args(ctx: LaunchContext) -> list[str]:

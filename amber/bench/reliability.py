@@ -46,6 +46,7 @@ Everything runs as real processes over Zenoh on loopback, started by the same
 from __future__ import annotations
 
 import argparse
+import bisect
 import contextlib
 import dataclasses
 import errno
@@ -1574,6 +1575,172 @@ def network(
     return out
 
 
+# ----------------------------------------------------------------- sim restart
+#: Wall seconds after the sim is back over which the localised pose is compared with the
+#: sim's ground truth (the re-initialised filter must track the robot, not a stale pose).
+RESTART_TRACK_S = 15.0
+#: Largest localisation error (m) after the restart that counts as re-localised.
+RESTART_POSE_ERROR_M = 0.15
+
+
+def sim_restart(
+    log_dir: Path,
+    seed: int,
+    timeout_s: float = 1800.0,
+    spec: mission.MissionSpec = KILL_SPEC,
+    *,
+    rtf: float = 4.0,
+) -> dict[str, Any]:
+    """kill -9 the sim (the robot's driver) once during a short mission.
+
+    The supervisor restarts it; with its launch's state file (``--state-file``) it
+    continues where the robot was (clock, base, arm) in a new odometry epoch.
+    Shown: the mission pauses while the sim is away and resumes by itself
+    (``sim_restart_paused``, logged states); localisation, not restarted, re-initialises
+    from its last pose on the new epoch (its log) and afterwards tracks the robot
+    (``sim_restart_pose_error_max_m``: localised vs true pose at the same stamps over
+    :data:`RESTART_TRACK_S`); the robot did not jump (``sim_restart_jump_m``, true pose
+    before the kill vs after the restart); the mission completes with every point stored
+    once. ``sim_restart_recovered`` is all of these.
+    """
+    from amber.common.bus import call
+    from amber.processes import launch_pose_file, launch_sim_state_file
+
+    rng = random.Random(seed)
+    results_dir = log_dir / "results"
+    started = time.monotonic()
+    mission_id = f"simrestart-{uuid.uuid4().hex[:8]}"
+    out: dict[str, Any] = {"sim_restart_mission_id": mission_id}
+    end_states = ("completed", "canceled", "failed")
+    extra = {
+        "results_dir": str(results_dir),
+        "pose_file": launch_pose_file(log_dir),
+        "sim_state_file": launch_sim_state_file(log_dir),
+    }
+    truth: list[tuple[float, float, float, float]] = []  # (wall, stamp, x, y)
+    localised: list[tuple[float, float, float]] = []  # (stamp, x, y)
+
+    def on_truth(odom: core.Odometry) -> None:
+        p = odom.pose.pose.position
+        truth.append((time.monotonic(), odom.stamp, p.x, p.y))
+
+    def on_pose(pose: core.PoseWithCovariance) -> None:
+        p = pose.pose.pose.position
+        localised.append((pose.stamp, p.x, p.y))
+
+    with running_stack(KILL_SERVICES, log_dir, robot="relsim", rtf=rtf, extra=extra) as stack:
+        if not stack.wait_all_alive(180.0):
+            return {**out, "sim_restart_error": "stack did not come alive"}
+        _subs = [
+            subscribe(stack.session, stack.keys.sim_ground_truth, core.Odometry, on_truth),
+            subscribe(
+                stack.session, stack.keys.localization_pose, core.PoseWithCovariance, on_pose
+            ),
+        ]
+        call(
+            stack.session,
+            stack.keys.scan_mission_srv_start,
+            mission.StartRequest(spec=spec, mission_id=mission_id),
+            mission.MissionProgress,
+            timeout=30.0,
+        )
+        latest: list[mission.MissionProgress | None] = [None]
+
+        def poll(predicate: Callable[[mission.MissionProgress], bool]) -> bool:
+            latest[0] = (
+                _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id) or latest[0]
+            )
+            return latest[0] is not None and predicate(latest[0])
+
+        if not _supervise_until(
+            stack, lambda: poll(lambda p: p.points.planned > 0 or p.state in end_states), 600.0
+        ):
+            return {**out, "sim_restart_error": "the mission was not planned"}
+        assert latest[0] is not None
+        target = max(1, latest[0].points.planned // 3)
+        _supervise_until(
+            stack,
+            lambda: poll(lambda p: p.points.done >= target or p.state in end_states),
+            timeout_s,
+        )
+        if latest[0] is not None and latest[0].state in end_states:
+            return {**out, "sim_restart_error": "the mission ended before the restart"}
+        delay = rng.uniform(0.0, 4.0)
+        _supervise_until(stack, lambda: False, delay)
+        sim = stack.supervisor.processes["sim"]
+        restarts_before = {n: p.restarts for n, p in stack.supervisor.processes.items()}
+        out["sim_restart_points_before"] = latest[0].points.done if latest[0] else -1
+        before = truth[-1] if truth else None
+        assert sim.popen is not None
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(sim.popen.pid, signal.SIGKILL)
+        killed_at = time.monotonic()
+        _supervise_until(stack, lambda: not stack.view.is_alive("sim"), 30.0)
+        back = _supervise_until(stack, lambda: bool(stack.view.is_alive("sim")), 180.0)
+        back_at = time.monotonic()
+        out["sim_restart_back"] = back
+        out["sim_restart_back_after_s"] = round(back_at - killed_at, 1)
+        _supervise_until(stack, lambda: any(t[0] > back_at for t in truth), 60.0)
+        after = next((t for t in truth if t[0] > killed_at), None)
+        if before is not None and after is not None:
+            out["sim_restart_clock_before_s"] = round(before[1], 2)
+            out["sim_restart_clock_after_s"] = round(after[1], 2)
+            out["sim_restart_jump_m"] = round(
+                math.hypot(after[2] - before[2], after[3] - before[3]), 4
+            )
+        _supervise_until(stack, lambda: time.monotonic() - back_at >= RESTART_TRACK_S, 60.0)
+        tracked_until = time.monotonic()
+        finished = _supervise_until(stack, lambda: poll(lambda p: p.state in end_states), timeout_s)
+        out["sim_restart_mission_state"] = latest[0].state if latest[0] else "unknown"
+        out["sim_restart_mission_finished"] = finished
+        out["sim_restart_service_restarts"] = {
+            n: p.restarts - restarts_before[n] for n, p in stack.supervisor.processes.items()
+        }
+    # Localised vs true pose at (within 20 ms of) the same stamps, over the tracking window.
+    window = sorted((t[1], t[2], t[3]) for t in truth if back_at <= t[0] <= tracked_until)
+    stamps = [w[0] for w in window]
+    errors = []
+    for stamp, x, y in localised:
+        i = bisect.bisect_left(stamps, stamp)
+        near = [j for j in (i - 1, i) if 0 <= j < len(window)]
+        if not near:
+            continue
+        j = min(near, key=lambda k: abs(stamps[k] - stamp))
+        if abs(stamps[j] - stamp) <= 0.02:
+            errors.append(math.hypot(x - window[j][1], y - window[j][2]))
+    out["sim_restart_pose_samples"] = len(errors)
+    out["sim_restart_pose_error_max_m"] = round(max(errors), 4) if errors else None
+    loc_log = (log_dir / "localization.log").read_text(errors="replace")
+    out["sim_restart_localization_reinitialised"] = (
+        "odometry restarted: re-initialising from the last pose" in loc_log
+    )
+    sim_log = (log_dir / "sim.log").read_text(errors="replace")
+    out["sim_restart_from_stored_state"] = "restarted from the stored state" in sim_log
+    logged = mission_log_states(log_dir / "scan_mission.log", mission_id)
+    out["sim_restart_logged_states"] = logged
+    out["sim_restart_paused"] = "paused" in logged
+    figures = store_figures(results_dir, mission_id, "sim_restart")
+    out.update(figures)
+    restarts = out["sim_restart_service_restarts"]
+    out["sim_restart_recovered"] = bool(
+        back
+        and out["sim_restart_from_stored_state"]
+        and out["sim_restart_localization_reinitialised"]
+        and restarts.get("sim") == 1
+        and all(v == 0 for n, v in restarts.items() if n != "sim")
+        and out.get("sim_restart_jump_m", math.inf) <= 0.05
+        and errors
+        and max(errors) <= RESTART_POSE_ERROR_M
+        and out["sim_restart_paused"]
+        and out["sim_restart_mission_state"] == "completed"
+        and figures["lost_measurements"] == 0
+        and figures["duplicated_measurements"] == 0
+        and figures["sim_restart_fault_rows"] == 0
+    )
+    out["sim_restart_wall_s"] = round(time.monotonic() - started, 1)
+    return out
+
+
 # ------------------------------------------------------------------- full disk
 #: Size of the tmpfs the full-disk phase puts the results directory on.
 DISK_SIZE = "16m"
@@ -1932,8 +2099,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--skip",
         default="",
-        help="comma list of kills,router,network,disk,simrestart,soak,fuzz,security,cycles "
-        "to skip",
+        help="comma list of kills,router,network,disk,simrestart,soak,fuzz,security,cycles to skip",
     )
     args = parser.parse_args(list(argv) if argv is not None else None)
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
@@ -1967,6 +2133,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             for phase in ("netem", "partition"):
                 totals[name] += net.get(f"{phase}_{name}", 0)
         report.update(net)
+    if "simrestart" not in skip:
+        add_mission_phase("sim_restart", sim_restart(args.log_dir / "simrestart", args.seed))
     if "disk" not in skip:
         add_mission_phase("disk_full", disk_full(args.log_dir / "disk", args.seed))
     if "soak" not in skip:

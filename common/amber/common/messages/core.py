@@ -126,11 +126,17 @@ class LaserScan(Stamped, kw_only=True):
 
 
 class Odometry(Stamped, kw_only=True):
-    """``nav_msgs/Odometry``: pose in ``frame_id`` (e.g. ``odom``), twist in ``child_frame_id``."""
+    """``nav_msgs/Odometry``: pose in ``frame_id`` (e.g. ``odom``), twist in ``child_frame_id``.
+
+    ``epoch`` names the odometry's run: the driver picks a new one whenever its ``odom``
+    frame restarts (the driver itself restarted), so poses of different epochs are not
+    comparable and a consumer must not take their difference as motion.
+    """
 
     child_frame_id: FrameId = "base_link"
     pose: PoseWithCovarianceBody = msgspec.field(default_factory=PoseWithCovarianceBody)
     twist: TwistWithCovarianceBody = msgspec.field(default_factory=TwistWithCovarianceBody)
+    epoch: Annotated[int, Meta(ge=0, le=2**32 - 1)] = 0
 
 
 class PoseWithCovariance(Stamped, kw_only=True):

@@ -10,6 +10,8 @@ from amber.common.geometry import SE2
 from amber.common.messages.core import RadiationReading
 from amber.services.scan_mission.errors import DependencyUnavailable
 from amber.services.scan_mission.node import (
+    DriverLink,
+    MoveGuards,
     OperatorLink,
     RadiationIntegrator,
     pose_at,
@@ -84,7 +86,7 @@ def test_base_adapter_keeps_the_planner_code_so_stale_localisation_pauses(
     status = ActionStatus(goal_id="g1", state=state, error_code=code) if state else None  # type: ignore[arg-type]
     base.client = _ScriptedClient(reject, status)  # type: ignore[assignment]
     base.wall_timeout = 1.0
-    base.operator = OperatorLink(None, required=False)
+    base.guard = OperatorLink(None, required=False)
     with pytest.raises(MoveFailed) as failure:
         base.navigate(SE2(1.0, 1.0, 0.0), Tolerances())
     assert (failure.value.code in BASE_DEPENDENCY_CODES) is pauses
@@ -98,7 +100,7 @@ def test_arm_adapter_keeps_ik_failed_honest_and_unavailable_a_pause() -> None:
 
     arm = BusArm.__new__(BusArm)
     arm.wall_timeout = 1.0
-    arm.operator = OperatorLink(None, required=False)
+    arm.guard = OperatorLink(None, required=False)
     arm.client = _ScriptedClient(
         status=ActionStatus(goal_id="g1", state="aborted", error_code="ik_failed")
     )  # type: ignore[assignment]
@@ -177,14 +179,30 @@ def test_a_lost_operator_console_cancels_the_move_and_pauses() -> None:
     link = _required_link(present=True)
     link._consoles.clear()  # the console's token vanished while the goal runs
     with pytest.raises(DependencyUnavailable, match="operator console lost"):
-        wait_goal(client, "g1", timeout=5.0, operator=link)  # type: ignore[arg-type]
+        wait_goal(client, "g1", timeout=5.0, guard=link)  # type: ignore[arg-type]
     assert client.canceled
 
 
 def test_with_a_console_the_move_runs_to_its_end_and_without_one_none_starts() -> None:
     client = _RunningGoal(polls=3)
-    status = wait_goal(client, "g1", timeout=5.0, operator=_required_link(present=True))  # type: ignore[arg-type]
+    status = wait_goal(client, "g1", timeout=5.0, guard=_required_link(present=True))  # type: ignore[arg-type]
     assert status.state == "succeeded" and not client.canceled
     with pytest.raises(DependencyUnavailable, match="no operator console"):
         _required_link(present=False).check()
     OperatorLink(None, required=False).check()  # not required: never in the way
+
+
+def test_the_driver_going_down_cancels_the_move_and_pauses_and_no_move_starts_without_it() -> None:
+    driver = DriverLink(None)
+    driver.required = True  # as on the bus, without one
+    driver._tokens.add("itest/sim/alive")
+    guards = MoveGuards(_required_link(present=True), driver)
+    client = _RunningGoal(polls=3)
+    assert wait_goal(client, "g1", timeout=5.0, guard=guards).state == "succeeded"  # type: ignore[arg-type]
+    driver._tokens.clear()  # the sim died (kill -9): its token vanished
+    client = _RunningGoal()
+    with pytest.raises(DependencyUnavailable, match="driver"):
+        wait_goal(client, "g2", timeout=5.0, guard=guards)  # type: ignore[arg-type]
+    assert client.canceled
+    with pytest.raises(DependencyUnavailable, match="not running"):
+        guards.check()

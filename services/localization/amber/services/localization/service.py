@@ -88,6 +88,10 @@ class LocalizationCore:
         self._lock = threading.Lock()
         self._range_max = 0.0
         self._odom_resets_seen = 0
+        self._odom_epoch: int | None = None
+        self._odom_restarted = False
+        self.reinitialisations = 0
+        """Times the filter was re-initialised because the odometry restarted."""
         self.scans_processed = 0
         self.scans_dropped = 0
         self.last_stamp = -1.0
@@ -95,7 +99,23 @@ class LocalizationCore:
         """``map`` → ``odom`` at the last processed scan (REP-105), None before one."""
 
     def on_odometry(self, message: Odometry) -> None:
-        """Buffer an ``Odometry`` (pose in ``odom``)."""
+        """Buffer an ``Odometry`` (pose in ``odom``).
+
+        A new ``epoch`` means the driver (the sim) restarted and its ``odom`` frame with
+        it: the old history is dropped (never differenced against the new frame) and the
+        next scan re-initialises the filter (:meth:`process_scan`).
+        """
+        if self._odom_epoch is not None and message.epoch != self._odom_epoch:
+            log.warning(
+                "odometry epoch %d -> %d: the driver restarted, dropping the old odometry",
+                self._odom_epoch,
+                message.epoch,
+            )
+            self.odometry.clear()
+            # Set before the new frame's first pose is buffered: a scan that reads that
+            # pose sees the flag too.
+            self._odom_restarted = True
+        self._odom_epoch = message.epoch
         pose = message.pose.pose
         self.odometry.add(
             message.stamp,
@@ -115,7 +135,10 @@ class LocalizationCore:
             if not self.filter.initialized or odom is None:
                 self.scans_dropped += 1
                 return None
-            if self.odometry.resets != self._odom_resets_seen or scan.stamp < self.last_stamp:
+            if self._odom_restarted:
+                self._odom_restarted = False
+                self._reinitialise()
+            elif self.odometry.resets != self._odom_resets_seen or scan.stamp < self.last_stamp:
                 log.warning(
                     "time went backwards (odometry resets %d, scan %.3f after %.3f): "
                     "restarting odometry increments",
@@ -137,6 +160,27 @@ class LocalizationCore:
             # T_map_odom = T_map_base(t) · T_odom_base(t)⁻¹ at the scan's stamp
             self.map_to_odom = estimate.pose * odom.inverse()
         return pose_message(estimate, scan.stamp)
+
+    def _reinitialise(self) -> None:
+        """After an odometry restart: the particles from the last estimate (the pose the
+        node also stores) with the default initial spread, and no odometry increment
+        across the restart. Before any estimate the particles are still the initial ones
+        (never moved by odometry): only the increment is dropped."""
+        last = self.filter.last_estimate
+        self.filter.reset_odometry()
+        self.reinitialisations += 1
+        if last is None:
+            return
+        pose = last.pose
+        log.warning(
+            "odometry restarted: re-initialising from the last pose (%.3f, %.3f, %.3f) "
+            "with spread %s",
+            pose.x,
+            pose.y,
+            pose.yaw,
+            DEFAULT_INITIAL_STD,
+        )
+        self.filter.set_pose(pose, np.diag(np.square(DEFAULT_INITIAL_STD)))
 
     def set_pose(self, request: SetPoseRequest) -> SetPoseReply:
         """Handle a set_pose request.

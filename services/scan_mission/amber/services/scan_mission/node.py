@@ -426,17 +426,93 @@ class OperatorLink:
         if not self.present():
             raise DependencyUnavailable("no operator console connected: the robot waits, stopped")
 
+    def lost(self) -> str | None:
+        """Why a running move must stop now (the console went away), or None."""
+        return None if self.present() else "operator console lost: move canceled, robot stopped"
 
-#: Wall seconds between operator-link checks while a move runs (``--require-operator``).
+
+class DriverLink:
+    """Whether the sim (the robot's driver) runs, from its liveliness token.
+
+    A driver that dies (crash, kill -9) takes the move in flight with it; it comes back
+    (the supervisor restarts it, continuing where the robot is) with no memory of that
+    move. So while its token is gone the base and arm adapters cancel the running move
+    and raise ``DependencyUnavailable``: the runner pauses and retries the move once the
+    driver is back. Inert without a bus (``ctx`` None).
+    """
+
+    def __init__(self, ctx: NodeContext | None) -> None:
+        self.required = ctx is not None
+        self._tokens: set[str] = set()
+        self._lock = threading.Lock()
+        self._subscriber = (
+            ctx.session.liveliness().declare_subscriber(
+                ctx.keys.alive("sim"), self._on_token, history=True
+            )
+            if ctx is not None
+            else None
+        )
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._tokens.add(str(sample.key_expr))
+            else:
+                self._tokens.discard(str(sample.key_expr))
+
+    def present(self) -> bool:
+        """True if the driver's token is seen (or nothing is watched)."""
+        with self._lock:
+            return not self.required or bool(self._tokens)
+
+    def check(self) -> None:
+        """Raise ``DependencyUnavailable`` while the driver is down."""
+        if not self.present():
+            raise DependencyUnavailable("sim (the robot's driver) is not running: the robot waits")
+
+    def lost(self) -> str | None:
+        """Why a running move must stop now (the driver went down), or None."""
+        return None if self.present() else "sim (the robot's driver) went down: move canceled"
+
+
+class MoveGuards:
+    """Every link a move needs (the operator's console, the driver): a move starts only
+    while all are there and is canceled when one goes."""
+
+    def __init__(self, *links: OperatorLink | DriverLink) -> None:
+        self.links = links
+
+    @property
+    def required(self) -> bool:
+        """True if any link is watched."""
+        return any(link.required for link in self.links)
+
+    def present(self) -> bool:
+        """True while every link is there."""
+        return all(link.present() for link in self.links)
+
+    def check(self) -> None:
+        """Raise ``DependencyUnavailable`` for the first link that is missing."""
+        for link in self.links:
+            link.check()
+
+    def lost(self) -> str | None:
+        """Why a running move must stop now, or None."""
+        return next((why for link in self.links if (why := link.lost()) is not None), None)
+
+
+#: Wall seconds between link checks (operator console, driver) while a move runs.
 OPERATOR_POLL_S = 0.5
+
+Guard = MoveGuards | OperatorLink | DriverLink
 
 
 def wait_goal(
-    client: ActionClient[Any], goal_id: str, timeout: float, operator: OperatorLink
+    client: ActionClient[Any], goal_id: str, timeout: float, guard: Guard
 ) -> ActionStatus:
-    """Wait for a goal to end; cancel it and raise ``DependencyUnavailable`` if the
-    required operator console goes away meanwhile."""
-    if not operator.required:
+    """Wait for a goal to end; cancel it and raise ``DependencyUnavailable`` if a link
+    the move needs (``guard``: the operator console, the driver) goes away meanwhile."""
+    if not guard.required:
         return client.wait(goal_id, timeout=timeout)
     deadline = time.monotonic() + timeout
     while True:
@@ -446,10 +522,11 @@ def wait_goal(
         status = client.status(goal_id, wait_s=min(OPERATOR_POLL_S, remaining))
         if status.state not in ("accepted", "executing"):
             return status
-        if not operator.present():
+        why = guard.lost()
+        if why is not None:
             with contextlib.suppress(AmberError):
                 client.cancel(goal_id)
-            raise DependencyUnavailable("operator console lost: move canceled, robot stopped")
+            raise DependencyUnavailable(why)
 
 
 #: The action server's code for a goal id it does not know: the server restarted (kill -9,
@@ -460,19 +537,19 @@ GOAL_LOST = "unknown_goal"
 class BusBase:
     """:class:`~amber.services.scan_mission.runner.BaseMover` over the navigate action."""
 
-    def __init__(self, ctx: NodeContext, wall_timeout: float, operator: OperatorLink) -> None:
+    def __init__(self, ctx: NodeContext, wall_timeout: float, guard: Guard) -> None:
         self.client = ActionClient(ctx.session, ctx.keys.base_planner_navigate, NavigateResult)
         self.wall_timeout = wall_timeout
-        self.operator = operator
+        self.guard = guard
 
     def navigate(self, pose: SE2, tolerances: Tolerances) -> None:
         goal = NavigateGoal(
             goal=pose.to_pose(), xy_tolerance=tolerances.xy, yaw_tolerance=tolerances.yaw
         )
-        self.operator.check()
+        self.guard.check()
         try:
             goal_id = self.client.send(goal)
-            status = wait_goal(self.client, goal_id, self.wall_timeout, self.operator)
+            status = wait_goal(self.client, goal_id, self.wall_timeout, self.guard)
         except ServiceUnavailable as exc:
             raise DependencyUnavailable(f"base planner: {exc.message}") from exc
         except RemoteError as exc:
@@ -495,17 +572,17 @@ class BusBase:
 class BusArm:
     """:class:`~amber.services.scan_mission.runner.ArmMover` over the arm planner."""
 
-    def __init__(self, ctx: NodeContext, wall_timeout: float, operator: OperatorLink) -> None:
+    def __init__(self, ctx: NodeContext, wall_timeout: float, guard: Guard) -> None:
         self.ctx = ctx
         self.client = ActionClient(ctx.session, ctx.keys.arm_planner_move, MoveResult)
         self.wall_timeout = wall_timeout
-        self.operator = operator
+        self.guard = guard
 
     def _move(self, goal: MoveGoal) -> MoveTiming:
-        self.operator.check()
+        self.guard.check()
         try:
             goal_id = self.client.send(goal)
-            status = wait_goal(self.client, goal_id, self.wall_timeout, self.operator)
+            status = wait_goal(self.client, goal_id, self.wall_timeout, self.guard)
         except ServiceUnavailable as exc:
             raise DependencyUnavailable(f"arm planner: {exc.message}") from exc
         except RemoteError as exc:
@@ -767,9 +844,9 @@ def body(ctx: NodeContext) -> None:
     )
     clock, clock_sub = SimClock.attach(ctx.session, ctx.keys)
     sensors = BusSensors(ctx, clock)
-    operator = OperatorLink(ctx, args.require_operator)
-    base = BusBase(ctx, params.move_timeout, operator)
-    arm = BusArm(ctx, params.move_timeout, operator)
+    guards = MoveGuards(OperatorLink(ctx, args.require_operator), DriverLink(ctx))
+    base = BusBase(ctx, params.move_timeout, guards)
+    arm = BusArm(ctx, params.move_timeout, guards)
     kinematics = DetectorKinematics()
     drive_truth = DriveTruth(kinematics)
     truth_sub = subscribe(ctx.session, ctx.keys.sim_ground_truth, Odometry, drive_truth.on_truth)

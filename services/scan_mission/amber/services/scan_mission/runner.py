@@ -1128,6 +1128,10 @@ class MissionRunner:
                 result = fn()
             except (DependencyUnavailable, MoveFailed) as exc:
                 if isinstance(exc, MoveFailed) and exc.code not in transient:
+                    if paused_sim is not None:
+                        # The dependency is back (it answered); the move itself failed,
+                        # which the caller handles while the mission runs again.
+                        self._set_state("running", "dependency back")
                     raise
                 code = (
                     "dependency_unavailable" if isinstance(exc, DependencyUnavailable) else exc.code

@@ -18,6 +18,8 @@ Time: ``Simulation.time`` is the simulation clock in s; every message is stamped
 from __future__ import annotations
 
 import math
+import secrets
+from collections.abc import Sequence
 
 import msgspec
 import mujoco
@@ -314,6 +316,9 @@ class Simulation:
         self.safety = SafetyMonitor(self.model, cfg.safety)
         self._arm_qvel = d.qvel[self._arm_v]
         self._accel_reach = float(np.sum(ARM_ACCELERATION_LIMIT)) * cfg.safety.max_period_s
+        # A new odometry epoch per process: a restarted sim (the robot's driver) starts a
+        # new odom frame, and says so in every Odometry it publishes.
+        self.odometry_epoch = secrets.randbits(32)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -594,6 +599,23 @@ class Simulation:
         )
         self._recheck_safety_now()
 
+    def restore(self, stamp: float, base: tuple[float, float, float], arm: Sequence[float]) -> None:
+        """Continue from a stored state, as a restarted driver finds the robot where it was:
+        the clock at ``stamp`` (s), the base at ``base`` (x, y, yaw in ``map``) and the arm
+        at ``arm`` (rad), both at rest. Odometry restarts there (``odom`` = ``map`` again,
+        as after :meth:`reset`), in this process's new :attr:`odometry_epoch`.
+
+        Raises:
+            TrajectoryError: ``joint_limit`` if ``arm`` is outside the joint ranges.
+        """
+        if not (math.isfinite(stamp) and stamp >= 0.0):
+            raise SimConfigError(f"stored sim time must be finite and >= 0, got {stamp}")
+        self.reset()
+        self.data.time = stamp
+        self.set_arm_configuration(list(arm))
+        self.teleport_base(*base)
+        self._next_odometry = stamp + self._odometry_period - 1e-9
+
     def _compute_wheel_inertia(self) -> list[list[float]]:
         """Robot inertia seen by the two wheels, kg·m² (2×2): Jᵀ M J with J the map from
         wheel rates to generalised velocities of rolling without slip."""
@@ -740,6 +762,7 @@ class Simulation:
         twist_cov[35] = (fraction * abs(odo.angular_z) + 1e-3) ** 2
         return Odometry(
             stamp=odo.stamp,
+            epoch=self.odometry_epoch,
             frame_id="odom",
             child_frame_id="base_link",
             pose=PoseWithCovarianceBody(

@@ -47,6 +47,7 @@ from amber.services.sim.adapt import AdaptiveRate
 from amber.services.sim.core import MAX_LIDAR_HZ, SimConfig, Simulation
 from amber.services.sim.errors import SimError
 from amber.services.sim.runner import CommandInbox, Pacer, SimRunner
+from amber.services.sim.state_file import SAVE_PERIOD_S, SimState, load_state, save_state
 
 log = logging.getLogger("amber.sim")
 
@@ -89,6 +90,12 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--noiseless", action="store_true", help="turn off lidar, odometry and depth noise (tests)"
     )
+    parser.add_argument(
+        "--state-file",
+        type=Path,
+        help="keep the robot's state (clock, base pose, arm joints) here and, if it exists, "
+        "continue from it: a restarted sim finds the robot where it was",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:
@@ -119,9 +126,10 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
 class SimNode:
     """The sim thread's loop plus the handlers the bus calls."""
 
-    def __init__(self, ctx: NodeContext, sim: Simulation) -> None:
+    def __init__(self, ctx: NodeContext, sim: Simulation, state_file: Path | None = None) -> None:
         self.ctx = ctx
         self.sim = sim
+        self.state_file = state_file
         keys = ctx.keys
         session = ctx.session
         # The sim's streams, named as SimRunner emits them (the keys' last part).
@@ -254,6 +262,40 @@ class SimNode:
             except Exception as exc:  # the waiting query worker re-raises it
                 future.set_exception(exc)
 
+    # ----------------------------------------------------------------- state
+    def restore(self) -> bool:
+        """Continue from the state file if it holds a valid state; True if it did."""
+        if self.state_file is None:
+            return False
+        state = load_state(self.state_file)
+        if state is None:
+            return False
+        stamp = state.stamp + SAVE_PERIOD_S  # never before a stamp already published
+        x, y, yaw = state.base
+        self.runner.restore(stamp, (x, y, yaw), state.arm)
+        log.info(
+            "restarted from the stored state of t=%.2f s: clock at %.2f s, base (%.3f, %.3f, "
+            "%.3f), arm %s; odometry epoch %d",
+            state.stamp,
+            stamp,
+            x,
+            y,
+            yaw,
+            [round(q, 3) for q in state.arm],
+            self.sim.odometry_epoch,
+        )
+        return True
+
+    def _save_state(self, path: Path) -> None:
+        x, y, yaw = self.sim.base_pose()
+        state = SimState(
+            stamp=self.sim.time, base=[x, y, yaw], arm=self.sim.arm_positions().tolist()
+        )
+        try:
+            save_state(path, state)
+        except OSError as exc:  # a full or read-only disk must not stop the robot's driver
+            self.ctx.health.error(f"cannot store the sim state in {path}: {exc}")
+
     # ------------------------------------------------------------------ loop
     def run(self) -> None:
         """The sim loop until ``ctx.stop``."""
@@ -270,7 +312,11 @@ class SimNode:
         )
         self.pacer.reanchor(self.sim.time)
         last_paused_clock = 0.0
+        next_save = -math.inf
         while not stop.is_set():
+            if self.state_file is not None and self.sim.time >= next_save:
+                self._save_state(self.state_file)
+                next_save = self.sim.time + SAVE_PERIOD_S
             if inbox.pending:
                 self._drain()
             if runner.paused:
@@ -301,7 +347,8 @@ def main(argv: list[str] | None = None) -> int:
         config = config_from_args(ctx.args)
         world = load_world(resolve_world(ctx.args.world))
         sim = Simulation(world, config)
-        node = SimNode(ctx, sim)
+        node = SimNode(ctx, sim, ctx.args.state_file)
+        node.restore()
         node.run()
 
     return run_node(SERVICE, argv, body, add_args=add_args, description=__doc__ or "")

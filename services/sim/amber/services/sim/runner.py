@@ -12,7 +12,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass
 from functools import partial
@@ -126,6 +126,11 @@ class SimRunner:
     def reset(self) -> None:
         """Reset the simulation and the schedule."""
         self.sim.reset()
+        self._reschedule()
+
+    def restore(self, stamp: float, base: tuple[float, float, float], arm: Sequence[float]) -> None:
+        """Continue from a stored state (:meth:`Simulation.restore`) and reschedule."""
+        self.sim.restore(stamp, base, arm)
         self._reschedule()
 
 
