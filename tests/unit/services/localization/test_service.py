@@ -174,3 +174,23 @@ def test_set_pose_uses_the_covariance_and_global_mode(grid) -> None:  # type: ig
     assert reply.mode == "global" and reply.particles == len(core.filter.particles)
     message = core.particles_message(2.0)
     assert message.frame_id == "map" and 0 < len(message.poses) <= 1000
+
+
+def test_a_new_odometry_epoch_reinitialises_from_the_last_pose_not_the_old_frame(grid) -> None:  # type: ignore[no-untyped-def]
+    core = LocalizationCore(grid, sensor_pose=SENSOR)
+    truth = SE2(1.0, 1.5, 0.2)  # the robot stands still throughout
+    core.set_pose(SetPoseRequest(pose=truth.to_pose()))
+    old_frame, new_frame = SE2(-3.0, 7.0, 1.0), SE2(2.0, -1.0, -0.5)
+    stamp = 0.0
+    for epoch, frame in ((7, old_frame), (8, new_frame)):  # 8: the driver restarted
+        for _ in range(20):
+            stamp += 0.05
+            odom = _odom(stamp, frame)
+            odom.epoch = epoch
+            core.on_odometry(odom)
+            message = core.process_scan(_scan(stamp, truth))
+            assert message is not None
+            p = message.pose.pose.position
+            # never the old frame's pose differenced against the new one (a 5 m jump)
+            assert math.hypot(p.x - truth.x, p.y - truth.y) < 0.05, (epoch, p)
+    assert core.reinitialisations == 1
