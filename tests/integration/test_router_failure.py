@@ -16,13 +16,13 @@ import pytest
 from amber.bench.reliability import KILL_SPEC, router_failure
 from amber.common.messages.mission import MissionSpec
 
-#: One height of the kills' wall section: half the points, the test stays short.
-SPEC = MissionSpec(walls=KILL_SPEC.walls, spacing=KILL_SPEC.spacing, heights=[1.0], name="router")
+#: One height and coarse columns on the kills' wall: a few points, the test stays short.
+SPEC = MissionSpec(walls=KILL_SPEC.walls, spacing=0.6, heights=[1.0], name="router")
 
 
 @pytest.mark.integration
 def test_two_router_kills_during_a_mission_lose_nothing(tmp_path: Path) -> None:
-    report = router_failure(tmp_path, seed=11, timeout_s=600.0, spec=SPEC)
+    report = router_failure(tmp_path, seed=11, timeout_s=300.0, spec=SPEC)
     assert "router_error" not in report, report
     assert report["router_kills"] == 2, report["router_events"]
     assert report["router_restarts"] == 2
@@ -35,5 +35,5 @@ def test_two_router_kills_during_a_mission_lose_nothing(tmp_path: Path) -> None:
     assert report["duplicated_measurements"] == 0
     assert report["router_fault_rows"] == 0, report["router_fault_reasons"]
     # one row per point; a point may be honestly unreachable (arm reach), never a fault
-    assert report["router_points_measured"] >= report["router_points_planned"] - 2, report
+    assert report["router_points_measured"] >= report["router_points_planned"] - 1, report
     assert report["router_stamps_increasing"]
