@@ -679,7 +679,7 @@ class BusDriver:
         ctx: NodeContext,
         clock: SimClock,
         wall_timeout: float,
-        operator: OperatorLink,
+        guard: Guard,
         truth: tuple[DriveTruth, StampedHistory[np.ndarray]] | None = None,
     ) -> None:
         self.truth = truth
@@ -687,7 +687,7 @@ class BusDriver:
         self.servo = ActionClient(ctx.session, ctx.keys.arm_planner_servo, ServoResult)
         self.clock = clock
         self.wall_timeout = wall_timeout
-        self.operator = operator
+        self.guard = guard
 
     def drive(
         self,
@@ -697,7 +697,7 @@ class BusDriver:
         start_time: float,
         anchor: tuple[float, float, float],
     ) -> tuple[float, float]:
-        self.operator.check()
+        self.guard.check()
         length = float(
             np.linalg.norm(
                 np.array([base_path[-1].x - base_path[0].x, base_path[-1].y - base_path[0].y])
@@ -725,7 +725,7 @@ class BusDriver:
         follow_goal = FollowGoal(path=[p.to_pose() for p in base_path], speed=speed)
         try:
             follow_id = self.follow.send(follow_goal)
-            follow = wait_goal(self.follow, follow_id, self.wall_timeout, self.operator)
+            follow = wait_goal(self.follow, follow_id, self.wall_timeout, self.guard)
         except (ServiceUnavailable, RemoteError) as exc:
             with contextlib.suppress(AmberError):
                 self.servo.cancel(servo_id)
@@ -733,7 +733,7 @@ class BusDriver:
                 raise DependencyUnavailable(f"base planner: {exc.message}") from exc
             raise MoveFailed(f"follow rejected: {exc.code}: {exc.message}", code=exc.code) from exc
         try:
-            servo = wait_goal(self.servo, servo_id, self.wall_timeout, self.operator)
+            servo = wait_goal(self.servo, servo_id, self.wall_timeout, self.guard)
         except ServiceUnavailable as exc:
             raise DependencyUnavailable(f"arm planner: {exc.message}") from exc
         if follow.state != "succeeded":
@@ -851,7 +851,7 @@ def body(ctx: NodeContext) -> None:
     drive_truth = DriveTruth(kinematics)
     truth_sub = subscribe(ctx.session, ctx.keys.sim_ground_truth, Odometry, drive_truth.on_truth)
     driver = BusDriver(
-        ctx, clock, params.move_timeout, operator, (drive_truth, sensors.joint_history)
+        ctx, clock, params.move_timeout, guards, (drive_truth, sensors.joint_history)
     )
     state_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/state"))
     measurement_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/measurements"))
