@@ -130,6 +130,8 @@ def mission_spec(args: argparse.Namespace, world_name: str) -> Any:
             data[name] = list(value) if isinstance(value, (list, tuple)) else value
     if getattr(args, "scan_mode", None) is not None:
         data["mode"] = args.scan_mode
+    if getattr(args, "no_followups", False):
+        data["followups"] = False
     return spec_from_mapping(data, source="amber demo flags")
 
 
@@ -211,6 +213,12 @@ def run_demo_mission(
                 f"  mode {summary.get('spec', {}).get('mode')}, band {band[0]:.2f}–{band[1]:.2f} m, "
                 f"{len(summary.get('heights', []))} rows: area coverage {area.get('overall', 0.0):.3f}, "
                 f"{summary.get('sim_duration_s', 0.0):.0f} sim s"
+            )
+        followups = summary.get("followups") or []
+        if followups:
+            print(
+                f"  {len(followups)} follow-up scans, {summary.get('followup_readings', 0)} readings, "
+                f"{summary.get('followup_sim_s', 0.0):.0f} sim s added"
             )
         for source in summary.get("sources", []):
             x, y, z = source["position"]

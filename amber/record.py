@@ -239,6 +239,8 @@ def measurement_marker(record: dict[str, Any]) -> Any | None:
         return None
     m = _fg()
     r, g, b = dose_color(float(dose))
+    # A follow-up's readings are dense (every 0.1 s along its rows): smaller spheres.
+    size = 0.02 if record.get("kind") == "followup" else 0.06
     return m.SceneUpdate(
         entities=[
             m.SceneEntity(
@@ -253,7 +255,7 @@ def measurement_marker(record: dict[str, Any]) -> Any | None:
                             ),
                             orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
                         ),
-                        size=m.Vector3(x=0.06, y=0.06, z=0.06),
+                        size=m.Vector3(x=size, y=size, z=size),
                         color=m.Color(r=r, g=g, b=b, a=1.0),
                     )
                 ],

@@ -765,7 +765,7 @@ def stack_cycles(services: Sequence[str], cycles: int, log_dir: Path) -> dict[st
 #: The short mission the kills happen in: one wall of default_room (wall 1, x = 6 m, the
 #: sources' wall), two heights, coarse spacing — several stations, a few minutes at rtf 4.
 KILL_SPEC = mission.MissionSpec(
-    walls=[1], spacing=0.25, heights=[0.8, 1.2], mode="stop", name="kills"
+    walls=[1], spacing=0.25, heights=[0.8, 1.2], mode="stop", followups=False, name="kills"
 )
 KILL_VICTIMS = ("localization", "base_planner", "arm_planner", "scan_mission")
 KILL_SERVICES = ("sim", "localization", "base_planner", "arm_planner", "scan_mission")

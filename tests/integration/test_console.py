@@ -41,7 +41,7 @@ from amber.console.hub import ConsoleConfig, ConsoleHub
 
 SECURE = ROOT / "deploy" / "secure"
 CREDENTIALS = read_credentials(SECURE / "credentials.txt")
-SPEC = {"walls": [1], "spacing": 0.5, "heights": [0.9]}
+SPEC = {"walls": [1], "spacing": 0.5, "heights": [0.9], "followups": False}
 
 
 def basic(user: str, password: str) -> dict[str, str]:

@@ -20,7 +20,7 @@ from amber.services.scan_mission.service import STORE_NAME
 from amber.services.scan_mission.store import ResultsStore
 
 SERVICES = ("sim", "localization", "base_planner", "arm_planner", "scan_mission")
-SPEC = MissionSpec(walls=[1], spacing=0.3, heights=[0.9, 1.3], mode="stop")
+SPEC = MissionSpec(walls=[1], spacing=0.3, heights=[0.9, 1.3], mode="stop", followups=False)
 END_STATES = ("completed", "canceled", "failed")
 TIMEOUT_S = 600.0
 

@@ -23,7 +23,7 @@ from amber.services.scan_mission.service import STORE_NAME
 from amber.services.scan_mission.store import ResultsStore
 
 SERVICES = ("sim", "localization", "base_planner", "arm_planner", "scan_mission")
-SPEC = MissionSpec(walls=[1], spacing=0.3, heights=[0.9], mode="stop")
+SPEC = MissionSpec(walls=[1], spacing=0.3, heights=[0.9], mode="stop", followups=False)
 END_STATES = ("completed", "canceled", "failed")
 #: Wall seconds the whole mission may take at rtf 4 on a loaded 2-core machine.
 MISSION_TIMEOUT_S = 900.0

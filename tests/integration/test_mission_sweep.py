@@ -24,7 +24,7 @@ from amber.services.scan_mission.store import ResultsStore
 
 SERVICES = ("sim", "localization", "base_planner", "arm_planner", "scan_mission")
 SPEED = 0.3
-SPEC = MissionSpec(walls=[1], band=[0.85, 1.05], sweep_speed=SPEED)
+SPEC = MissionSpec(walls=[1], band=[0.85, 1.05], sweep_speed=SPEED, followups=False)
 END_STATES = ("completed", "canceled", "failed")
 #: Wall seconds to the first stored sweep at rtf 4 on a loaded 2-core machine.
 TIMEOUT_S = 300.0

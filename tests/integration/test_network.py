@@ -19,7 +19,9 @@ from amber.bench.reliability import KILL_SPEC, LINK, namespaces_unavailable, net
 from amber.common.messages.mission import MissionSpec
 
 #: Fewer points than the bench's mission: the test stays short.
-SPEC = MissionSpec(walls=KILL_SPEC.walls, spacing=0.6, heights=[1.0], name="network")
+SPEC = MissionSpec(
+    walls=KILL_SPEC.walls, spacing=0.6, heights=[1.0], followups=False, name="network"
+)
 
 
 @pytest.mark.integration

@@ -17,7 +17,9 @@ from amber.bench.reliability import KILL_SPEC, router_failure
 from amber.common.messages.mission import MissionSpec
 
 #: One height and coarse columns on the kills' wall: a few points, the test stays short.
-SPEC = MissionSpec(walls=KILL_SPEC.walls, spacing=0.6, heights=[1.0], name="router")
+SPEC = MissionSpec(
+    walls=KILL_SPEC.walls, spacing=0.6, heights=[1.0], followups=False, name="router"
+)
 
 
 @pytest.mark.integration

@@ -18,7 +18,7 @@ import pytest
 from amber.bench.reliability import KILL_SPEC, soak
 from amber.common.messages.mission import MissionSpec
 
-SPEC = MissionSpec(walls=KILL_SPEC.walls, spacing=0.5, heights=[1.0], name="soak")
+SPEC = MissionSpec(walls=KILL_SPEC.walls, spacing=0.5, heights=[1.0], followups=False, name="soak")
 
 
 @pytest.mark.integration

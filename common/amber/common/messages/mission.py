@@ -88,6 +88,9 @@ class MissionSpec(Message, kw_only=True):
             standoff, so smaller standoffs may work but are not measured.
         overlap: Along-wall overlap between consecutive station sections, m.
         dwell: Detector integration time per point, s.
+        followups: After the survey, characterise each candidate source with follow-up
+            scans (fine grids at two standoffs; the service's ``[runner.followup]``
+            params); ``False``: the survey alone.
         name: Free label stored with the mission.
         world: Label of the world the mission runs in (reports only; never read).
     """
@@ -117,6 +120,7 @@ class MissionSpec(Message, kw_only=True):
     standoff: Annotated[float, Meta(ge=0.01, le=0.5)] = 0.12
     overlap: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.10
     dwell: Annotated[float, Meta(gt=0.0, le=600.0)] = 1.0
+    followups: bool = True
     name: Name = ""
     world: Name = ""
 
@@ -214,6 +218,10 @@ class MeasurementRecord(Message, kw_only=True):
         stamp: Sim time the row was taken, s.
         status: See :data:`PointStatus`.
         reason: Why a point is unreachable or skipped, "" when measured.
+        kind: ``survey``: a planned point's row (stored); ``followup``: one reading of a
+            follow-up scan around a candidate source, published as it is stored (the
+            store keeps it in its readings with the detector's path; ``point_id`` is then
+            a reading number, never a plan's point id).
     """
 
     mission_id: MissionId
@@ -231,6 +239,7 @@ class MeasurementRecord(Message, kw_only=True):
     stamp: Stamp = 0.0
     status: PointStatus = "measured"
     reason: Text = ""
+    kind: Literal["survey", "followup"] = "survey"
 
     def __post_init__(self) -> None:
         has_reading = self.dose_rate_usv_h is not None

@@ -99,7 +99,7 @@ def test_later_rounds_interleave_with_the_first() -> None:
 
 
 def test_only_uncertain_candidates_with_budget_get_a_follow_up() -> None:
-    config = FollowupConfig(budget_s=400.0, point_cost_s=6.0)
+    config = FollowupConfig(budget_s=400.0, point_cost_s=6.0, min_rounds=0)
     sure = _source(1.0, 1.0, 0.004, 0.02)
     vague = _source(2.5, 1.0, 0.03, 0.02)
     weak = _source(3.2, 0.9, 0.004, 0.20)
@@ -107,6 +107,11 @@ def test_only_uncertain_candidates_with_budget_get_a_follow_up() -> None:
     assert needs_followup(vague, config) and needs_followup(weak, config)
     plans = plan_followups([sure, vague, weak], [WALL], config)
     assert [(p.u, p.z) for p in plans] == [(2.5, 1.0), (3.2, 0.9)]
+    # Every candidate gets its first ``min_rounds`` whatever its σ, then only if needed.
+    once = FollowupConfig(budget_s=400.0, point_cost_s=6.0, min_rounds=1)
+    assert len(plan_followups([sure, vague, weak], [WALL], once)) == 3
+    later = plan_followups([sure, vague, weak], [WALL], once, rounds_done=[1, 1, 1])
+    assert [(p.u, p.z, p.round) for p in later] == [(2.5, 1.0, 1), (3.2, 0.9, 1)]
     full = len(followup_points(WALL, 2.5, 1.0, config))
     assert len(plans[0].points) == full and plans[0].cost_s(config) == full * 6.0
     # A candidate that spent most of its budget gets only the whole columns that fit.

@@ -69,6 +69,8 @@ def _spec_from_args(args: argparse.Namespace) -> MissionSpec:
             data[name] = list(value) if isinstance(value, (list, tuple)) else value
     if getattr(args, "scan_mode", None) is not None:
         data["mode"] = args.scan_mode
+    if getattr(args, "no_followups", False):
+        data["followups"] = False
     return spec_from_mapping(data, source="command line")
 
 
@@ -109,6 +111,11 @@ def add_scan_args(parser: argparse.ArgumentParser, *, mode_flag: bool = True) ->
     )
     parser.add_argument(
         "--sweep-speed", type=float, default=None, help="detector speed along a row, m/s"
+    )
+    parser.add_argument(
+        "--no-followups",
+        action="store_true",
+        help="survey only: no follow-up scans at the candidate sources",
     )
 
 
@@ -313,20 +320,26 @@ def _report(args: argparse.Namespace) -> int:
     store_path = Path(args.results_dir) / STORE_NAME
     if not store_path.is_file():
         raise AmberError(f"no results store at {store_path}", code="unknown_mission")
-    from amber.services.scan_mission.estimate import (
-        EstimatorConfig,
-        PoissonMLEstimator,
-        readings_from_rows,
-    )
+    from amber.common.params import default_params_path, load_params
+    from amber.services.scan_mission.estimate import SOURCE_ESTIMATORS, mission_readings
+    from amber.services.scan_mission.params import ScanMissionParams
     from amber.services.scan_mission.report import drive_standoff_errors, write_report
 
+    # The service's own estimator and parameters (its params file, as the node reads it).
+    params_file = default_params_path("scan_mission")
+    params = load_params(
+        params_file if params_file.is_file() else None,
+        ScanMissionParams,
+        {"estimator.attenuation_per_m": args.wall_attenuation},
+    )
+    estimator = SOURCE_ESTIMATORS.create(params.source_estimator, params.estimator)
     with ResultsStore(store_path) as store:
         mission_id = args.mission_id or store.latest_mission()
         if not mission_id:
             raise AmberError("no mission stored", code="unknown_mission")
         plan = store.plan(mission_id)
-        readings = readings_from_rows(store.rows(mission_id))
-        estimator = PoissonMLEstimator(EstimatorConfig(attenuation_per_m=args.wall_attenuation))
+        # Every reading with its measured path (sweeps and follow-ups), as the service fits.
+        readings = mission_readings(store.rows(mission_id), store.readings(mission_id))
         estimate = estimator.estimate(readings, plan.walls) if len(readings.counts) else None
         evaluation = evaluate_sources(estimate, args.world) if args.world else None
         folder = Path(args.out) if args.out else Path(args.results_dir) / mission_id

@@ -360,8 +360,11 @@ class EstimatorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 class SourceEstimator(Protocol):
     """Algorithm slot: readings and walls → estimated sources."""
 
-    def estimate(self, readings: Readings, walls: Sequence[Wall]) -> Estimate:
-        """Fit sources to ``readings`` on the given walls."""
+    def estimate(
+        self, readings: Readings, walls: Sequence[Wall], start: Estimate | None = None
+    ) -> Estimate:
+        """Fit sources to ``readings`` on the given walls (``start``: an earlier estimate
+        of the same place, e.g. before a follow-up scan, to start from)."""
         ...
 
 
@@ -1097,6 +1100,33 @@ def readings_from_rows(rows: Sequence[Mapping[str, Any]]) -> Readings:
         path_end=end,
         live_time_s=live_time,
     )
+
+
+def _path_readings(rows: Sequence[Mapping[str, Any]]) -> Readings:
+    """:class:`Readings` from stored sweep/follow-up readings (``x0..z1`` paths, m)."""
+    return Readings.from_paths(
+        np.array([[x["x0"], x["y0"], x["z0"]] for x in rows], dtype=np.float64).reshape(-1, 3),
+        np.array([[x["x1"], x["y1"], x["z1"]] for x in rows], dtype=np.float64).reshape(-1, 3),
+        np.array([x["counts"] for x in rows], dtype=np.float64),
+        np.array([x["dwell_s"] for x in rows], dtype=np.float64),
+        np.array([x["wall_id"] for x in rows], dtype=np.int64),
+    )
+
+
+def mission_readings(
+    rows: Sequence[Mapping[str, Any]], stored_readings: Sequence[Mapping[str, Any]]
+) -> Readings:
+    """What the estimator fits of a mission: every stored reading (survey sweeps and
+    follow-up scans), each with the detector's measured path over its window; a
+    stop-and-measure survey contributes its point rows instead. (A swept mission's point
+    rows are its readings binned per cell: fitting both would count every count twice.)
+
+    ``rows``: the store's point rows; ``stored_readings``: its ``readings`` rows (those
+    with a ``followup`` number belong to a follow-up scan)."""
+    survey = [r for r in stored_readings if r.get("followup") is None]
+    if survey or not stored_readings:
+        return _path_readings(stored_readings) if stored_readings else readings_from_rows(rows)
+    return readings_from_rows(rows).concat(_path_readings(stored_readings))
 
 
 SOURCE_ESTIMATORS: Registry[SourceEstimator] = Registry("source estimator")

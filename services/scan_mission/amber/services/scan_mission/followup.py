@@ -6,9 +6,10 @@ the reading falls off with the lateral offset over a few centimetres (position),
 the ratio of the readings at two standoffs fixes the distance to the source, hence its
 depth behind the face, which the strength trades against at one standoff. This module
 is the pure layout of those scans (no robot, no bus): which points, in which order, and
-whether a candidate still needs one. The mission runs them after the wall's survey and
-repeats until the candidate's 1σ position radius ≤ ``position_sigma_goal`` and its
-relative strength σ ≤ ``strength_rel_goal``, or its time budget is spent.
+whether a candidate still needs one. The mission runs them after the survey: every
+candidate gets ``min_rounds``, then more until its 1σ position radius ≤
+``position_sigma_goal`` and its relative strength σ ≤ ``strength_rel_goal``, or
+``rounds`` or its time budget is spent.
 
 Points are :class:`~amber.services.scan_mission.scan_points.ScanPoint` of the candidate's
 wall, columns numbered from ``first_column``: a grid of ``spacing`` (≤ 5 cm) over
@@ -31,30 +32,53 @@ from amber.services.scan_mission.scan_points import ScanPoint, Wall, equidistant
 
 
 class FollowupConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Follow-up scan parameters.
+    """Follow-up scans: after the survey, each candidate source gets a fine grid at two
+    or more standoffs, swept row by row, and the estimate is refitted; rounds repeat
+    until the goals are met or the budget is spent.
 
     Attributes:
+        enabled: Run follow-ups after the survey (needs the mission's source estimator).
         spacing: Grid step along the wall and in height, m (≤ 0.05).
         half_width: Half extent of the grid around the candidate, m.
-        standoffs: Detector-centre-to-face distances of the grid, m (≥ 2 values).
+        standoffs: Detector-centre-to-face distances of the grid, m (≥ 2 values): near
+            the face the reading falls off over a few cm (position); the ratio of near to
+            far fixes the distance to the source, hence its depth against its strength.
         position_sigma_goal: Done when the candidate's 1σ position radius is ≤ this, m.
         strength_rel_goal: ...and its relative strength 1σ is ≤ this, 1.
         budget_s: Sim time a candidate's follow-ups may take in all, s.
-        point_cost_s: Sim time one follow-up point costs (arm move + dwell), s.
+        point_cost_s: Sim time one follow-up point is expected to cost (the planner cuts
+            a grid to the budget left with it), s; the budget itself is charged with the
+            sim time each follow-up really took.
         rounds: Most follow-up rounds per candidate.
-        min_height, max_height: Detector heights the arm reaches, m.
+        min_rounds: Rounds every candidate gets whatever its reported σ (a survey's σ
+            holds for the estimator's own model only; the follow-up's second standoff is
+            what tests depth against strength).
+        min_height, max_height: Detector heights the arm reaches, m (the station reach
+            model's lowest row is 0.40 m).
+        sweep_speed: Detector speed along a follow-up row, m/s (slower than the survey's:
+            more readings per cm where the counts change fastest).
+        base_setbacks: Extra distances from the wall, beyond the station distance of the
+            nearest standoff, tried for the follow-up's base pose (the far standoff needs
+            the flange farther from the wall, so the base stands farther back), m.
+        match_radius: A later round's candidate within this of an earlier follow-up's
+            (same wall) is the same candidate: its rounds and sim time add up, m.
     """
 
+    enabled: bool = True
     spacing: float = 0.04
     half_width: float = 0.08
     standoffs: tuple[float, ...] = (0.08, 0.25)
     position_sigma_goal: float = 0.01
     strength_rel_goal: float = 0.05
     budget_s: float = 400.0
-    point_cost_s: float = 6.0
-    rounds: int = 3
-    min_height: float = 0.3
+    point_cost_s: float = 1.5
+    rounds: int = 2
+    min_rounds: int = 1
+    min_height: float = 0.4
     max_height: float = 1.6
+    sweep_speed: float = 0.1
+    base_setbacks: tuple[float, ...] = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25)
+    match_radius: float = 0.1
 
     def __post_init__(self) -> None:
         if not 0.0 < self.spacing <= 0.05:
@@ -65,6 +89,12 @@ class FollowupConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("half_width must be at least the spacing")
         if not 0.0 <= self.min_height < self.max_height:
             raise ValueError("min_height must be below max_height")
+        if self.sweep_speed <= 0.0 or self.point_cost_s <= 0.0 or self.budget_s < 0.0:
+            raise ValueError("sweep_speed and point_cost_s must be > 0, budget_s >= 0")
+        if not 0 <= self.min_rounds <= self.rounds:
+            raise ValueError("min_rounds must be in [0, rounds]")
+        if not self.base_setbacks:
+            raise ValueError("base_setbacks needs at least one distance")
 
 
 @dataclass(frozen=True)
@@ -182,7 +212,9 @@ def plan_followups(
         done = rounds_done[k] if rounds_done is not None else 0
         spent = spent_s[k] if spent_s is not None else 0.0
         wall = by_id.get(source.wall_id)
-        if wall is None or done >= config.rounds or not needs_followup(source, config):
+        if wall is None or done >= config.rounds:
+            continue
+        if done >= config.min_rounds and not needs_followup(source, config):
             continue
         points = followup_points(
             wall,
@@ -194,13 +226,13 @@ def plan_followups(
         )
         affordable = math.floor((config.budget_s - spent) / config.point_cost_s + 1e-9)
         if affordable < len(points):
-            points = _cut(points, affordable)
+            points = cut_columns(points, affordable)
         if points:
             out.append(Followup(source.wall_id, source.u, source.z, done, points))
     return out
 
 
-def _cut(points: list[ScanPoint], count: int) -> list[ScanPoint]:
+def cut_columns(points: list[ScanPoint], count: int) -> list[ScanPoint]:
     """The first whole columns of ``points`` that fit in ``count`` points."""
     kept: list[ScanPoint] = []
     columns: dict[int, list[ScanPoint]] = {}

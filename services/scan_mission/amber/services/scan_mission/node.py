@@ -856,6 +856,7 @@ def body(ctx: NodeContext) -> None:
     state_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/state"))
     measurement_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/measurements"))
     runner_config = params.runner
+    estimator = SOURCE_ESTIMATORS.create(params.source_estimator, params.estimator)
 
     def get_map() -> GridMap:
         try:
@@ -902,9 +903,9 @@ def body(ctx: NodeContext) -> None:
             true_pose=sensors.true_pose,
             safety=BusSafety(ctx, sensors.safety),
             driver=driver,
+            estimator=estimator,
         )
 
-    estimator = SOURCE_ESTIMATORS.create(params.source_estimator, params.estimator)
     service = MissionService(
         ServiceConfig(
             results_dir=Path(args.results_dir),

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 from matplotlib.ticker import LogFormatter
 from numpy.typing import NDArray
 from scipy.interpolate import RBFInterpolator
@@ -287,14 +288,26 @@ def evaluate_sources(estimate: Estimate | None, world_path: str | Path) -> dict[
     pipeline never reads sources; this is what the demo and the benchmark report)."""
     from amber.common.world import load_world
 
-    truth = load_world(world_path).source_points()
+    world = load_world(world_path)
+    truth = world.source_points()
     found = [s.position for s in estimate.sources] if estimate else []
     match = match_sources(found, truth, max_error=0.5)
+    # Strength of the estimate matched to each true source (the nearest within the match).
+    strength: list[float | None] = []
+    for error, true_xyz, source in zip(match["errors_m"], truth, world.sources, strict=True):
+        if error is None or estimate is None:
+            strength.append(None)
+            continue
+        near = min(estimate.sources, key=lambda s: abs(math.dist(s.position, true_xyz) - error))
+        strength.append(near.dose_rate_1m / source.dose_rate_1m - 1.0)
+    known = [abs(v) for v in strength if v is not None]
     return {
         "sources_true": len(truth),
         "sources_found": len(found),
         "source_errors_m": match["errors_m"],
         "source_position_error_m_max": match["max_error_m"],
+        "source_strength_errors_rel": strength,
+        "source_strength_error_rel_max": max(known) if known and len(known) == len(truth) else None,
         "false_sources": match["false_sources"],
         "missed_sources": match["missed"],
     }
@@ -361,13 +374,23 @@ def write_report(
     plan = store.plan(mission_id)
     rows = store.rows(mission_id)
     readings = store.readings(mission_id)
+    followups = store.followups(mission_id)
     counts = store.counts(mission_id)
     spacing = header.spec.spacing
     sources = estimate.sources if estimate else []
     band = plan.band or _band_of(plan)
-    start, end, dose = measured_paths(rows, readings)
+    # The survey's readings make the heatmaps and the coverage; the follow-ups' (closer
+    # and farther than the standoff) are drawn on top, not mixed into the surface.
+    survey = [r for r in readings if r.get("followup") is None]
+    extra = [r for r in readings if r.get("followup") is not None]
+    start, end, dose = measured_paths(rows, survey)
     near = header.spec.standoff + SAMPLE_DISTANCE_MARGIN
     samples = {w.wall_id: wall_samples(w, start, end, dose, max_distance=near) for w in plan.walls}
+    f_start, f_end, f_dose = measured_paths([], extra)
+    followup_samples = {
+        w.wall_id: wall_samples(w, f_start, f_end, f_dose, max_distance=FOLLOWUP_MAX_DISTANCE)
+        for w in plan.walls
+    }
     scanned = _scanned_walls(plan, header.spec.walls)
     area = {
         w.wall_id: area_coverage(samples[w.wall_id], w.length, band)
@@ -451,8 +474,28 @@ def write_report(
             "standoff": header.spec.standoff,
             "overlap": header.spec.overlap,
             "dwell": header.spec.dwell,
+            "followups": header.spec.followups,
         },
         "time_budget_s": store.time_budget(mission_id),
+        "followups": [
+            {
+                "followup": int(f["followup"]),
+                "round": int(f["round"]),
+                "wall_id": int(f["wall_id"]),
+                "u": float(f["u"]),
+                "z": float(f["z"]),
+                "points": int(f["points"]),
+                "readings": int(f["readings"]),
+                "state": str(f["state"]),
+                "reason": str(f["reason"]),
+                "sim_s": float(f["sim_s"]),
+            }
+            for f in followups
+        ],
+        "followup_sim_s": sum(
+            v for k, v in store.time_budget(mission_id).items() if k.startswith("followup_")
+        ),
+        "followup_readings": sum(1 for r in readings if r.get("followup") is not None),
     }
     localisation = localisation_errors(store.base_poses(mission_id))
     if evaluation is not None or localisation is not None:
@@ -486,6 +529,8 @@ def write_report(
             plan,
             sources,
             band,
+            followups,
+            followup_samples[w.wall_id],
         )
         for w in plan.walls
         if any(r["wall_id"] == w.wall_id for r in rows)
@@ -497,6 +542,12 @@ def write_report(
     )
     return ReportFiles(summary_path, csv_path, heatmaps, top, page, readings_path)
 
+
+#: Follow-up readings up to this far from a wall are drawn on its heatmap, m.
+FOLLOWUP_MAX_DISTANCE = 0.35
+
+#: Half side of a follow-up's outline on the heatmaps, m (the default grid's half width).
+FOLLOWUP_OUTLINE_HALF_WIDTH = 0.08
 
 #: Measurements up to this far beyond the standoff count as seeing a wall squarely, m.
 SAMPLE_DISTANCE_MARGIN = 0.10
@@ -571,10 +622,13 @@ def wall_heatmap_figure(
     plan: RoomPlan,
     sources: Sequence[Any],
     band: tuple[float, float] | None = None,
+    followups: Sequence[Mapping[str, Any]] = (),
+    followup_samples: WallSamples | None = None,
 ) -> Figure:
     """Heatmap of one wall in (u, v) from the measured detector positions projected on
-    the face: RBF-interpolated log dose, the measurements, the points not measured
-    (planned positions) and the estimated sources. Reusable (e.g. an HTML report)."""
+    the face: RBF-interpolated log dose, the measurements (survey and follow-up), the
+    follow-up scans' grids (outlined, numbered), the points not measured (planned
+    positions) and the estimated sources. Reusable (e.g. an HTML report)."""
     mine = [r for r in rows if r["wall_id"] == wall.wall_id]
     unmeasured = [r for r in mine if r["status"] != "measured"]
     planned_ids = {int(r["point_id"]) for r in mine}
@@ -651,6 +705,38 @@ def wall_heatmap_figure(
             edgecolors="gray",
             label="not yet measured",
         )
+    if followup_samples is not None and len(followup_samples):
+        ax.scatter(
+            followup_samples.u,
+            followup_samples.v,
+            s=1,
+            c="lime",
+            label="follow-up readings",
+        )
+    for f in followups:
+        if int(f["wall_id"]) != wall.wall_id:
+            continue
+        half = FOLLOWUP_OUTLINE_HALF_WIDTH
+        ax.add_patch(
+            Rectangle(
+                (float(f["u"]) - half, float(f["z"]) - half),
+                2 * half,
+                2 * half,
+                fill=False,
+                edgecolor="lime",
+                lw=1.0,
+                ls="-" if f["state"] == "done" else ":",
+                label="follow-up scan",
+            )
+        )
+        ax.annotate(
+            f"F{int(f['followup']) + 1}",
+            (float(f["u"]) - half, float(f["z"]) + half),
+            textcoords="offset points",
+            xytext=(0, 2),
+            fontsize=6,
+            color="lime",
+        )
     for s in sources:
         if s.wall_id == wall.wall_id:
             ax.scatter(
@@ -694,9 +780,14 @@ def wall_heatmap(
     plan: RoomPlan,
     sources: Sequence[Any],
     band: tuple[float, float] | None = None,
+    followups: Sequence[Mapping[str, Any]] = (),
+    followup_samples: WallSamples | None = None,
 ) -> Path:
     """:func:`wall_heatmap_figure` saved as a PNG at ``path``."""
-    wall_heatmap_figure(wall, samples, rows, plan, sources, band).savefig(path, dpi=110)
+    figure = wall_heatmap_figure(
+        wall, samples, rows, plan, sources, band, followups, followup_samples
+    )
+    figure.savefig(path, dpi=110)
     return path
 
 

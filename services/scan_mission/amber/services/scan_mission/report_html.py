@@ -253,6 +253,38 @@ def _time_budget(summary: Mapping[str, Any]) -> str:
     return table
 
 
+def _followups(summary: Mapping[str, Any]) -> str:
+    """The follow-up scans: where, how many readings, their state and sim time."""
+    followups = summary.get("followups") or []
+    if not followups:
+        return "<p>No follow-up scans.</p>"
+    total = summary.get("followup_sim_s")
+    rows = [
+        [
+            f"F{int(f['followup']) + 1}",
+            str(f["round"] + 1),
+            str(f["wall_id"]),
+            _num(f["u"], 3, "m"),
+            _num(f["z"], 3, "m"),
+            str(f["points"]),
+            str(f["readings"]),
+            _e(f["state"] + (f": {f['reason']}" if f.get("reason") else "")),
+            _num(f["sim_s"], 1, "s"),
+        ]
+        for f in followups
+    ]
+    return (
+        f"<p>Fine grids at two standoffs around the survey's candidates (outlined on the "
+        f"heatmaps), {len(followups)} scans, {summary.get('followup_readings', 0)} readings, "
+        f"{_num(total, 1, 's')} of simulated time added to the survey.</p>"
+        + _table(
+            ["", "round", "wall", "u", "height", "points", "readings", "state", "sim time"],
+            rows,
+            {0, 7},
+        )
+    )
+
+
 def _key_values(mapping: Mapping[str, Any]) -> str:
     def show(value: Any) -> str:
         if isinstance(value, float):
@@ -341,6 +373,8 @@ def render_report_html(
         f'<div class="kpi">{kpi_html}</div>',
         '<h2 id="sources">Sources</h2>',
         _sources(summary),
+        '<h2 id="followups">Follow-up scans</h2>',
+        _followups(summary),
         '<h2 id="top-view">Top view</h2>',
         '<div class="figures">'
         + _figure(top_view, "map, walls, base path, scan points and estimated sources")

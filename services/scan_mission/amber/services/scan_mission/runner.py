@@ -38,7 +38,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
-from typing import Protocol, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import msgspec
 import numpy as np
@@ -57,6 +57,18 @@ from amber.services.scan_mission.errors import (
     MissionError,
     MoveFailed,
 )
+from amber.services.scan_mission.estimate import (
+    Estimate,
+    EstimatedSource,
+    SourceEstimator,
+    mission_readings,
+)
+from amber.services.scan_mission.followup import (
+    FollowupConfig,
+    cut_columns,
+    followup_points,
+    plan_followups,
+)
 from amber.services.scan_mission.lines import (
     LINE_EXTRACTORS,
     LineExtractor,
@@ -71,7 +83,7 @@ from amber.services.scan_mission.scan_points import (
     wall_correction,
     wall_from_segment,
 )
-from amber.services.scan_mission.stations import ReachModel, RoomPlan, Station
+from amber.services.scan_mission.stations import ReachModel, RoomPlan, Station, facing_pose
 from amber.services.scan_mission.store import ResultsStore, SweepReading
 
 FloatArray = NDArray[np.float64]
@@ -258,6 +270,7 @@ class RunnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         lines: Split-and-merge parameters of the station lidar fit.
         drive_look_rad: Drive mode: the base first stops at a section's start turned
             this far towards the wall, so the depth cameras see the space beside it, rad.
+        followup: Follow-up scans at the estimator's candidates after the survey.
     """
 
     tolerances: Tolerances = msgspec.field(default_factory=Tolerances)
@@ -279,6 +292,13 @@ class RunnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     line_extractor: str = "split_and_merge"
     lines: SplitAndMerge = msgspec.field(default_factory=SplitAndMerge)
     drive_look_rad: float = 0.6
+    followup: FollowupConfig = msgspec.field(default_factory=FollowupConfig)
+
+
+#: Point ids of the published follow-up readings start here (never a plan's point id):
+#: follow-up ``f``'s ``k``-th reading is ``FOLLOWUP_POINT_ID0 + f * FOLLOWUP_ID_STRIDE + k``.
+FOLLOWUP_POINT_ID0 = 1_000_000_000
+FOLLOWUP_ID_STRIDE = 100_000
 
 
 class MissionRunner:
@@ -295,6 +315,9 @@ class MissionRunner:
         safety: Optional protective-stop state: after a failed arm move with a stop
             latched, the runner records the fault, unlocks, backs the arm off along its
             last path and goes on with the next attempt (a re-plan).
+        estimator: The mission's source estimator. With it (and ``config.followup``
+            enabled) the runner follows the survey with follow-up scans at its candidates
+            (:meth:`_run_followups`); without it the survey is the mission.
     """
 
     def __init__(
@@ -313,9 +336,12 @@ class MissionRunner:
         true_pose: Callable[[], SE2 | None] | None = None,
         safety: ArmSafety | None = None,
         driver: Driver | None = None,
+        estimator: SourceEstimator | None = None,
     ) -> None:
         self.driver = driver
         self.store = store
+        self.estimator = estimator
+        self._prefix = ""
         self.safety = safety
         self.protective_stops: list[str] = []
         self.mission_id = mission_id
@@ -415,6 +441,10 @@ class MissionRunner:
             for point in self.plan.points:
                 if point.point_id not in done:
                     self._store_outcome(point, "unreachable", "no station could reach it")
+            self._run_followups()
+            if self.canceled:
+                self._finish("canceled", "canceled by request", "", sim_start, wall_start)
+                return "canceled"
             self._stow()
             self._finish("completed", "all stations visited", "", sim_start, wall_start)
             return "completed"
@@ -439,77 +469,17 @@ class MissionRunner:
     ) -> None:
         self._station, self._wall = station.index, station.wall_id
         self._progress(f"station {station.index + 1}/{len(self.plan.stations)}: driving")
-        self._stow_before_driving()
-        reached, reasons = None, []
-        began = self._now()
-        for pose in [station.pose, *station.alternatives]:
-            if self.canceled:
-                return
-            try:
-                self._call(
-                    partial(self.base.navigate, pose, self.config.tolerances),
-                    transient=BASE_DEPENDENCY_CODES,
-                    ready=self._localisation_fresh,
-                )
-                reached = pose
-                break
-            except MoveFailed as exc:
-                reasons.append(f"({pose.x:.2f}, {pose.y:.2f}, {pose.yaw:.2f}): {exc.message}")
-        began = self._spend("base_motion", began)
-        if reached is None:
-            reason = "base could not reach the station or its alternatives: " + "; ".join(reasons)
-            self._defer_or_fail(station, pending, deferred, reason)
-            return
-        arrived = self._call(self.clock.now)
-        localised = self._call(partial(self.sensors.pose_at, arrived))
-        fitted = self._fitted_walls(localised) if self.config.use_lidar else []
-        offset = wall_gap_error(self._walls[station.wall_id], reached, fitted, localised)
-        if abs(offset) > self.config.repark_threshold and not self.canceled:
-            # move along the heading so the gap to the real wall is the planned one
-            c, s = math.cos(localised.yaw), math.sin(localised.yaw)
-            goal = SE2(
-                float(localised.x - offset * c), float(localised.y - offset * s), reached.yaw
-            )
-            self._progress(
-                f"station {station.index + 1}/{len(self.plan.stations)}: "
-                f"re-parking {offset * 100:+.1f} cm from the wall"
-            )
-            try:
-                self._call(
-                    partial(self.base.navigate, goal, self.config.tolerances),
-                    transient=BASE_DEPENDENCY_CODES,
-                    ready=self._localisation_fresh,
-                )
-                arrived = self._call(self.clock.now)
-                localised = self._call(partial(self.sensors.pose_at, arrived))
-                fitted = self._fitted_walls(localised)
-            except MoveFailed as exc:
-                log.warning(
-                    "station %d: re-parking failed (%s); scanning from here",
-                    station.index,
-                    exc.message,
-                )
-        self._correction = SE2(0.0, 0.0, 0.0)
-        if fitted and self.config.correct_pose:
-            found = wall_correction(self.plan.walls, fitted, np.array([localised.x, localised.y]))
-            if found is not None:
-                d_theta, shift, _ = found
-                # p ↦ R(p − r) + r + t as a transform composed on the left of map poses.
-                r = np.array([localised.x, localised.y])
-                c, s = np.cos(d_theta), np.sin(d_theta)
-                offset = r + shift - np.array([c * r[0] - s * r[1], s * r[0] + c * r[1]])
-                self._correction = SE2(float(offset[0]), float(offset[1]), float(d_theta))
-                fitted = [_moved(w, self._correction) for w in fitted]
-                localised = self._correction * localised
-        self._localised = localised
-        self.store.record_base_pose(
-            self.mission_id,
+        arrival = self._arrive(
+            [station.pose, *station.alternatives],
+            station.wall_id,
             station.index,
-            arrived,
-            localised,
-            self.true_pose() if self.true_pose else None,
+            f"station {station.index + 1}/{len(self.plan.stations)}",
         )
-        self._spend("repark_settle", began)
+        if isinstance(arrival, str):
+            if not self.canceled:
+                self._defer_or_fail(station, pending, deferred, arrival)
+            return
+        localised, fitted = arrival
         self._progress(
             f"station {station.index + 1}/{len(self.plan.stations)}: "
             f"{'sweeping' if self.spec.mode == 'sweep' else 'scanning'} {len(pending)} points"
@@ -541,6 +511,79 @@ class MissionRunner:
                     self._store_outcome(
                         self._points[pid], "unreachable", "arm: " + reasons_by_id[pid]
                     )
+
+    def _arrive(
+        self, poses: Sequence[SE2], wall_id: int, index: int, label: str
+    ) -> tuple[SE2, list[Wall]] | str:
+        """Drive to the first of ``poses`` the base reaches (facing wall ``wall_id``),
+        re-park against the real wall if the lidar says the gap is off, correct the
+        localised pose by the lidar lines and store it as base pose ``index``.
+
+        Returns the corrected localised pose and the fitted lidar walls (``map``), or why
+        no pose was reached."""
+        self._stow_before_driving()
+        reached, reasons = None, []
+        began = self._now()
+        for pose in poses:
+            if self.canceled:
+                return "canceled"
+            try:
+                self._call(
+                    partial(self.base.navigate, pose, self.config.tolerances),
+                    transient=BASE_DEPENDENCY_CODES,
+                    ready=self._localisation_fresh,
+                )
+                reached = pose
+                break
+            except MoveFailed as exc:
+                reasons.append(f"({pose.x:.2f}, {pose.y:.2f}, {pose.yaw:.2f}): {exc.message}")
+        began = self._spend("base_motion", began)
+        if reached is None:
+            return "base could not reach the station or its alternatives: " + "; ".join(reasons)
+        arrived = self._call(self.clock.now)
+        localised = self._call(partial(self.sensors.pose_at, arrived))
+        fitted = self._fitted_walls(localised) if self.config.use_lidar else []
+        offset = wall_gap_error(self._walls[wall_id], reached, fitted, localised)
+        if abs(offset) > self.config.repark_threshold and not self.canceled:
+            # move along the heading so the gap to the real wall is the planned one
+            c, s = math.cos(localised.yaw), math.sin(localised.yaw)
+            goal = SE2(
+                float(localised.x - offset * c), float(localised.y - offset * s), reached.yaw
+            )
+            self._progress(f"{label}: re-parking {offset * 100:+.1f} cm from the wall")
+            try:
+                self._call(
+                    partial(self.base.navigate, goal, self.config.tolerances),
+                    transient=BASE_DEPENDENCY_CODES,
+                    ready=self._localisation_fresh,
+                )
+                arrived = self._call(self.clock.now)
+                localised = self._call(partial(self.sensors.pose_at, arrived))
+                fitted = self._fitted_walls(localised)
+            except MoveFailed as exc:
+                log.warning("%s: re-parking failed (%s); scanning from here", label, exc.message)
+        self._correction = SE2(0.0, 0.0, 0.0)
+        if fitted and self.config.correct_pose:
+            found = wall_correction(self.plan.walls, fitted, np.array([localised.x, localised.y]))
+            if found is not None:
+                d_theta, shift, _ = found
+                # p ↦ R(p − r) + r + t as a transform composed on the left of map poses.
+                r = np.array([localised.x, localised.y])
+                c, s = np.cos(d_theta), np.sin(d_theta)
+                offset = r + shift - np.array([c * r[0] - s * r[1], s * r[0] + c * r[1]])
+                self._correction = SE2(float(offset[0]), float(offset[1]), float(d_theta))
+                fitted = [_moved(w, self._correction) for w in fitted]
+                localised = self._correction * localised
+        self._localised = localised
+        self.store.record_base_pose(
+            self.mission_id,
+            index,
+            arrived,
+            localised,
+            self.true_pose() if self.true_pose else None,
+        )
+        self._spend("repark_settle", began)
+        return localised, fitted
 
     def _stop_station(
         self, pending: list[int], targets: dict[int, FloatArray]
@@ -587,8 +630,29 @@ class MissionRunner:
         cannot get to at all is passed over (its point is left to the caller: deferred to
         the next station or stored unreachable with the reasons).
         """
-        path = self._sweep_path(self._rows(pending), targets)
+        path = self._sweep_path(self._rows(pending), targets, 0.45 * self.spec.spacing)
         left = set(pending)
+        reasons = self._follow_path(
+            station.index,
+            path,
+            self.spec.sweep_speed,
+            lambda pids, readings: self._store_sweep(station, pids, readings, left),
+        )
+        for pid in pending:
+            if pid in left and pid not in reasons:
+                reasons[pid] = "sweep: no reading within the point's cell"
+        return [(pid, reasons[pid]) for pid in pending if pid in left]
+
+    def _follow_path(
+        self,
+        station_index: int,
+        path: list[tuple[list[int], FloatArray]],
+        speed: float,
+        store: Callable[[list[int], Sequence[RadiationReading]], None],
+    ) -> dict[int, str]:
+        """Sweep ``path`` (poses in ``base_link`` with the ids each stands for) at ``speed``
+        m/s, handing each executed piece's readings to ``store`` with the ids it swept;
+        returns why ids were passed over (``_sweep_station`` says how a cut is handled)."""
         reasons: dict[int, str] = {}
         i = 0
         while i < len(path) and not self.canceled:
@@ -603,18 +667,14 @@ class MissionRunner:
                 i += 1
                 continue
             if i == len(path) - 1:
-                self._still_readings(station, pids, left)
+                self._still_readings(pids, store)
                 break
             # From here the detector stands at the sweep's first pose until the sweep's
             # trajectory starts (the planner's time): those readings are its cell's too.
             began = self._now()
             try:
                 timing = self._call(
-                    partial(
-                        self.arm.sweep,
-                        [p for _, p in path[i + 1 :]],
-                        speed=self.spec.sweep_speed,
-                    ),
+                    partial(self.arm.sweep, [p for _, p in path[i + 1 :]], speed=speed),
                     transient=ARM_DEPENDENCY_CODES,
                 )
             except MoveFailed as exc:
@@ -628,7 +688,7 @@ class MissionRunner:
                     continue
                 for pid in pids:
                     reasons.setdefault(pid, "sweep: " + exc.message)
-                self._still_readings(station, pids, left)
+                self._still_readings(pids, store)
                 i += 1
                 continue
             ended = self._now()
@@ -638,7 +698,7 @@ class MissionRunner:
                 if timing.reached < reached:
                     log.info(
                         "station %d: sweep cut after %d of %d poses (%s); moving on by RRT-Connect",
-                        station.index,
+                        station_index,
                         timing.reached,
                         reached,
                         timing.stop_reason or "no reason given",
@@ -646,12 +706,9 @@ class MissionRunner:
                 reached = min(reached, timing.reached)
             readings = self._call(partial(self.sensors.readings_between, began, ended))
             swept = [pid for ids, _ in path[i : i + 1 + reached] for pid in ids]
-            self._store_sweep(station, swept, readings, left)
+            store(swept, readings)
             i += 1 + reached
-        for pid in pending:
-            if pid in left and pid not in reasons:
-                reasons[pid] = "sweep: no reading within the point's cell"
-        return [(pid, reasons[pid]) for pid in pending if pid in left]
+        return reasons
 
     # -------------------------------------------------------------- drive
 
@@ -754,7 +811,7 @@ class MissionRunner:
             self._store_sweep(station, row_ids, readings, left)
 
     def _sweep_path(
-        self, rows: list[list[int]], targets: dict[int, FloatArray]
+        self, rows: list[list[int]], targets: dict[int, FloatArray], reach_back: float
     ) -> list[tuple[list[int], FloatArray]]:
         """The poses of a station's sweep with the points each one stands for.
 
@@ -766,6 +823,7 @@ class MissionRunner:
         section's columns (beyond them lies the next wall at a corner, and the detector
         only keeps the standoff there). The last and first points' cells are measured
         from the arc (it passes within a radius of both); their entries carry them.
+        ``reach_back``: how far back along a row an arc may begin at most, m.
         """
         path: list[tuple[list[int], FloatArray]] = []
         for k, row in enumerate(rows):
@@ -773,7 +831,7 @@ class MissionRunner:
             if k > 0 and path and len(poses) > 1 and len(path) > 1:
                 end_ids, end = path.pop()
                 start_ids, start = poses.pop(0)
-                arc = _u_turn(path[-1][1], end, start, poses[0][1], 0.45 * self.spec.spacing)
+                arc = _u_turn(path[-1][1], end, start, poses[0][1], reach_back)
                 if arc:
                     arc[0] = (end_ids + arc[0][0], arc[0][1])
                     arc[-1] = (start_ids + arc[-1][0], arc[-1][1])
@@ -783,13 +841,15 @@ class MissionRunner:
             path.extend(poses)
         return path
 
-    def _still_readings(self, station: Station, point_ids: list[int], left: set[int]) -> None:
+    def _still_readings(
+        self, point_ids: list[int], store: Callable[[list[int], Sequence[RadiationReading]], None]
+    ) -> None:
         """Readings with the detector standing at the last pose, for its cell."""
         began = self._now()
         window = self.config.still_readings_s
         readings = self._call(partial(self.sensors.readings_between, began, began + window))
         self._spend("sweep_dwell", began)
-        self._store_sweep(station, point_ids, readings, left)
+        store(point_ids, readings)
 
     def _store_sweep(
         self,
@@ -800,7 +860,9 @@ class MissionRunner:
     ) -> None:
         """Locate each reading along the detector's measured path, bin the readings into
         the swept points' cells, and store both in one transaction."""
-        located = [self._locate(station, r) for r in readings]
+        located = [
+            self._locate(station.index, r, partial(self._nearest_wall, station)) for r in readings
+        ]
         if not located:
             return
         mids = np.array([r.mid for r in located])
@@ -868,8 +930,12 @@ class MissionRunner:
         gaps = [b - a for a, b in itertools.pairwise(heights)]
         return min(gaps) if gaps else self.spec.row_pitch
 
-    def _locate(self, station: Station, reading: RadiationReading) -> SweepReading:
-        """A reading with the detector's measured path over its integration window."""
+    def _locate(
+        self, index: int, reading: RadiationReading, wall_of: Callable[[FloatArray], int]
+    ) -> SweepReading:
+        """A reading with the detector's measured path over its integration window
+        (``index``: the station's, or a follow-up's base pose; ``wall_of``: the wall a
+        detector position faces)."""
         t0, t1 = reading.stamp - reading.dwell_s, reading.stamp
         joints0 = self._call(partial(self.sensors.joints_at, t0))
         joints1 = self._call(partial(self.sensors.joints_at, t1))
@@ -880,8 +946,8 @@ class MissionRunner:
         end = world @ self.kinematics.detector_in_base(joints1)
         mid = world @ self.kinematics.detector_in_base(mid_joints)
         return SweepReading(
-            station=station.index,
-            wall_id=self._nearest_wall(station, mid[:3, 3]),
+            station=index,
+            wall_id=wall_of(mid[:3, 3]),
             stamp=reading.stamp,
             dwell_s=reading.dwell_s,
             counts=reading.counts,
@@ -907,12 +973,255 @@ class MissionRunner:
         )
         return int(best)
 
+    # ---------------------------------------------------------- follow-ups
+
+    def _estimate(self, start: Estimate | None = None) -> Estimate | None:
+        """The estimator's fit of every reading stored so far (``None``: nothing to fit)."""
+        if self.estimator is None:
+            return None
+        readings = mission_readings(
+            self.store.rows(self.mission_id), self.store.readings(self.mission_id)
+        )
+        if not len(readings):
+            return None
+        return self.estimator.estimate(readings, self.plan.walls, start)
+
+    def _run_followups(self) -> None:
+        """Follow-up scans after the survey, round after round.
+
+        Each round refits the sources to every stored reading and plans, for each
+        candidate whose uncertainty is above the goals and whose budget is not spent, a
+        fine grid at two or more standoffs (:mod:`~amber.services.scan_mission.followup`).
+        A round's follow-ups are stored before the first one runs, and each is marked done
+        once swept, so a resumed mission runs only the ones left (from the stored
+        candidate positions, whatever a refit would now say) and never loses a reading.
+        Their sim time is booked under ``followup_*`` in the time budget.
+        """
+        cfg = self.config.followup
+        if not (cfg.enabled and self.spec.followups) or self.estimator is None:
+            return
+        estimate: Estimate | None = None
+        for round_index in range(cfg.rounds):
+            if self.canceled:
+                return
+            stored = self.store.followups(self.mission_id)
+            planned = [f for f in stored if f["round"] == round_index]
+            if not planned:
+                self._progress(f"follow-ups: estimating (round {round_index + 1})")
+                began = self._now()
+                self._prefix = "followup_"
+                try:
+                    estimate = self._estimate(estimate)
+                    self._spend("estimate", began)
+                finally:
+                    self._prefix = ""
+                    self._flush_budget()
+                if estimate is None or not estimate.sources:
+                    return
+                spent, done = self._candidate_history(estimate.sources, stored)
+                plans = plan_followups(
+                    estimate.sources,
+                    self.plan.walls,
+                    cfg,
+                    spent_s=spent,
+                    rounds_done=done,
+                    ranges=self.plan.ranges,
+                )
+                if not plans:
+                    self._progress(
+                        "follow-ups: every candidate meets its goals or spent its budget"
+                    )
+                    return
+                planned = self.store.add_followups(
+                    self.mission_id,
+                    round_index,
+                    [(p.wall_id, p.u, p.z, len(p.points), p.round) for p in plans],
+                )
+            for followup in planned:
+                if self.canceled:
+                    return
+                if followup["state"] == "planned":
+                    self._run_followup(followup)
+
+    def _candidate_history(
+        self, sources: Sequence[EstimatedSource], stored: Sequence[dict[str, Any]]
+    ) -> tuple[list[float], list[int]]:
+        """Per candidate: sim s and rounds its earlier follow-ups took (the stored ones on
+        its wall within ``match_radius``)."""
+        radius = self.config.followup.match_radius
+        spent: list[float] = []
+        done: list[int] = []
+        for source in sources:
+            mine = [
+                f
+                for f in stored
+                if f["wall_id"] == source.wall_id
+                and math.hypot(float(f["u"]) - source.u, float(f["z"]) - source.z) <= radius
+            ]
+            spent.append(sum(float(f["sim_s"]) for f in mine))
+            done.append(len(mine))
+        return spent, done
+
+    def _run_followup(self, followup: dict[str, Any]) -> None:
+        """Drive to a base pose that reaches the follow-up's grid, sweep its rows standoff
+        by standoff, store every reading tagged with the follow-up's number."""
+        cfg = self.config.followup
+        number = int(followup["followup"])
+        index = len(self.plan.stations) + number
+        wall = self._walls[int(followup["wall_id"])]
+        label = f"follow-up {number + 1} (wall {wall.wall_id})"
+        began = self._now()
+        self._station, self._wall = index, wall.wall_id
+        self._prefix = "followup_"
+        published = [int(followup.get("readings", 0) or 0)]
+        state, reason = "done", ""
+        try:
+            points = followup_points(
+                wall,
+                float(followup["u"]),
+                float(followup["z"]),
+                cfg,
+                round_index=int(followup["shift"]),
+                u_range=self.plan.ranges.get(wall.wall_id),
+            )
+            points = cut_columns(points, int(followup["points"]))
+            poses = self._followup_poses(wall, float(followup["u"]), points)
+            if not points or not poses:
+                state, reason = "failed", "no base pose reaches the follow-up grid"
+                return
+            self._progress(f"{label}: driving")
+            arrival = self._arrive(poses, wall.wall_id, index, label)
+            if isinstance(arrival, str):
+                state, reason = ("planned", "") if self.canceled else ("failed", arrival)
+                return
+            localised, fitted = arrival
+            reach = self.config.reach.reachable(
+                localised,
+                np.array([p.position for p in points]),
+                np.array([p.into_wall for p in points]),
+            )
+            world_to_base = np.linalg.inv(se2_to_matrix3d(localised))
+            targets: dict[int, FloatArray] = {}
+            for k, point in enumerate(points):
+                if not reach[k]:
+                    continue
+                target = point
+                if fitted:
+                    standoff = abs(wall.distance(np.asarray(point.position)))
+                    target = refine_with_lines(point, wall, fitted, standoff).point
+                targets[k] = world_to_base @ target.tool_pose()
+            self._progress(
+                f"{label}: sweeping {len(targets)} of {len(points)} points "
+                f"at {len(cfg.standoffs)} standoffs"
+            )
+
+            def keep(_ids: list[int], readings: Sequence[RadiationReading]) -> None:
+                published[0] = self._store_followup(
+                    number, index, wall.wall_id, readings, published[0]
+                )
+
+            for rows in _followup_rows(points, wall, set(targets)):
+                if self.canceled:
+                    break
+                path = self._sweep_path(rows, targets, 0.45 * cfg.spacing)
+                self._follow_path(index, path, cfg.sweep_speed, keep)
+            if self.canceled:
+                state = "planned"
+        finally:
+            self._prefix = ""
+            self._flush_budget()
+            self.store.finish_followup(
+                self.mission_id, number, state, max(0.0, self._now() - began), reason
+            )
+            if reason:
+                log.warning("%s: %s", label, reason)
+
+    def _followup_poses(self, wall: Wall, u: float, points: Sequence[ScanPoint]) -> list[SE2]:
+        """Base poses to try for a follow-up grid, best first: facing the wall at the
+        candidate, at the survey stations' distance for the nearest standoff plus each
+        of ``base_setbacks``, those the reach model says reach the most points first; then
+        the survey's own stations on that wall (known to be free) that reach any."""
+        if not points:
+            return []
+        reach = self.config.reach
+        position = np.array([p.position for p in points])
+        into = np.array([p.into_wall for p in points])
+        on_wall = [s for s in self.plan.stations if s.wall_id == wall.wall_id]
+        distances = [abs(wall.distance(np.array([s.pose.x, s.pose.y]))) for s in on_wall]
+        nearest = min(abs(wall.distance(np.asarray(p.position))) for p in points)
+        station_distance = float(np.median(distances)) if distances else None
+        if station_distance is None:
+            return []
+        base = station_distance - self.spec.standoff + nearest
+        scored: list[tuple[int, int, SE2]] = []
+        for k, setback in enumerate(self.config.followup.base_setbacks):
+            pose = facing_pose(wall, u, base + setback)
+            scored.append((int(reach.reachable(pose, position, into).sum()), -k, pose))
+        for k, station in enumerate(on_wall):
+            for pose in [station.pose, *station.alternatives]:
+                count = int(reach.reachable(pose, position, into).sum())
+                # Behind every facing pose that reaches as much (they were tried first).
+                scored.append((count, -100 - k, pose))
+        best = max(c for c, _, _ in scored)
+        if best == 0:
+            return []
+        facing = sorted(
+            (x for x in scored[: len(self.config.followup.base_setbacks)] if x[0] == best),
+            key=lambda x: -x[1],
+        )
+        fallback = sorted(
+            (x for x in scored[len(self.config.followup.base_setbacks) :] if x[0] > 0),
+            key=lambda x: (-x[0], -x[1]),
+        )
+        return [pose for _, _, pose in facing + fallback][:8]
+
+    def _store_followup(
+        self,
+        number: int,
+        index: int,
+        wall_id: int,
+        readings: Sequence[RadiationReading],
+        published: int,
+    ) -> int:
+        """Store a follow-up sweep's readings (tagged ``number``) with their paths, publish
+        each as a ``followup`` row; returns how many of the follow-up's are published."""
+        located = [self._locate(index, r, lambda _p: wall_id) for r in readings]
+        if not located:
+            return published
+        self.store.record_sweep(self.mission_id, located, [], self._localised, followup=number)
+        wall = self._walls[wall_id]
+        for r in located:
+            if self.on_measurement:
+                mid = np.asarray(r.mid)
+                self.on_measurement(
+                    MeasurementRecord(
+                        mission_id=self.mission_id,
+                        point_id=FOLLOWUP_POINT_ID0 + number * FOLLOWUP_ID_STRIDE + published,
+                        wall_id=wall_id,
+                        x=float(mid[0]),
+                        y=float(mid[1]),
+                        z=float(mid[2]),
+                        u=wall.along(mid[:2]),
+                        v=float(mid[2]),
+                        dose_rate_usv_h=r.dose_rate_usv_h,
+                        counts=r.counts,
+                        dwell_s=r.dwell_s,
+                        stamp=r.stamp,
+                        status="measured",
+                        kind="followup",
+                    )
+                )
+            published += 1
+        self._progress(f"follow-up {number + 1}: {published} readings")
+        return published
+
     # --------------------------------------------------------- time budget
 
     def _spend(self, category: str, since: float) -> float:
         """Book the sim time since ``since`` to ``category``; returns now."""
         now = self._now()
-        self._budget[category] = self._budget.get(category, 0.0) + max(0.0, now - since)
+        key = self._prefix + category
+        self._budget[key] = self._budget.get(key, 0.0) + max(0.0, now - since)
         return now
 
     def _arm_budget(
@@ -921,12 +1230,18 @@ class MissionRunner:
         """Split an arm move's sim time: planner wait, motion (its trajectory), settling."""
         total = max(0.0, ended - began)
         if timing is None or timing.started <= 0.0:
-            self._budget[motion] = self._budget.get(motion, 0.0) + total
+            key = self._prefix + motion
+            self._budget[key] = self._budget.get(key, 0.0) + total
             return
         wait = max(0.0, timing.started - began) + max(0.0, ended - timing.arrived)
         settle = max(0.0, timing.arrived - timing.started - timing.duration)
         moving = max(0.0, total - wait - settle)
-        for key, value in (("planner_wait", wait), ("repark_settle", settle), (motion, moving)):
+        for category, value in (
+            ("planner_wait", wait),
+            ("repark_settle", settle),
+            (motion, moving),
+        ):
+            key = self._prefix + category
             self._budget[key] = self._budget.get(key, 0.0) + value
 
     def _flush_budget(self) -> None:
@@ -1319,3 +1634,25 @@ def _moved(wall: Wall, transform: SE2) -> Wall:
     """``wall`` with both ends moved by ``transform`` (``map`` → ``map``)."""
     a, b = transform.apply(np.array([wall.start, wall.end]))
     return Wall(wall.wall_id, (float(a[0]), float(a[1])), (float(b[0]), float(b[1])))
+
+
+def _followup_rows(
+    points: Sequence[ScanPoint], wall: Wall, keep: set[int]
+) -> list[list[list[int]]]:
+    """A follow-up grid's point indices (only those in ``keep``) as sweep rows, one list
+    of rows per standoff (nearest first, as laid out): each standoff's rows top to bottom,
+    alternating direction along the wall (zig-zag)."""
+    by_standoff: dict[float, dict[float, list[int]]] = {}
+    for k, point in enumerate(points):
+        if k not in keep:
+            continue
+        standoff = round(abs(wall.distance(np.asarray(point.position))), 4)
+        by_standoff.setdefault(standoff, {}).setdefault(round(point.v, 6), []).append(k)
+    out = []
+    for rows in by_standoff.values():
+        ordered = []
+        for j, v in enumerate(sorted(rows, reverse=True)):
+            row = sorted(rows[v], key=lambda k: points[k].u)
+            ordered.append(row if j % 2 == 0 else row[::-1])
+        out.append(ordered)
+    return out

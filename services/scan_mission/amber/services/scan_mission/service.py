@@ -38,9 +38,8 @@ from amber.services.scan_mission.drive import plan_passes
 from amber.services.scan_mission.errors import MissionBusy, MissionError, UnknownMission
 from amber.services.scan_mission.estimate import (
     PoissonMLEstimator,
-    Readings,
     SourceEstimator,
-    readings_from_rows,
+    mission_readings,
 )
 from amber.services.scan_mission.report import write_report
 from amber.services.scan_mission.runner import MissionRunner
@@ -53,23 +52,6 @@ from amber.services.scan_mission.stations import (
 from amber.services.scan_mission.store import ResultsStore
 
 log = logging.getLogger("amber.scan_mission")
-
-
-def mission_readings(rows: list[dict[str, Any]], sweep_readings: list[dict[str, Any]]) -> Readings:
-    """What the estimator fits: the sweep readings, each with the detector's measured
-    path over its window, if the mission swept; else the stop-and-measure point rows.
-    (A swept mission's point rows are those readings binned per cell: fitting both
-    would count every count twice.)"""
-    if not sweep_readings:
-        return readings_from_rows(rows)
-    r = sweep_readings
-    return Readings.from_paths(
-        np.array([[x["x0"], x["y0"], x["z0"]] for x in r], dtype=np.float64),
-        np.array([[x["x1"], x["y1"], x["z1"]] for x in r], dtype=np.float64),
-        np.array([x["counts"] for x in r], dtype=np.float64),
-        np.array([x["dwell_s"] for x in r], dtype=np.float64),
-        np.array([x["wall_id"] for x in r], dtype=np.int64),
-    )
 
 
 class ReportWorker:

@@ -11,15 +11,19 @@ Tables: ``missions`` (spec, plan, state), ``planned_points`` (every point of the
 written once at planning), ``measurements`` (one row per point that has an outcome),
 ``base_poses`` (localised pose on arrival at each station, for the top view and the
 evaluation), ``readings`` (sweep mode: every 0.1 s detector reading with the detector's
-path over its integration window, orientation and measured joints) and ``time_budget``
-(sim seconds per activity, summed over runs and resumes).
+path over its integration window, orientation and measured joints; a follow-up scan's
+readings carry the number of their follow-up in ``followup``, the survey's NULL),
+``followups`` (each planned follow-up scan: the candidate's wall, along-wall position and
+height, its round, point count, state and sim time) and ``time_budget`` (sim seconds
+per activity, summed over runs and resumes).
 
 A sweep's readings and the rows of the points it measured are one transaction: a crash
 mid-sweep loses that sweep (the resumed mission sweeps it again) and never leaves
 readings whose points look unmeasured, or the reverse.
 
 Back-compatibility: the tables are created if missing, so a store written before
-``readings``/``time_budget`` existed opens unchanged; a stored spec without ``mode`` (a
+``readings``/``time_budget``/``followups`` existed opens unchanged (``readings`` gets its
+``followup`` column added); a stored spec without ``mode`` (a
 mission planned before sweeps existed) reads back as ``mode = "stop"``, which is what ran.
 """
 
@@ -109,7 +113,8 @@ CREATE TABLE IF NOT EXISTS readings (
     qx REAL NOT NULL, qy REAL NOT NULL, qz REAL NOT NULL, qw REAL NOT NULL,
     joints0 TEXT NOT NULL, joints1 TEXT NOT NULL,
     base_x REAL NOT NULL, base_y REAL NOT NULL, base_yaw REAL NOT NULL,
-    wall_time REAL NOT NULL
+    wall_time REAL NOT NULL,
+    followup INTEGER
 );
 CREATE INDEX IF NOT EXISTS readings_by_mission ON readings (mission_id, seq);
 CREATE TABLE IF NOT EXISTS time_budget (
@@ -117,6 +122,19 @@ CREATE TABLE IF NOT EXISTS time_budget (
     category TEXT NOT NULL,
     sim_s REAL NOT NULL DEFAULT 0,
     PRIMARY KEY (mission_id, category)
+);
+CREATE TABLE IF NOT EXISTS followups (
+    mission_id TEXT NOT NULL REFERENCES missions(mission_id),
+    followup INTEGER NOT NULL,
+    round INTEGER NOT NULL,
+    shift INTEGER NOT NULL DEFAULT 0,
+    wall_id INTEGER NOT NULL,
+    u REAL NOT NULL, z REAL NOT NULL,
+    points INTEGER NOT NULL,
+    state TEXT NOT NULL CHECK (state IN ('planned', 'done', 'failed')),
+    reason TEXT NOT NULL DEFAULT '',
+    sim_s REAL NOT NULL DEFAULT 0,
+    PRIMARY KEY (mission_id, followup)
 );
 CREATE TABLE IF NOT EXISTS base_poses (
     mission_id TEXT NOT NULL REFERENCES missions(mission_id),
@@ -203,6 +221,9 @@ class ResultsStore:
             self._db.execute("PRAGMA synchronous=FULL")
             self._db.execute("PRAGMA foreign_keys=ON")
             self._db.executescript(SCHEMA)
+            columns = {r[1] for r in self._db.execute("PRAGMA table_info(readings)")}
+            if "followup" not in columns:
+                self._db.execute("ALTER TABLE readings ADD COLUMN followup INTEGER")
         except sqlite3.Error as exc:
             raise self._error(exc) from exc
 
@@ -440,19 +461,22 @@ class ResultsStore:
         readings: Sequence[SweepReading],
         records: Sequence[MeasurementRecord],
         base: SE2 | None = None,
+        *,
+        followup: int | None = None,
     ) -> list[MeasurementRecord]:
         """Store a sweep's readings and the rows of the points it measured, one transaction.
 
-        Returns the point rows actually written (with their ``seq``); a point that already
-        had a row is left as it was.
+        ``followup``: the number of the follow-up scan the readings belong to (``None``:
+        the survey). Returns the point rows actually written (with their ``seq``); a point
+        that already had a row is left as it was.
         """
         now = time.time()
         written: list[MeasurementRecord] = []
         with self._transaction() as db:
             db.executemany(
                 "INSERT INTO readings (mission_id, station, wall_id, stamp, dwell_s, counts, dose_rate_usv_h,"
-                " x0, y0, z0, x1, y1, z1, qx, qy, qz, qw, joints0, joints1, base_x, base_y, base_yaw, wall_time)"
-                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                " x0, y0, z0, x1, y1, z1, qx, qy, qz, qw, joints0, joints1, base_x, base_y, base_yaw, wall_time, followup)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [
                     (
                         mission_id,
@@ -471,6 +495,7 @@ class ResultsStore:
                         r.base.y,
                         r.base.yaw,
                         now,
+                        followup,
                     )
                     for r in readings
                 ],
@@ -494,6 +519,56 @@ class ResultsStore:
             row["joints1"] = json.loads(row["joints1"])
             out.append(row)
         return out
+
+    # ------------------------------------------------------------ follow-ups
+
+    def add_followups(
+        self,
+        mission_id: str,
+        round_index: int,
+        planned: Sequence[tuple[int, float, float, int, int]],
+    ) -> list[dict[str, Any]]:
+        """Store the mission's round ``round_index`` of follow-ups, each ``(wall_id, u, z,
+        points, shift)`` (u, z in m; ``shift``: the candidate's own round, which offsets its
+        grid), in one transaction, numbered after the earlier ones; returns their rows."""
+        with self._transaction() as db:
+            first = int(
+                db.execute(
+                    "SELECT COALESCE(MAX(followup), -1) + 1 FROM followups WHERE mission_id = ?",
+                    (mission_id,),
+                ).fetchone()[0]
+            )
+            db.executemany(
+                "INSERT INTO followups (mission_id, followup, round, shift, wall_id, u, z, points,"
+                " state) VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'planned')",
+                [
+                    (mission_id, first + k, round_index, shift, wall_id, u, z, points)
+                    for k, (wall_id, u, z, points, shift) in enumerate(planned)
+                ],
+            )
+        return [f for f in self.followups(mission_id) if f["followup"] >= first]
+
+    def followups(self, mission_id: str) -> list[dict[str, Any]]:
+        """The mission's follow-ups in order, as dicts (``readings``: how many are stored)."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT f.*, (SELECT COUNT(*) FROM readings r WHERE r.mission_id = f.mission_id"
+                " AND r.followup = f.followup) AS readings"
+                " FROM followups f WHERE f.mission_id = ? ORDER BY f.followup",
+                (mission_id,),
+            ).fetchall()
+        return [dict(r) for r in rows]
+
+    def finish_followup(
+        self, mission_id: str, followup: int, state: str, sim_s: float, reason: str = ""
+    ) -> None:
+        """Mark a follow-up ``done`` or ``failed`` (with why) and add the sim s it took."""
+        with self._transaction() as db:
+            db.execute(
+                "UPDATE followups SET state = ?, reason = ?, sim_s = sim_s + ?"
+                " WHERE mission_id = ? AND followup = ?",
+                (state, reason[:4000], float(sim_s), mission_id, followup),
+            )
 
     def add_time(self, mission_id: str, seconds: dict[str, float]) -> None:
         """Add sim seconds per activity to the mission's time budget (one transaction)."""
