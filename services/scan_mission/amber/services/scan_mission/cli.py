@@ -219,7 +219,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--world", help="score the estimate against this world's sources (evaluation only)"
     )
     report.add_argument(
-        "--wall-attenuation", type=float, default=None, help="wall μ, 1/m, if known"
+        "--re-estimate",
+        action="store_true",
+        help="fit the sources again instead of using the service's stored estimate",
+    )
+    report.add_argument(
+        "--wall-attenuation", type=float, default=None, help="wall μ, 1/m, if known (re-fits)"
     )
     for p in (start, *[sub.choices[n] for n in ("resume",)]):
         p.add_argument("--wait", action="store_true", help="follow progress until the mission ends")
@@ -321,7 +326,12 @@ def _report(args: argparse.Namespace) -> int:
     if not store_path.is_file():
         raise AmberError(f"no results store at {store_path}", code="unknown_mission")
     from amber.common.params import default_params_path, load_params
-    from amber.services.scan_mission.estimate import SOURCE_ESTIMATORS, mission_readings
+    from amber.services.scan_mission.estimate import (
+        SOURCE_ESTIMATORS,
+        Estimate,
+        decode_estimate,
+        mission_readings,
+    )
     from amber.services.scan_mission.params import ScanMissionParams
     from amber.services.scan_mission.report import drive_standoff_errors, write_report
 
@@ -338,9 +348,16 @@ def _report(args: argparse.Namespace) -> int:
         if not mission_id:
             raise AmberError("no mission stored", code="unknown_mission")
         plan = store.plan(mission_id)
-        # Every reading with its measured path (sweeps and follow-ups), as the service fits.
-        readings = mission_readings(store.rows(mission_id), store.readings(mission_id))
-        estimate = estimator.estimate(readings, plan.walls) if len(readings.counts) else None
+        saved = store.saved_estimate(mission_id, "final")
+        if saved is not None and args.wall_attenuation is None and not args.re_estimate:
+            # The service's own estimate of this mission (the fit of a whole room's
+            # readings takes minutes: not done twice).
+            estimate: Estimate | None = decode_estimate(saved)
+        else:
+            # Every reading with its measured path (sweeps and follow-ups), as the
+            # service fits them.
+            readings = mission_readings(store.rows(mission_id), store.readings(mission_id))
+            estimate = estimator.estimate(readings, plan.walls) if len(readings.counts) else None
         evaluation = evaluate_sources(estimate, args.world) if args.world else None
         folder = Path(args.out) if args.out else Path(args.results_dir) / mission_id
         # Keep the true-geometry safety figures the service wrote (only the sim had them).

@@ -1129,6 +1129,29 @@ def mission_readings(
     return readings_from_rows(rows).concat(_path_readings(stored_readings))
 
 
+def binned_readings(
+    rows: Sequence[Mapping[str, Any]], stored_readings: Sequence[Mapping[str, Any]]
+) -> Readings:
+    """A coarser, much cheaper view of a mission's readings for the follow-up decisions:
+    the survey as its point rows (a sweep's readings binned per cell, each at the mean
+    position of its readings), the follow-ups' readings as they are (with their paths).
+    Good to a cell's fraction for where a candidate is; the report fits
+    :func:`mission_readings`."""
+    extra = [r for r in stored_readings if r.get("followup") is not None]
+    base = readings_from_rows(rows)
+    return base.concat(_path_readings(extra)) if extra else base
+
+
+def encode_estimate(estimate: Estimate) -> bytes:
+    """An estimate as msgpack bytes (NaN and inf kept), for the results store."""
+    return msgspec.msgpack.encode(estimate)
+
+
+def decode_estimate(data: bytes) -> Estimate:
+    """Inverse of :func:`encode_estimate`."""
+    return msgspec.msgpack.decode(data, type=Estimate)
+
+
 SOURCE_ESTIMATORS: Registry[SourceEstimator] = Registry("source estimator")
 """Source estimator slot: factories ``(EstimatorConfig) -> SourceEstimator``."""
 SOURCE_ESTIMATORS.register("poisson_ml", PoissonMLEstimator)

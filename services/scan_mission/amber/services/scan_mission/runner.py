@@ -61,7 +61,8 @@ from amber.services.scan_mission.estimate import (
     Estimate,
     EstimatedSource,
     SourceEstimator,
-    mission_readings,
+    binned_readings,
+    encode_estimate,
 )
 from amber.services.scan_mission.followup import (
     FollowupConfig,
@@ -976,15 +977,20 @@ class MissionRunner:
     # ---------------------------------------------------------- follow-ups
 
     def _estimate(self, start: Estimate | None = None) -> Estimate | None:
-        """The estimator's fit of every reading stored so far (``None``: nothing to fit)."""
+        """The estimator's fit for the follow-up decisions (``None``: nothing to fit): the
+        survey binned per cell and the follow-ups' readings (``binned_readings``: a
+        whole room's sweep readings cost the fit minutes; the report fits them all,
+        starting from the estimate stored here as stage ``followup``)."""
         if self.estimator is None:
             return None
-        readings = mission_readings(
+        readings = binned_readings(
             self.store.rows(self.mission_id), self.store.readings(self.mission_id)
         )
         if not len(readings):
             return None
-        return self.estimator.estimate(readings, self.plan.walls, start)
+        estimate = self.estimator.estimate(readings, self.plan.walls, start)
+        self.store.save_estimate(self.mission_id, "followup", encode_estimate(estimate))
+        return estimate
 
     def _run_followups(self) -> None:
         """Follow-up scans after the survey, round after round.

@@ -39,6 +39,8 @@ from amber.services.scan_mission.errors import MissionBusy, MissionError, Unknow
 from amber.services.scan_mission.estimate import (
     PoissonMLEstimator,
     SourceEstimator,
+    decode_estimate,
+    encode_estimate,
     mission_readings,
 )
 from amber.services.scan_mission.report import write_report
@@ -402,9 +404,16 @@ class MissionService:
         plan = self.store.plan(mission_id)
         rows = self.store.rows(mission_id)
         readings = mission_readings(rows, self.store.readings(mission_id))
+        # Start from the follow-ups' last estimate (the runner stored it), if any.
+        saved = self.store.saved_estimate(mission_id, "followup")
+        start = decode_estimate(saved) if saved is not None else None
         estimate = (
-            self.config.estimator.estimate(readings, plan.walls) if len(readings.counts) else None
+            self.config.estimator.estimate(readings, plan.walls, start)
+            if len(readings.counts)
+            else None
         )
+        if estimate is not None:
+            self.store.save_estimate(mission_id, "final", encode_estimate(estimate))
         evaluation = (
             self.config.evaluation(self.store, mission_id, estimate)
             if self.config.evaluation

@@ -14,7 +14,8 @@ evaluation), ``readings`` (sweep mode: every 0.1 s detector reading with the det
 path over its integration window, orientation and measured joints; a follow-up scan's
 readings carry the number of their follow-up in ``followup``, the survey's NULL),
 ``followups`` (each planned follow-up scan: the candidate's wall, along-wall position and
-height, its round, point count, state and sim time) and ``time_budget`` (sim seconds
+height, its round, point count, state and sim time), ``estimates`` (the source estimate
+of a stage, ``followup`` or ``final``, encoded by its writer) and ``time_budget`` (sim seconds
 per activity, summed over runs and resumes).
 
 A sweep's readings and the rows of the points it measured are one transaction: a crash
@@ -135,6 +136,13 @@ CREATE TABLE IF NOT EXISTS followups (
     reason TEXT NOT NULL DEFAULT '',
     sim_s REAL NOT NULL DEFAULT 0,
     PRIMARY KEY (mission_id, followup)
+);
+CREATE TABLE IF NOT EXISTS estimates (
+    mission_id TEXT NOT NULL REFERENCES missions(mission_id),
+    stage TEXT NOT NULL,
+    data BLOB NOT NULL,
+    wall_time REAL NOT NULL,
+    PRIMARY KEY (mission_id, stage)
 );
 CREATE TABLE IF NOT EXISTS base_poses (
     mission_id TEXT NOT NULL REFERENCES missions(mission_id),
@@ -569,6 +577,24 @@ class ResultsStore:
                 " WHERE mission_id = ? AND followup = ?",
                 (state, reason[:4000], float(sim_s), mission_id, followup),
             )
+
+    def save_estimate(self, mission_id: str, stage: str, data: bytes) -> None:
+        """Store (replace) the encoded source estimate of ``stage`` (one transaction)."""
+        with self._transaction() as db:
+            db.execute(
+                "INSERT OR REPLACE INTO estimates (mission_id, stage, data, wall_time)"
+                " VALUES (?, ?, ?, ?)",
+                (mission_id, stage, data, time.time()),
+            )
+
+    def saved_estimate(self, mission_id: str, stage: str) -> bytes | None:
+        """The encoded estimate of ``stage``, if one was stored."""
+        with self._lock:
+            row = self._db.execute(
+                "SELECT data FROM estimates WHERE mission_id = ? AND stage = ?",
+                (mission_id, stage),
+            ).fetchone()
+        return bytes(row[0]) if row is not None else None
 
     def add_time(self, mission_id: str, seconds: dict[str, float]) -> None:
         """Add sim seconds per activity to the mission's time budget (one transaction)."""
