@@ -89,6 +89,20 @@ def test_progress_line() -> None:
     )
 
 
+def test_progress_line_omits_the_station_counter_during_follow_ups() -> None:
+    progress = MissionProgress(
+        mission_id="m",
+        state="running",
+        station=11,
+        stations=10,
+        points=PointCounts(planned=100, measured=98, unreachable=2),
+        fraction=1.0,
+        detail="follow-up 2 (wall 1): driving",
+    )
+    line = cli.progress_line(progress, width=10)
+    assert "station" not in line.split("running:")[0] and "follow-up 2" in line
+
+
 @pytest.mark.parametrize(
     ("argv", "scan_mode", "session_mode"),
     [

@@ -130,9 +130,10 @@ def progress_line(progress: MissionProgress, width: int = 30) -> str:
     filled = round(progress.fraction * width)
     counts = progress.points
     bar = "#" * filled + "-" * (width - filled)
-    station = (
-        f" station {progress.station + 1}/{progress.stations}" if progress.station >= 0 else ""
-    )
+    # Follow-ups run after the survey under indices past the plan's stations; their detail
+    # names them, so the station counter is shown for survey stations only.
+    surveying = 0 <= progress.station < progress.stations
+    station = f" station {progress.station + 1}/{progress.stations}" if surveying else ""
     return (
         f"[{bar}] {progress.fraction * 100:5.1f}% {counts.done}/{counts.planned} "
         f"measured {counts.measured} unreachable {counts.unreachable}{station} {progress.state}: {progress.detail}"
