@@ -35,6 +35,7 @@ from amber.common.messages.mission import (
     MeasurementRecord,
     MissionListing,
 )
+from amber.common.occupancy import load_map
 from amber.common.session import SessionOptions, open_session
 from amber.console.app import create_app
 from amber.console.hub import ConsoleConfig, ConsoleHub
@@ -83,10 +84,12 @@ def test_console_api_and_live_events(stack: Stack, tmp_path: Path) -> None:
                 assert client.get("/static/console.js").status_code == 200
                 assert client.get("/api/missions").json() == {"missions": []}
 
+                # The console serves localisation's map: the same cells as the map file.
+                height, width = load_map(ROOT / "maps" / "default_room.yaml").data.shape
                 info = client.get("/api/map").json()
-                assert info["width"] == 142 and info["height"] == 122
+                assert info["width"] == width and info["height"] == height
                 image = Image.open(io.BytesIO(client.get("/api/map.png").content))
-                assert image.size == (142, 122)
+                assert image.size == (width, height)
 
                 bad = client.post("/api/missions", json={"spec": {"spacing": 5.0}})
                 assert bad.status_code == 400 and bad.json()["error"] == "invalid_spec"
