@@ -181,6 +181,9 @@ class MissionProgress(Message, kw_only=True):
         fraction: Share of planned points with a final row, 0–1.
         detail: Human note (current step or the last error).
         error_code: Machine-readable code of the failure or pause cause, "" if none.
+        reporting: True while the service, after an end state, still fits the sources and
+            writes the report (a whole-room fit takes minutes); a client that reads the
+            report waits until it is False.
     """
 
     mission_id: MissionId
@@ -193,6 +196,7 @@ class MissionProgress(Message, kw_only=True):
     fraction: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.0
     detail: Text = ""
     error_code: Name = ""
+    reporting: bool = False
 
 
 class MissionListing(Message, kw_only=True):

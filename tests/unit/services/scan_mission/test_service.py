@@ -294,3 +294,34 @@ def test_a_stop_does_not_wait_for_a_report_longer_than_its_budget(tmp_path: Path
         assert time.monotonic() - began < 2.0  # the report's 0.5 s, not its minute
     finally:
         release.set()
+
+
+def test_status_says_reporting_while_the_report_is_drawn_after_the_end_state(
+    tmp_path: Path,
+) -> None:
+    # A client that reads the report (the demo, `amber mission report`) must not race the
+    # service's report: the final fit takes minutes on a whole room, and the evaluation
+    # block's safety figures exist only in the service.
+    service = _service(tmp_path)
+    drawing, release = threading.Event(), threading.Event()
+    real_report = service.write_report
+
+    def slow_report(mission_id: str, out_dir: Path | None = None) -> Path:
+        drawing.set()
+        assert release.wait(60)
+        return real_report(mission_id, out_dir)
+
+    service.write_report = slow_report  # type: ignore[method-assign]
+    try:
+        service.start(StartRequest(spec=SPEC, mission_id="r"))
+        assert drawing.wait(60)
+        status = service.status(MissionRef(mission_id="r"))
+        assert status.state == "completed" and status.reporting
+        release.set()
+        assert service.wait(60)
+        status = service.status(MissionRef(mission_id="r"))
+        assert status.state == "completed" and not status.reporting
+        assert (tmp_path / "r" / "summary.json").is_file()
+    finally:
+        release.set()
+        service.shutdown()

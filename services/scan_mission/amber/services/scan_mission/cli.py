@@ -32,6 +32,8 @@ from amber.common.session import SessionOptions, add_session_args
 from amber.services.scan_mission.spec import load_spec, spec_from_mapping
 
 END_STATES = ("completed", "canceled", "failed")
+REPORT_POLL_S = 1.0
+"""Wall s between status queries while the service draws a report."""
 
 
 SAFETY_KEYS = (
@@ -181,6 +183,18 @@ def _follow(session: Any, keys: Any, mission_id: str, timeout: float) -> Mission
             MissionRef(mission_id=mission_id),
             MissionProgress,
         )
+        if final.reporting:
+            print(f"mission {mission_id} {final.state}: drawing the report", file=sys.stderr)
+        # The report (and the evaluation only the service holds) is written after the end
+        # state: a reader of it waits until the service has finished drawing it.
+        while final.reporting and time.monotonic() < deadline:
+            time.sleep(REPORT_POLL_S)
+            final = call(
+                session,
+                keys.scan_mission_srv_status,
+                MissionRef(mission_id=mission_id),
+                MissionProgress,
+            )
         if tty:
             print("\r" + progress_line(final)[:200].ljust(200), file=sys.stderr)
         else:

@@ -22,6 +22,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from amber.common.geometry import SE2
@@ -278,7 +279,13 @@ class MissionService:
         if unplanned is not None:
             return unplanned
         latest = self._latest.get(mission_id)
-        if latest is not None and mission_id == self._current and self._alive():
+        running = mission_id == self._current and self._alive()
+        if running and self._reporting.is_set():
+            # The runner has ended; its thread now fits the sources and writes the report.
+            return msgspec.structs.replace(
+                latest or self.store.progress(mission_id), reporting=True
+            )
+        if latest is not None and running:
             return latest
         unstored = self._unstored.get(mission_id)
         if unstored is not None:
