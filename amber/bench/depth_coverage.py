@@ -102,13 +102,13 @@ def measure(
             planner.add_cloud(pts, mount.transform(), odom, sim.time, planner.arm.home)
         planner.refresh_world(odom, planner.arm.home)
         samples = station_sweep(planner)
-        body = np.vstack([planner._body_points_map(q, odom) for q in samples[::2]])
+        body = np.vstack([planner._body_points(q, odom) for q in samples[::2]])
         res = planner.world.config.resolution
         keys = np.unique(np.floor(body / res).astype(np.int64), axis=0)
         keys = keys[(keys[:, 2] + 0.5) * res >= planner.world.config.floor_margin]
         centres = np.asarray((keys + 0.5) * res, dtype=np.float64)
         # The stowed arm's own body is known free before it moves (refresh_world marks it).
-        labels = planner.world.labels(centres)
+        labels = planner.world.labels_odom(centres)
         unseen = int(np.count_nonzero(labels == -1))
         swept_total += len(centres)
         unseen_total += unseen

@@ -37,15 +37,45 @@ def test_an_object_that_left_is_cleared_by_later_rays() -> None:
     assert world.labels(np.array([[1.0, 0.0, 1.0]]))[0] == 0
 
 
-def test_a_localisation_correction_re_anchors_what_was_seen() -> None:
+def test_a_localisation_correction_re_anchors_what_was_seen_without_a_rebuild() -> None:
     world = OccupancyWorld()
     world.add_cloud(wall(1.5), ORIGIN, SE2(0.0, 0.0, 0.0), 0.0)
+    version = world.version
     # The localisation now says odom is 0.2 m further along map x: the wall moves with it.
-    assert world.set_map_from_odom(SE2(0.2, 0.0, 0.0))
-    assert world.stats.reanchors == 1
+    world.set_map_from_odom(SE2(0.2, 0.0, 0.0))
     labels = world.labels(np.array([[1.7, 0.0, 1.0], [1.5, 0.0, 1.0]]))
     assert labels.tolist() == [1, 0]
-    assert not world.set_map_from_odom(SE2(0.2005, 0.0, 0.0))  # noise: no rebuild
+    # Nothing was re-inserted: the octree (in odom) and its version, which keys the
+    # planning region's cached labels, are unchanged.
+    assert world.stats.rebuilds == 0
+    assert world.version == version
+    assert world.labels_odom(np.array([[1.5, 0.0, 1.0]])).tolist() == [1]
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    pose=st.tuples(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0), st.floats(-3.1, 3.1)),
+    correction=st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-0.5, 0.5)),
+)
+def test_map_queries_see_the_odom_octree_where_map_from_odom_puts_it(
+    pose: tuple[float, float, float], correction: tuple[float, float, float]
+) -> None:
+    world = OccupancyWorld()
+    world.add_cloud(wall(1.5), ORIGIN, SE2(*pose), 0.0)
+    res = world.config.resolution
+    # Voxel centres in odom around the wall's middle (not on voxel faces), and the same
+    # points in map for this correction.
+    hit = SE2(*pose).apply(np.array([[1.5, 0.0]]))[0]
+    offsets = np.stack(
+        np.meshgrid(*(np.arange(-6, 7) * res,) * 2, [0.0], indexing="ij"), axis=-1
+    ).reshape(-1, 3)
+    odom = (np.floor((np.array([hit[0], hit[1], 1.0]) + offsets) / res) + 0.5) * res
+    map_from_odom = SE2(*correction)
+    world.set_map_from_odom(map_from_odom)
+    in_map = np.column_stack([map_from_odom.apply(odom[:, :2]), odom[:, 2]])
+    labels = world.labels_odom(odom)
+    assert np.array_equal(world.labels(in_map), labels)
+    assert {0, 1} <= set(labels.tolist())  # the wall and the free space before it
 
 
 def test_keyframes_are_bounded_and_a_still_view_replaces_its_keyframe() -> None:

@@ -143,11 +143,42 @@ def test_a_plan_into_unseen_space_is_refused_until_the_cameras_have_seen_it() ->
     look(sim, planner, STATION_A)
     result = planner.plan(goal_pose=goal, start=planner.arm.home)
     # Every state it will execute lies in seen space: the whole sweep is known.
-    body = np.vstack(
-        [planner._body_points_map(q, STATION_A) for q in result.trajectory.positions[::3]]
-    )
+    body = np.vstack([planner._body_points(q, STATION_A) for q in result.trajectory.positions[::3]])
     body = body[body[:, 2] > planner.world.config.floor_margin + 0.02]
-    assert np.count_nonzero(planner.world.labels(body) == -1) == 0
+    assert np.count_nonzero(planner.world.labels_odom(body) == -1) == 0
+
+
+def test_a_localisation_correction_moves_no_cell_relative_to_the_base_and_costs_nothing() -> None:
+    sim = room([BOX])
+    planner = ArmPlanner(
+        ArmPlannerConfig(occupancy=OccupancyConfig(unknown_is_occupied=False)), seed=4
+    )
+    look(sim, planner, STATION_A, (FRONT,))
+    stats = planner.world.stats
+    before = planner.collision.environment_points.copy()
+    counts = (stats.rebuilds, stats.relabels, planner.world.version)
+    # The localisation corrects the pose by 0.58 m / 0.3 rad (a lidar re-localisation):
+    # the octree is in odom, so neither the octree nor the planning region's labels change
+    # and the cells around the arm stay where they were relative to the base.
+    correction = SE2(0.5, -0.3, 0.3)
+    planner.set_map_from_odom(correction)
+    planner.refresh_world(STATION_A, planner.arm.home)
+    assert (stats.rebuilds, stats.relabels, planner.world.version) == counts
+    assert np.array_equal(planner.collision.environment_points, before)
+    # In map, the box is where the corrected pose of odom puts it (re-anchored); the sim's
+    # odom is its world frame here.
+    top = np.array([[3.7, 2.7, 0.68]])
+    moved = np.column_stack([correction.apply(top[:, :2]), top[:, 2]])
+    assert planner.world.labels(moved).tolist() == [1]
+    assert planner.world.labels(top).tolist() != [1]
+    # A plan just above the box clears it in the true world.
+    bx, by = box_in_base(STATION_A)
+    result = planner.plan(goal_pose=down_at(bx, by, 0.86), start=planner.arm.home)
+    sim.safety.reset()
+    replay(sim, planner, result.trajectory)
+    status = sim.safety_status()
+    assert not status.protective_stop and status.arm_contacts == 0
+    assert status.min_arm_clearance_m >= 0.02
 
 
 def facing_wall(x: float, z: float) -> np.ndarray:

@@ -293,10 +293,11 @@ class ArmPlanner:
             self.environment_stamp = max(self.environment_stamp, stamp)
         return len(kept)
 
-    def set_map_from_odom(self, map_from_odom: SE2) -> bool:
-        """The localisation's ``map → odom`` (re-anchors the octree on a correction)."""
+    def set_map_from_odom(self, map_from_odom: SE2) -> None:
+        """The localisation's ``map → odom`` (re-anchors the ``odom``-frame octree in ``map``;
+        planning, which works relative to the base, does not depend on it)."""
         with self.lock:
-            return self.world.set_map_from_odom(map_from_odom)
+            self.world.set_map_from_odom(map_from_odom)
 
     def refresh_world(
         self, odom_pose: SE2, q: FloatArray | None = None, *, clear_body: bool = True
@@ -316,10 +317,9 @@ class ArmPlanner:
         with self.lock:
             q = self.current() if q is None else np.asarray(q, dtype=np.float64)
             world = self.world
-            base = world.base_in_map(odom_pose)
             if clear_body:
-                world.mark_unknown_free(self._body_points_map(q, base))
-            key = (world.version, tuple(np.round(base.as_tuple(), 4)))
+                world.mark_unknown_free(self._body_points(q, odom_pose))
+            key = (world.version, tuple(np.round(odom_pose.as_tuple(), 4)))
             if key == self._cells_key:
                 return
             cells = world.collision_cells(
@@ -327,10 +327,12 @@ class ArmPlanner:
                 self._shoulder,
                 lambda pts: self.collision.on_fixed_bodies(pts, self.config.robot_filter_margin),
             )
-            base_from_map = np.asarray(
-                np.linalg.inv(se2_to_matrix3d(cells.base_in_map)), dtype=np.float64
+            base_from_odom = np.asarray(
+                np.linalg.inv(se2_to_matrix3d(cells.base_in_odom)), dtype=np.float64
             )
-            self.collision.set_environment_cells(cells.centres_map, base_from_map, cells.resolution)
+            self.collision.set_environment_cells(
+                cells.centres_odom, base_from_odom, cells.resolution
+            )
             self._cells_key = key
 
     def _arm_body_samples(self, spacing: float) -> list[tuple[int, FloatArray]]:
@@ -348,8 +350,8 @@ class ArmPlanner:
             out.append((capsule.joint, grid[inside]))
         return out
 
-    def _body_points_map(self, q: FloatArray, base: SE2) -> FloatArray:
-        """The arm body's sample points at ``q`` in ``map`` (base at ``base``)."""
+    def _body_points(self, q: FloatArray, base: SE2) -> FloatArray:
+        """The arm body's sample points at ``q`` in the frame ``base`` (the base's pose) is in."""
         data = self.collision.data
         pin.forwardKinematics(self.arm.model, data, q)
         parts = []

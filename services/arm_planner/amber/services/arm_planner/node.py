@@ -194,16 +194,16 @@ class ArmPlannerNode:
             return None
         return correction * newest[1], newest[0], stamp
 
-    def refresh_environment(self, *, reanchor: bool = True, clear_body: bool = True) -> None:
+    def refresh_environment(self, *, clear_body: bool = True) -> None:
         """Integrate each camera's newest cloud (if new) and rebuild the collision cells.
 
-        ``reanchor``: apply the localisation's newest ``map → odom`` first (rebuilds the
-        octree on a correction; the servo skips it while driving, where corrections come
-        every period). ``clear_body``: see :meth:`ArmPlanner.refresh_world`."""
+        The localisation's newest ``map → odom`` re-anchors the ``odom``-frame octree in
+        ``map`` first (no re-insertion: a correction costs nothing). ``clear_body``: see
+        :meth:`ArmPlanner.refresh_world`."""
         with self._map_lock:
             correction = self._map_from_odom
-        if reanchor and correction is not None and self.planner.set_map_from_odom(correction):
-            self.ctx.log.debug("occupancy octree re-anchored to %s", correction)
+        if correction is not None:
+            self.planner.set_map_from_odom(correction)
         for frame, latest in self.clouds.items():
             count = latest.count
             cloud = latest.get()
@@ -470,10 +470,9 @@ class ArmPlannerNode:
                     raise ExecutionFailed(f"servo goal not done within {goal.timeout:.1f} sim s")
                 if now >= next_refresh:
                     # The cameras' new clouds and the cells around the arm at the base's
-                    # new pose; no re-anchoring (a rebuild of the octree on every
-                    # localisation correction while driving) and no clearing of the arm's
-                    # body (it would clear the wall's cells a few centimetres away).
-                    self.refresh_environment(reanchor=False, clear_body=False)
+                    # new pose; no clearing of the arm's body (it would clear the wall's
+                    # cells a few centimetres away).
+                    self.refresh_environment(clear_body=False)
                     next_refresh = now + config.world_refresh_s
                 with self.planner.lock:
                     command = servo.step(

@@ -1,18 +1,26 @@
-"""The arm planner's persistent collision world: a map-frame occupancy octree (OctoMap).
+"""The arm planner's persistent collision world: an occupancy octree (OctoMap) in ``odom``.
 
 Depth clouds are integrated into an :class:`octomap.OcTree` (the ``octomap-python``
 binding of OctoMap, Hornung et al. 2013): log-odds occupancy per voxel, the space along
 each ray to its end point cleared (``insertPointCloud`` casts the rays in C++), clamped
 so a cell that was seen occupied can be freed again when later rays pass through it.
 
-Frames: the octree is in ``map``. A cloud is kept as a **keyframe**: its points in
+Frames: the octree is in ``odom``. A cloud is kept as a **keyframe**: its points in
 ``base_link`` (after the self-filter and floor/range cuts), the sensor origin in
-``base_link`` and the base pose in ``odom`` when it was taken. Its ``map`` pose is
-``map_from_odom ∘ odom pose``, with ``map_from_odom`` from the localisation
-(:meth:`OccupancyWorld.set_map_from_odom`). When the localisation corrects the pose
-(``map_from_odom`` moves by more than ``reanchor_m`` / ``reanchor_rad``), the octree is
-rebuilt from the keyframes at their corrected poses: **re-anchored**, so walls seen
-before the correction stay where the robot now believes them.
+``base_link`` and the base pose in ``odom`` when it was taken, and is inserted at that
+``odom`` pose. Planning needs the cells relative to the base, and the base's ``odom`` pose
+places them: :meth:`OccupancyWorld.collision_cells` returns them in ``odom`` with the base's
+``odom`` pose. The octree's ``map`` pose is the localisation's current ``map_from_odom``
+(:meth:`OccupancyWorld.set_map_from_odom`), applied to ``map``-frame queries
+(:meth:`OccupancyWorld.labels`): a localisation correction **re-anchors** the whole octree
+at once, so walls seen before it stay where the robot now believes them, at no cost.
+
+Before, the octree was kept in ``map`` and rebuilt from every keyframe on each correction
+above 1 cm / 0.005 rad, each keyframe at ``map_from_odom ∘ odom pose`` with the *current*
+``map_from_odom``: a rigid motion of the same octree, i.e. the same labels as this
+(up to where the voxel grid falls), paid with a re-insertion of every keyframe that planning
+waited for (docs/BENCHMARKS.md); and between two rebuilds the cells lagged the base by up
+to the threshold.
 
 Bounded: at most ``max_keyframes`` keyframes (a new one replaces the last when the base
 has not moved ``keyframe_distance_m`` / ``keyframe_angle_rad`` since it); the oldest is
@@ -58,8 +66,6 @@ class OccupancyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             2 shared cores), and planning waits for it: rebuilding on every drop made each
             new view cost ``max_keyframes`` insertions once the bound was reached. Until the
             rebuild, the octree still holds what the dropped keyframes saw.
-        reanchor_m, reanchor_rad: A localisation correction of ``map_from_odom`` larger
-            than this rebuilds the octree at the corrected poses.
         unknown_is_occupied: Never-observed space within ``region_radius`` of the shoulder
             counts as occupied for planning.
         region_radius: Radius of the planning region around the arm's shoulder, m (UR5
@@ -91,8 +97,6 @@ class OccupancyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     keyframe_angle_rad: float = 0.10
     max_keyframes: int = 48
     drop_batch: int = 12
-    reanchor_m: float = 0.01
-    reanchor_rad: float = 0.005
     unknown_is_occupied: bool = True
     region_radius: float = 1.15
     region_top: float = 2.4
@@ -121,7 +125,6 @@ class OccupancyStats:
     keyframes: int = 0
     clouds: int = 0
     rebuilds: int = 0
-    reanchors: int = 0
     dropped_keyframes: int = 0
     octree_nodes: int = 0
     unchanged_clouds: int = 0
@@ -133,10 +136,11 @@ class OccupancyStats:
 
 @dataclass
 class CollisionCells:
-    """Voxel centres to avoid, in ``map``, and where the base stands (``map`` pose)."""
+    """Voxel centres to avoid, in ``odom`` (on the octree's grid), and where the base
+    stands (its ``odom`` pose)."""
 
-    centres_map: FloatArray
-    base_in_map: SE2
+    centres_odom: FloatArray
+    base_in_odom: SE2
     occupied: int
     unknown: int
     resolution: float
@@ -194,13 +198,12 @@ def _neighbours(codes: NDArray[np.int64]) -> NDArray[np.int64]:
 
 
 class OccupancyWorld:
-    """Persistent map-frame occupancy octree fed with depth clouds (module docstring)."""
+    """Persistent occupancy octree in ``odom`` fed with depth clouds (module docstring)."""
 
     def __init__(self, config: OccupancyConfig | None = None) -> None:
         self.config = config or OccupancyConfig()
         self.keyframes: list[Keyframe] = []
         self.map_from_odom = SE2(0.0, 0.0, 0.0)
-        self._built_with = SE2(0.0, 0.0, 0.0)
         self.stats = OccupancyStats()
         self.version = 0
         self.tree = self._new_tree()
@@ -220,21 +223,11 @@ class OccupancyWorld:
 
     # -- inputs -----------------------------------------------------------------------
 
-    def set_map_from_odom(self, map_from_odom: SE2) -> bool:
-        """The localisation's ``map → odom``; re-anchors (rebuilds) on a correction. True if so."""
+    def set_map_from_odom(self, map_from_odom: SE2) -> None:
+        """The localisation's ``map → odom``: where ``map``-frame queries find the octree.
+        Nothing is re-inserted (the octree is in ``odom``), so the octree version, and with
+        it the planning region's cached labels, stays."""
         self.map_from_odom = map_from_odom
-        built = self._built_with
-        moved = math.hypot(map_from_odom.x - built.x, map_from_odom.y - built.y)
-        if moved > self.config.reanchor_m or _angle(map_from_odom.yaw - built.yaw) > (
-            self.config.reanchor_rad
-        ):
-            if self.keyframes:
-                self.stats.reanchors += 1
-                self._rebuild()
-            else:
-                self._built_with = map_from_odom
-            return True
-        return False
 
     def add_cloud(
         self, points_base: FloatArray, origin_base: FloatArray, odom_pose: SE2, stamp: float
@@ -316,15 +309,15 @@ class OccupancyWorld:
         b = _voxel_codes(near(new.points_base, new.origin_base), c.resolution)
         return _not_next_to(b, a) + _not_next_to(a, b) >= c.change_min_voxels
 
-    def mark_unknown_free(self, points_map: FloatArray) -> int:
-        """Mark the never-observed voxels holding ``points_map`` (map, m) free; returns how
-        many. Voxels already observed (free or occupied) keep their state: only what the
+    def mark_unknown_free(self, points_odom: FloatArray) -> int:
+        """Mark the never-observed voxels holding ``points_odom`` (``odom``, m) free; returns
+        how many. Voxels already observed (free or occupied) keep their state: only what the
         sensors never saw is taken from the arm's own body."""
-        if not len(points_map):
+        if not len(points_odom):
             return 0
         res = self.config.resolution
-        centres = (_keys(_voxel_codes(np.asarray(points_map), res)) + 0.5) * res
-        unknown = centres[self.labels(np.ascontiguousarray(centres)) == -1]
+        centres = (_keys(_voxel_codes(np.asarray(points_odom), res)) + 0.5) * res
+        unknown = centres[self.labels_odom(np.ascontiguousarray(centres)) == -1]
         if not len(unknown):
             return 0
         # One miss makes an unknown voxel free (log-odds 0 → logit(prob_miss) < 0).
@@ -352,8 +345,7 @@ class OccupancyWorld:
     def _insert(self, keyframe: Keyframe, *, lazy: bool = False) -> None:
         """Insert a keyframe's rays; ``lazy``: leave the inner nodes stale (the caller
         calls ``updateInnerOccupancy`` once after a batch, OctoMap's ``lazy_eval``)."""
-        pose = self.map_from_odom * keyframe.odom_pose
-        transform = se2_to_matrix3d(pose)
+        transform = se2_to_matrix3d(keyframe.odom_pose)
         origin = transform[:3, :3] @ keyframe.origin_base + transform[:3, 3]
         if len(keyframe.points_base):
             points = keyframe.points_base @ transform[:3, :3].T + transform[:3, 3]
@@ -372,7 +364,6 @@ class OccupancyWorld:
             self._insert(keyframe, lazy=True)
         self.tree.updateInnerOccupancy()
         self._dropped_since_rebuild = 0
-        self._built_with = self.map_from_odom
         self.stats.rebuilds += 1
         self.stats.keyframes = len(self.keyframes)
         self.stats.octree_nodes = int(self.tree.size())
@@ -384,45 +375,55 @@ class OccupancyWorld:
         """The base's ``map`` pose for its ``odom`` pose (current ``map_from_odom``)."""
         return self.map_from_odom * odom_pose
 
-    def region_cells(self, centre_map: FloatArray) -> FloatArray:
+    def region_cells(self, centre_odom: FloatArray) -> FloatArray:
         """Centres of the octree's cells within ``region_radius`` (plus half a voxel diagonal)
-        of the centre of ``centre_map``'s voxel (map, m), between ``floor_margin`` and
+        of the centre of ``centre_odom``'s voxel (``odom``, m), between ``floor_margin`` and
         ``region_top``, on the octree's key grid."""
         c = self.config
         res = c.resolution
         # The sphere is centred on the centre's voxel (so a region is the same for every
         # centre in one voxel, and its labels can be cached), grown by the snap.
-        centre_map = (np.floor(np.asarray(centre_map) / res) + 0.5) * res
+        centre = (np.floor(np.asarray(centre_odom) / res) + 0.5) * res
         r = c.region_radius + 0.5 * math.sqrt(3.0) * res
-        low = np.floor((centre_map - r) / res)
-        high = np.floor((centre_map + r) / res)
+        low = np.floor((centre - r) / res)
+        high = np.floor((centre + r) / res)
         low[2] = max(low[2], math.floor(c.floor_margin / res))
         high[2] = min(high[2], math.floor(c.region_top / res))
         axes = [(np.arange(low[i], high[i] + 1) + 0.5) * res for i in range(3)]
         grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        keep = np.sum((grid - centre_map) ** 2, axis=1) <= r * r
+        keep = np.sum((grid - centre) ** 2, axis=1) <= r * r
         keep &= grid[:, 2] >= c.floor_margin
         return np.ascontiguousarray(grid[keep])
 
-    def _region_labels(self, centre_map: FloatArray) -> tuple[FloatArray, NDArray[np.int32]]:
-        """The planning region's cells around ``centre_map`` and their labels (cached until
+    def _region_labels(self, centre_odom: FloatArray) -> tuple[FloatArray, NDArray[np.int32]]:
+        """The planning region's cells around ``centre_odom`` and their labels (cached until
         the octree or the region's centre voxel changes)."""
-        key = tuple(int(k) for k in np.floor(centre_map / self.config.resolution))
+        key = tuple(int(k) for k in np.floor(centre_odom / self.config.resolution))
         region = self._region
         if region is not None and region[0] == key and region[3] == self.version:
             return region[1], region[2]
-        cells = self.region_cells(centre_map)
-        labels = self.labels(cells)
+        cells = self.region_cells(centre_odom)
+        labels = self.labels_odom(cells)
         self.stats.relabels += 1
         self._region = (key, cells, labels, self.version)
         return cells, labels
 
     def labels(self, points_map: FloatArray) -> NDArray[np.int32]:
-        """Per point: 1 occupied, 0 free, −1 never observed."""
-        if not len(points_map):
+        """Per point (``map``, m, (N, 3)): 1 occupied, 0 free, −1 never observed, with the
+        octree where the current ``map_from_odom`` puts it."""
+        points = np.asarray(points_map, dtype=np.float64).reshape(-1, 3)
+        if not len(points):
+            return np.zeros(0, dtype=np.int32)
+        # odom = (map → odom)⁻¹ · map, a rotation about z and a translation in the plane.
+        transform = se2_to_matrix3d(self.map_from_odom)
+        return self.labels_odom((points - transform[:3, 3]) @ transform[:3, :3])
+
+    def labels_odom(self, points_odom: FloatArray) -> NDArray[np.int32]:
+        """Per point (``odom``, m, (N, 3)): 1 occupied, 0 free, −1 never observed."""
+        if not len(points_odom):
             return np.zeros(0, dtype=np.int32)
         return np.asarray(
-            self.tree.getLabels(np.ascontiguousarray(points_map, dtype=np.float64)),
+            self.tree.getLabels(np.ascontiguousarray(points_odom, dtype=np.float64)),
             dtype=np.int32,
         )
 
@@ -432,11 +433,10 @@ class OccupancyWorld:
         """The cells to avoid around ``centre_base`` (``base_link``, the shoulder) with the base
         at ``odom_pose``: occupied ones, and unknown ones if ``unknown_is_occupied``, minus
         the cells ``on_robot_base`` (a callable: (N, 3) ``base_link`` points → bool mask)
-        says are the robot."""
-        base = self.base_in_map(odom_pose)
-        transform = se2_to_matrix3d(base)
-        centre_map = transform[:3, :3] @ centre_base + transform[:3, 3]
-        cells, labels = self._region_labels(centre_map)
+        says are the robot. In ``odom``: independent of ``map_from_odom``."""
+        transform = se2_to_matrix3d(odom_pose)
+        centre_odom = transform[:3, :3] @ centre_base + transform[:3, 3]
+        cells, labels = self._region_labels(centre_odom)
         avoid = labels == 1
         unknown = labels == -1
         if self.config.unknown_is_occupied:
@@ -451,8 +451,8 @@ class OccupancyWorld:
         stats.last_cells_unknown = len(chosen) - occupied
         stats.last_cells_free = int(np.count_nonzero(labels == 0))
         return CollisionCells(
-            centres_map=chosen,
-            base_in_map=base,
+            centres_odom=chosen,
+            base_in_odom=odom_pose,
             occupied=occupied,
             unknown=len(chosen) - occupied,
             resolution=self.config.resolution,
