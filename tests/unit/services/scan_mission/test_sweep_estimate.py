@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from amber.common.world import Source
-from amber.services.scan_mission.estimate import PoissonMLEstimator
+from amber.services.scan_mission.estimate import EstimatorConfig, PoissonMLEstimator
 
 from .test_estimate_paths import WALLS, _swept_readings
 
@@ -34,3 +35,28 @@ def test_path_integration_recovers_a_source_the_mid_point_model_misplaces(seed: 
     assert len(mid_point.sources) != 1 or (
         errors_mid[0] > 0.015 and error_path < 0.5 * errors_mid[0]
     )
+
+
+def test_births_scored_on_pooled_near_readings_find_the_same_sources() -> None:
+    """A birth scores its atoms on the readings near the seed, pooled per few-cm cube
+    (the cost of a whole wall's 1 cm sweep readings); it must find what scoring every
+    reading one by one finds: the same sources, within a millimetre."""
+    east = WALLS[1]
+    truths = []
+    for u, z, strength in ((0.9, 0.75, 5.0), (1.9, 1.1, 2.0)):
+        face = east.point(u)
+        truths.append(Source((float(face[0]), float(face[1]), z), strength, depth=0.015))
+    paths, _ = _swept_readings(truths, seed=3, speed=0.10, window=0.1)
+    exact = PoissonMLEstimator(
+        EstimatorConfig(atom_support_radius=math.inf, atom_score_cell=1e-4)
+    ).estimate(paths, WALLS)
+    pooled = PoissonMLEstimator().estimate(paths, WALLS)
+    assert len(pooled.sources) == len(exact.sources) == 2
+    for truth in truths:
+        xy = np.asarray(truth.position[:2]) - truth.depth * east.normal
+        xyz = (float(xy[0]), float(xy[1]), truth.position[2])
+        a = min(exact.sources, key=lambda s: math.dist(s.position, xyz))
+        b = min(pooled.sources, key=lambda s: math.dist(s.position, xyz))
+        assert math.dist(a.position, xyz) < 0.01
+        assert math.dist(a.position, b.position) < 0.001
+        assert b.dose_rate_1m == pytest.approx(a.dose_rate_1m, rel=0.01)

@@ -315,6 +315,14 @@ class EstimatorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         z_margin: How far beyond the seen heights a source may lie, m.
         seeds: Readings with the largest weighted residuals a birth searches around.
         atom_half_width: Half width of a birth's candidate grid around a seed, m.
+        atom_support_radius: A birth scores its candidate atoms on the readings within
+            this of the seed only, m (beyond it an atom's kernel is a few % of its peak at
+            the survey standoff and adds noise, not signal, to the score; the chosen atom
+            is then refined and judged by the full fit on every reading). Without it a
+            whole wall's sweep readings made each birth cost seconds.
+        atom_score_cell: Side of the cubes a birth pools the near readings in to score its
+            atoms, m (a sweep reads every 1 cm; a stop-and-measure survey's points, 10 cm
+            apart, stay one per pool).
         atom_step: Step of that grid along the wall and in height, m.
         atom_depths: Depths of the candidate atoms, m.
         split_steps: Half separations a split tries, m.
@@ -347,6 +355,8 @@ class EstimatorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     z_margin: float = 0.30
     seeds: int = 6
     atom_half_width: float = 0.12
+    atom_support_radius: float = 0.75
+    atom_score_cell: float = 0.03
     atom_step: float = 0.03
     atom_depths: tuple[float, ...] = (0.005, 0.035)
     split_steps: tuple[float, ...] = (0.08,)
@@ -739,6 +749,7 @@ class PoissonMLEstimator:
             if any(np.linalg.norm(p - q) < cfg.atom_half_width for q in tried):
                 continue
             tried.append(p)
+            near = np.linalg.norm(ctx.r.positions - p, axis=1) <= cfg.atom_support_radius
             for wall_id, (u_lo, u_hi, z_lo, z_hi) in ctx.regions.items():
                 wall = ctx.walls[wall_id]
                 u0 = wall.along(p)
@@ -748,7 +759,7 @@ class PoissonMLEstimator:
                 zs = np.clip(float(p[2]) + steps, z_lo, z_hi)
                 uu, zz, dd = np.meshgrid(np.unique(us), np.unique(zs), cfg.atom_depths)
                 atoms = np.stack([uu.ravel(), zz.ravel(), dd.ravel()], axis=1)
-                gains = self._atom_gains(ctx, wall, atoms, mu, residual, weights)
+                gains = self._atom_gains(ctx, wall, atoms, mu, residual, weights, near)
                 j = int(np.argmax(gains[:, 0]))
                 if best is None or gains[j, 0] > best[0]:
                     best = (float(gains[j, 0]), wall_id, *atoms[j], float(gains[j, 1]))
@@ -766,29 +777,50 @@ class PoissonMLEstimator:
         mu: float,
         residual: FloatArray,
         weights: FloatArray,
+        near: NDArray[np.bool_],
     ) -> FloatArray:
-        """Per atom (u, z, depth): weighted LS gain of its best amplitude and the amplitude."""
+        """Per atom (u, z, depth): weighted LS gain of its best amplitude and the amplitude,
+        over the readings flagged ``near``, pooled per ``atom_score_cell`` cube (each
+        pool's kernel taken at its readings' mean position: a score picks a refinement
+        start, it is not the fit)."""
+        cfg = ctx.cfg
         xy = wall.point(0.0)[None, :] + atoms[:, :1] * wall.direction - atoms[:, 2:3] * wall.normal
         xyz = np.concatenate([xy, atoms[:, 1:2]], axis=1)
-        pts = ctx.points
+        index = np.flatnonzero(near)
+        positions = ctx.r.positions[index]
+        keys = np.concatenate(
+            [
+                np.floor(positions / cfg.atom_score_cell).astype(np.int64),
+                ctx.r.wall_ids[index][:, None],
+            ],
+            axis=1,
+        )
+        _, pool = np.unique(keys, axis=0, return_inverse=True)
+        pool = pool.ravel()
+        size = np.bincount(pool).astype(np.float64)
+        pts = np.stack([np.bincount(pool, positions[:, k]) / size for k in range(3)], axis=1)
+        # The axis of a reading is its first sub-sample's (they share the reading's wall).
+        first = np.searchsorted(ctx.owner, index)
+        pool_axes = np.zeros((len(size), 3))
+        pool_axes[pool] = ctx.axes[first]
+        # Counts per µSv/h at 1 m (dead-time slope at the current rates is ~ the exposure).
+        exposure = ctx.time[index] * cfg.sensitivity
+        weighted = np.bincount(pool, exposure * residual[index] * weights[index])
+        squared = np.bincount(pool, exposure**2 * weights[index])
         a, m = len(xyz), len(pts)
         starts = np.repeat(pts[None], a, axis=0).reshape(-1, 3)
         ends = np.repeat(xyz, m, axis=0)
         delta = starts - ends
-        d2 = np.maximum(np.sum(delta * delta, axis=1), ctx.cfg.detector_radius**2)
-        a2 = ctx.cfg.detector_radius**2
+        d2 = np.maximum(np.sum(delta * delta, axis=1), cfg.detector_radius**2)
+        a2 = cfg.detector_radius**2
         g = (1.0 + a2 / (5.0 * d2)) / d2
-        if ctx.cfg.angular_response:
-            axes = np.repeat(ctx.axes[None], a, axis=0).reshape(-1, 3)
+        if cfg.angular_response:
+            axes = np.repeat(pool_axes[None], a, axis=0).reshape(-1, 3)
             g = g * DETECTOR.relative_efficiency(-np.sum(delta * axes, axis=1) / np.sqrt(d2))
         chord = path_lengths_in_slabs(starts, ends, ctx.slabs)
         kernel = (g * _shield(mu, chord)).reshape(a, m)
-        if ctx.moving:
-            kernel = np.stack([ctx.reduce(row) for row in kernel])
-        # Counts per µSv/h at 1 m (dead-time slope at the current rates is ~ the exposure).
-        kernel = kernel * (ctx.time * ctx.cfg.sensitivity)[None, :]
-        projection = kernel @ (residual * weights)
-        norm = (kernel * kernel) @ weights
+        projection = kernel @ weighted
+        norm = (kernel * kernel) @ squared
         gain = np.where(
             (projection > 0) & (norm > 0), projection**2 / np.maximum(norm, 1e-300), 0.0
         )
