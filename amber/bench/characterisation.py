@@ -1,7 +1,7 @@
 """Source characterisation on random rooms: recall, errors, calibration, follow-up time.
 
-``amber bench characterisation [--n 200] [--seed0 0] [--jobs 2] [--no-followup]
-[--json]``
+``amber bench characterisation [--n 200] [--seed0 0] [--jobs 2] [--mode sweep|stop]
+[--no-followup] [--json]``
 
 Each scenario (seeded) draws a room never seen before — a rectangle (convex corners
 only) or an L (one reflex corner), 3–8 m sides, wall attenuation μ 5–20 /m, background
@@ -12,15 +12,22 @@ realistic physics (:class:`amber.services.sim.radiation.RadiationField`: Berger
 build-up, cylindrical crystal, angular efficiency, dead time); the estimator fits its
 own model (:mod:`amber.services.scan_mission.estimate`) and never sees the truth.
 
-Scan points are laid out exactly as the mission lays them out in ``stop`` mode
+Scan points are laid out exactly as the mission lays them out
 (:func:`~amber.services.scan_mission.scan_points.layout_chain`, the default mission spec's
-spacing, standoff, dwell and rows (:func:`~amber.services.scan_mission.stations.scan_heights`),
-corners trimmed against the whole room) on the sources' wall and its two neighbours;
-each station's points carry a rigid localisation error (σ ``--station-sigma`` in x, y)
-and each point an arm placement error (σ ``--point-sigma``). Then the follow-ups of
-:mod:`amber.services.scan_mission.followup` run round after round (each re-estimates),
-as the mission runs them; ``followup_sim_s`` is their point count times the configured
-cost per point.
+spacing, standoff and rows (:func:`~amber.services.scan_mission.stations.scan_heights`),
+corners trimmed against the whole room) on the sources' wall and its two neighbours.
+``--mode sweep`` (the mission's default): the detector moves along each row at the
+spec's sweep speed, one reading per 0.1 s (the sim's radiation period) integrated along
+its path, rows zig-zag top to bottom per station section; ``--mode stop``: one dwell per
+point. Each station's readings carry a rigid localisation error (σ ``--station-sigma``
+in x, y) and each reading an arm placement error (σ ``--point-sigma``). Then the
+follow-ups of :mod:`amber.services.scan_mission.followup` run round after round, as the
+mission runs them: swept rows at both standoffs (sweep mode), each round re-estimated,
+as the runner decides, from the survey binned per cell plus the follow-ups' readings;
+the final estimate fits every reading from the last one (as the service's report does).
+``followup_sim_s`` is, in sweep mode, the rows' sweep time plus
+``--followup-overhead-s`` per follow-up (drive, arm transit, planner waits: measured on
+the real stack), in stop mode the point count times the configured cost per point.
 
 Scoring (the world is read only here): estimates are matched to true sources one to
 one (Hungarian on distance) within 5 cm. ``recall`` is the share of true sources
@@ -226,6 +233,136 @@ def _measure(
     )
 
 
+#: Length of one detector reading (the sim's radiation publishing period), s.
+READING_S = 0.1
+#: Sub-samples of a reading's path the counts are averaged over (the field is smooth on
+#: the ≤ 3.5 mm between them at the survey speed).
+PATH_SUBSAMPLES = 5
+
+
+def _sweep_rows(points: Sequence[ScanPoint]) -> list[list[ScanPoint]]:
+    """A layout's points as the mission sweeps them: per wall and station section
+    (``SECTION_LENGTH`` along the wall), each row (height) in column order, top row
+    first, zig-zag (the U-turns between rows are left out: their readings fill no cell)."""
+    sections: dict[tuple[int, int], dict[float, list[ScanPoint]]] = {}
+    for p in points:
+        key = (p.wall_id, int(p.u // SECTION_LENGTH))
+        sections.setdefault(key, {}).setdefault(round(p.v, 6), []).append(p)
+    rows: list[list[ScanPoint]] = []
+    for key in sorted(sections):
+        by_height = sections[key]
+        for k, v in enumerate(sorted(by_height, reverse=True)):
+            row = sorted(by_height[v], key=lambda q: q.u)
+            rows.append(row if k % 2 == 0 else row[::-1])
+    return rows
+
+
+def _sweep(
+    field: RadiationField,
+    rows: Sequence[Sequence[ScanPoint]],
+    speed: float,
+    rng: np.random.Generator,
+    station_sigma: float,
+    point_sigma: float,
+    shifts: dict[tuple[int, int], np.ndarray],
+) -> tuple[Readings, Readings, float]:
+    """Readings every ``READING_S`` along each row at ``speed`` m/s (the row's polyline
+    through its points), counts from the field averaged over each reading's path; the
+    reported path ends carry the station's rigid error (per wall section, kept in
+    ``shifts``) and an arm error per reading. Returns the readings, the same binned per
+    cell (the layout's points, as the runner stores them) and the time swept, s."""
+    starts, ends, counts, walls, cells = [], [], [], [], []
+    offset = 0
+    swept = 0.0
+    step = speed * READING_S
+    for row in rows:
+        if len(row) < 2:
+            offset += len(row)
+            continue
+        xyz = np.array([p.position for p in row], dtype=np.float64)
+        axis = np.array([row[0].into_wall[0], row[0].into_wall[1], 0.0])
+        legs = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+        along = np.concatenate([[0.0], np.cumsum(legs)])
+        length = float(along[-1])
+        swept += length / speed
+        n = int(length // step)
+        if n == 0:
+            offset += len(row)
+            continue
+        t = (np.arange(n)[:, None] + (np.arange(PATH_SUBSAMPLES) + 0.5) / PATH_SUBSAMPLES) * step
+        samples = np.stack([np.interp(t, along, xyz[:, k]) for k in range(3)], axis=-1)
+        cps = field.count_rate(samples.reshape(-1, 3), np.tile(axis, (samples.size // 3, 1)))
+        mean = cps.reshape(n, PATH_SUBSAMPLES).mean(axis=1)
+        counts.append(rng.poisson(mean * READING_S).astype(np.float64))
+        edges = np.stack(
+            [np.interp(np.arange(n + 1) * step, along, xyz[:, k]) for k in range(3)], -1
+        )
+        key = (row[0].wall_id, int(row[0].u // SECTION_LENGTH))
+        if key not in shifts:
+            shifts[key] = rng.normal(0.0, station_sigma, 2)
+        edges[:, :2] += shifts[key]
+        edges += rng.normal(0.0, point_sigma, edges.shape)
+        starts.append(edges[:-1])
+        ends.append(edges[1:])
+        walls.append(np.full(n, row[0].wall_id, dtype=np.int64))
+        # The runner's binning: each reading fills the cell of the row's point nearest
+        # its path midpoint (along the row).
+        mid = (np.arange(n) + 0.5) * step
+        cells.append(offset + np.abs(mid[:, None] - along[None, :]).argmin(axis=1))
+        offset += len(row)
+    if not counts:
+        empty = np.zeros((0, 3))
+        nothing = Readings.from_paths(empty, empty, np.zeros(0), np.zeros(0), np.zeros(0, np.int64))
+        return nothing, nothing, swept
+    readings = Readings.from_paths(
+        np.concatenate(starts),
+        np.concatenate(ends),
+        np.concatenate(counts),
+        np.full(sum(len(c) for c in counts), READING_S),
+        np.concatenate(walls),
+    )
+    return readings, _binned(readings, np.concatenate(cells)), swept
+
+
+def _binned(readings: Readings, cell: np.ndarray) -> Readings:
+    """``readings`` binned per cell as the runner stores a sweep's point rows: summed
+    counts and time, at the mean of the readings' midpoints (static, no path)."""
+    cells, index = np.unique(cell, return_inverse=True)
+    weight = np.bincount(index)
+    positions = np.stack(
+        [np.bincount(index, readings.positions[:, k]) / weight for k in range(3)], axis=-1
+    )
+    walls = np.zeros(len(cells), dtype=np.int64)
+    walls[index] = readings.wall_ids
+    return Readings(
+        positions,
+        np.asarray(np.bincount(index, readings.counts), dtype=np.float64),
+        np.asarray(np.bincount(index, readings.dwell_s), dtype=np.float64),
+        walls,
+    )
+
+
+#: Sim time a swept follow-up costs beyond its rows (base drive, arm transit, planner
+#: waits), s: the first real-stack check with follow-ups (default_room wall 1, five
+#: follow-ups in 322 sim s, of which ≈ 16 s of rows each) spent ≈ 48 s per follow-up.
+FOLLOWUP_OVERHEAD_S = 48.0
+
+
+def _followup_rows(points: Sequence[ScanPoint], wall: Wall) -> list[list[ScanPoint]]:
+    """A follow-up grid swept as the runner sweeps it: each standoff's rows top to bottom,
+    zig-zag, one standoff after the other (nearest first)."""
+    by: dict[float, dict[float, list[ScanPoint]]] = {}
+    for p in points:
+        standoff = round(abs(wall.distance(np.asarray(p.position))), 4)
+        by.setdefault(standoff, {}).setdefault(round(p.v, 6), []).append(p)
+    rows: list[list[ScanPoint]] = []
+    for standoff in by:
+        for k, v in enumerate(sorted(by[standoff], reverse=True)):
+            row = sorted(by[standoff][v], key=lambda q: q.u)
+            rows.append(row if k % 2 == 0 else row[::-1])
+    return rows
+
+
 def run_scenario(
     seed: int,
     *,
@@ -235,9 +372,12 @@ def run_scenario(
     estimator: EstimatorConfig | None = None,
     followup_config: FollowupConfig | None = None,
     heights: Sequence[float] | None = None,
+    mode: str = "sweep",
+    followup_overhead_s: float | None = None,
 ) -> dict[str, Any]:
     """Simulate, estimate (with follow-ups) and score one random scenario: its sources'
-    wall and both neighbours are scanned (``heights``: the spec's explicit rows, m)."""
+    wall and both neighbours are scanned (``heights``: the spec's explicit rows, m;
+    ``mode``: ``sweep`` or ``stop``)."""
     scenario = draw_scenario(seed)
     n = len(scenario.world.room.outline)
     chosen = [(scenario.wall_id - 1) % n, scenario.wall_id, (scenario.wall_id + 1) % n]
@@ -253,6 +393,10 @@ def run_scenario(
         categories=scenario.categories,
         separations=scenario.pair_separation,
         heights=heights,
+        mode=mode,
+        followup_overhead_s=(
+            FOLLOWUP_OVERHEAD_S if followup_overhead_s is None else followup_overhead_s
+        ),
     )
     out["seed"] = seed
     return out
@@ -271,10 +415,13 @@ def run_world(
     categories: Sequence[set[str]] | None = None,
     separations: Sequence[float] | None = None,
     heights: Sequence[float] | None = None,
+    mode: str = "sweep",
+    followup_overhead_s: float = FOLLOWUP_OVERHEAD_S,
 ) -> dict[str, Any]:
-    """Scan walls ``chosen`` (default all) of ``world`` as the mission lays them out,
-    estimate, follow up, and score against the world's sources."""
-    spec = MissionSpec(mode="stop", heights=list(heights) if heights else None)
+    """Scan walls ``chosen`` (default all) of ``world`` as the mission lays them out
+    (``mode``: ``sweep``, readings along the rows, or ``stop``), estimate, follow up, and
+    score against the world's sources."""
+    spec = MissionSpec(mode=mode, heights=list(heights) if heights else None)  # type: ignore[arg-type]
     heights, _ = scan_heights(spec, StationConfig())
     rng = np.random.default_rng(seed)
     field = RadiationField(world)
@@ -289,11 +436,30 @@ def run_world(
         closed=len(chosen) == len(walls),
         ranges=[ranges[i] for i in chosen],
     )
-    readings = _measure(field, layout.points, spec.dwell, rng, station_sigma, point_sigma, walls)
+    shifts: dict[tuple[int, int], np.ndarray] = {}
+    if spec.mode == "sweep":
+        readings, binned, survey_s = _sweep(
+            field,
+            _sweep_rows(layout.points),
+            spec.sweep_speed,
+            rng,
+            station_sigma,
+            point_sigma,
+            shifts,
+        )
+    else:
+        readings = _measure(
+            field, layout.points, spec.dwell, rng, station_sigma, point_sigma, walls
+        )
+        binned = readings
+        survey_s = len(readings) * spec.dwell
     survey_points = len(readings)
+    survey_cells = len(binned)
     estimator_ = PoissonMLEstimator(estimator or EstimatorConfig())
     started = time.perf_counter()
-    estimate = estimator_.estimate(readings, walls)
+    # As the runner decides its follow-ups: on the survey binned per cell plus the
+    # follow-ups' own readings; the report then fits every reading from that estimate.
+    estimate = estimator_.estimate(binned, walls)
     fcfg = followup_config or FollowupConfig()
     spent = 0.0
     followup_points = 0
@@ -317,11 +483,27 @@ def run_world(
                 break
             points = [p for plan in plans for p in plan.points]
             followup_points += len(points)
-            spent += sum(plan.cost_s(fcfg) for plan in plans)
-            extra = _measure(field, points, spec.dwell, rng, station_sigma, point_sigma, walls)
-            readings = readings.concat(extra)
-            estimate = estimator_.estimate(readings, walls, start=estimate)
+            if spec.mode == "sweep":
+                # Swept as the runner sweeps them; the follow-up's base pose is a station
+                # of its own (its own rigid error).
+                for plan in plans:
+                    rows = _followup_rows(plan.points, walls[plan.wall_id])
+                    extra, _, seconds = _sweep(
+                        field, rows, fcfg.sweep_speed, rng, station_sigma, point_sigma, {}
+                    )
+                    spent += seconds + followup_overhead_s
+                    readings = readings.concat(extra)
+                    binned = binned.concat(extra)
+            else:
+                spent += sum(plan.cost_s(fcfg) for plan in plans)
+                extra = _measure(field, points, spec.dwell, rng, station_sigma, point_sigma, walls)
+                readings = readings.concat(extra)
+                binned = binned.concat(extra)
+            estimate = estimator_.estimate(binned, walls, start=estimate)
             rounds += 1
+    decided_s = time.perf_counter() - started
+    if binned is not readings:
+        estimate = estimator_.estimate(readings, walls, start=estimate)
     categories = list(categories) if categories is not None else [set() for _ in world.sources]
     separations = (
         list(separations) if separations is not None else [math.inf for _ in world.sources]
@@ -365,6 +547,9 @@ def run_world(
     return {
         "sources": per_source,
         "survey_points": survey_points,
+        "survey_cells": survey_cells,
+        "survey_sweep_s": survey_s,
+        "decision_fit_s": decided_s,
         "false": int(match["false_sources"]),
         "survey_sources": survey_sources,
         "followup_points": followup_points,
@@ -413,6 +598,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed0", type=int, default=0, help="first scenario seed")
     parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--no-followup", action="store_true", help="survey only")
+    parser.add_argument(
+        "--mode", choices=("sweep", "stop"), default="sweep", help="the survey's reading layout"
+    )
+    parser.add_argument(
+        "--followup-overhead-s",
+        type=float,
+        default=FOLLOWUP_OVERHEAD_S,
+        help="sim s a swept follow-up costs beyond its rows",
+    )
     parser.add_argument("--station-sigma", type=float, default=0.002, help="m")
     parser.add_argument("--point-sigma", type=float, default=0.001, help="m")
     parser.add_argument(
@@ -443,6 +637,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 station_sigma=args.station_sigma,
                 point_sigma=args.point_sigma,
                 heights=args.heights,
+                mode=args.mode,
+                followup_overhead_s=args.followup_overhead_s,
             )
             one["followup_sim_s_per_source"] = one["followup_sim_s"] / max(len(one["sources"]), 1)
             worlds[path] = one
@@ -455,6 +651,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "station_sigma": args.station_sigma,
         "point_sigma": args.point_sigma,
         "heights": args.heights,
+        "mode": args.mode,
+        "followup_overhead_s": args.followup_overhead_s,
     }
     jobs = [(seed, kwargs) for seed in seeds]
     runs: list[dict[str, Any]] = []
@@ -490,6 +688,7 @@ def _report(runs: list[dict[str, Any]], args: argparse.Namespace, total: float) 
     per_source_followup = [r["followup_sim_s"] / max(len(r["sources"]), 1) for r in runs]
     result: dict[str, Any] = {
         "scenarios": len(runs),
+        "mode": getattr(args, "mode", None),
         "followup": not args.no_followup,
         "seeds": [min(r["seed"] for r in runs), max(r["seed"] for r in runs)],
         "overall": summarise(runs),
