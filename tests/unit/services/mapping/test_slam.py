@@ -113,3 +113,46 @@ def test_grid_is_aligned_to_the_start_pose_and_walls_land_in_their_cells() -> No
     assert grid.free()[
         tuple(np.floor(grid.world_to_grid(np.array([[2.5, 2.0]]))[0][::-1]).astype(int))
     ]
+
+
+def _restart_run(announce: bool, seed: int = 5) -> tuple[float, float]:
+    """Along the hall; half way the odometry's frame restarts (a new epoch: it starts
+    again at an arbitrary pose) while the robot creeps 4 cm / 1°; then on. Returns the
+    position error right after the restart and at the end."""
+    rng = np.random.default_rng(seed)
+    start = SE2(1.0, 1.5, 0.0)
+    slam = Slam(start)
+    lidar = lidar_mount()
+    true, odom, dt, t = start, SE2(), 0.1, 0.0
+
+    def feed() -> None:
+        ranges = raycast(HALL, true * lidar, 0.01, rng, range_max=3.5)
+        slam.process(Scan(t, ranges, ANGLE_MIN, ANGLE_INC, 0.1, 3.5), odom)
+
+    feed()
+
+    def drive(metres: float) -> None:
+        nonlocal true, odom, t
+        for _ in range(int(metres / (0.3 * dt))):
+            true, odom, t = true * SE2(0.03, 0.0, 0.0), odom * SE2(0.03, 0.0, 0.0), t + dt
+            feed()
+
+    drive(1.5)
+    true = true * SE2(0.04, 0.0, math.radians(1.0))
+    odom = SE2(3.0, -2.0, 1.2)  # the new frame's first pose: unrelated to the old one
+    t += dt
+    if announce:
+        slam.restart_odometry()
+    feed()
+    right_after = slam.pose.distance(true)
+    drive(1.5)
+    return right_after, slam.pose.distance(true)
+
+
+def test_an_odometry_restart_re_anchors_instead_of_jumping() -> None:
+    after, end = _restart_run(announce=True)
+    assert after < 0.01
+    assert end < 0.015
+    # the same data without the restart being announced: the frame change is taken as motion
+    jumped, _ = _restart_run(announce=False)
+    assert jumped > 0.5

@@ -32,7 +32,6 @@ from amber.common.bus import ActionClient, QueryServer, publisher_for, subscribe
 from amber.common.clock import SimClock
 from amber.common.errors import AmberError, ConfigError, TimeoutExpired
 from amber.common.geometry import SE2
-from amber.common.history import StampedHistory, interpolate_se2
 from amber.common.mailbox import LatestSlot
 from amber.common.messages.base_planner import NavigateGoal, NavigateResult
 from amber.common.messages.core import (
@@ -49,6 +48,7 @@ from amber.common.params import add_params_args, params_from_args
 from amber.common.topics import topic
 from amber.services.mapping.config import MappingConfig
 from amber.services.mapping.frontiers import ExploreGoal, Explorer, explored_area_m2
+from amber.services.mapping.odometry import OdometryFrames
 from amber.services.mapping.slam import Scan, Slam
 
 SERVICE = "mapping"
@@ -115,8 +115,8 @@ class MappingNode:
         self.config = config
         self.slam = Slam(SE2(*args.initial_pose), self.config)
         self.lock = threading.Lock()
-        # Wheel odometry (odom frame), interpolated at each scan's stamp.
-        self.odom: StampedHistory[SE2] = StampedHistory(interpolate_se2, keep_s=ODOM_KEEP_S)
+        # Wheel odometry (odom frame), interpolated at each scan's stamp, with its epochs.
+        self.odom = OdometryFrames(keep_s=ODOM_KEEP_S)
         self.odom_arrived = threading.Condition()
         self.slot = LatestSlot[LaserScan]()
         self.map: OccupancyMap | None = None
@@ -141,7 +141,11 @@ class MappingNode:
 
     # ------------------------------------------------------------ callbacks
     def on_odom(self, message: Odometry) -> None:
-        self.odom.add(message.stamp, SE2.from_pose(message.pose.pose))
+        if self.odom.add(message.stamp, message.epoch, SE2.from_pose(message.pose.pose)):
+            self.ctx.log.warning(
+                "odometry epoch changed to %d: the driver restarted; re-anchoring the SLAM",
+                message.epoch,
+            )
         with self.odom_arrived:
             self.odom_arrived.notify_all()
 
@@ -210,6 +214,7 @@ class MappingNode:
         ctx = self.ctx
         next_map = -math.inf
         last_stamp = -math.inf
+        restarts_seen = 0
         while not ctx.stop.is_set():
             message = self.slot.get(timeout=0.2)
             if message is None:
@@ -225,7 +230,7 @@ class MappingNode:
 
             with self.odom_arrived:
                 self.odom_arrived.wait_for(caught_up, timeout=ODOM_WAIT_S)
-            odom = self.odom.at(stamp, after=math.inf)
+            odom, restarts = self.odom.at(stamp)
             if odom is None:
                 ctx.health.error("no odometry at the scan's stamp: scan dropped")
                 continue
@@ -239,6 +244,9 @@ class MappingNode:
             )
             try:
                 with self.lock:
+                    if restarts != restarts_seen:
+                        restarts_seen = restarts
+                        self.slam.restart_odometry()
                     update = self.slam.process(scan, odom)
                     publish_map = (
                         stamp >= next_map or stamp < next_map - 2 * self.config.publish_period_s

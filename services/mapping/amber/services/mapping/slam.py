@@ -5,7 +5,8 @@ at their stamps (:meth:`Slam.process`).
 Per scan:
 
 1. **Prediction** from wheel odometry: the last tracked pose moved by the odometry
-   increment since the last scan.
+   increment since the last scan (after the odometry restarted, :meth:`Slam.restart_odometry`,
+   the last tracked pose itself, searched over the keyframe window).
 2. **Front end**: the scan is matched against the *local submap*, the points of the
    latest ``local_map_keyframes`` keyframes at their current estimates (Karto's running
    buffer, Cartographer's active submap). Every scan is refined (point-to-line) from the
@@ -146,12 +147,25 @@ class Slam:
         """Tracked pose relative to the last keyframe (kept through graph updates)."""
         self._grid_dirty = False
         self._integrated = 0
+        self._odom_restarted = False
 
     # ------------------------------------------------------------------ API
     @property
     def pose(self) -> SE2:
         """The latest tracked pose of ``base_link`` in ``map``."""
         return self._pose
+
+    def restart_odometry(self) -> None:
+        """The odometry's ``odom`` frame restarted (its driver restarted: a new
+        ``Odometry.epoch``): the next pose given to :meth:`process` is in the new frame
+        and must not be differenced against the old one.
+
+        The front end re-anchors there: that scan is predicted at the last tracked pose
+        (a restarted driver finds the robot where it stood) and searched correlatively
+        over the keyframe window with a prior as wide as that window, instead of taking
+        the jump between the two frames as motion.
+        """
+        self._odom_restarted = True
 
     def process(self, scan: Scan, odom: SE2) -> Update:
         """One scan with the odometry pose (``odom`` frame) at its stamp."""
@@ -172,7 +186,8 @@ class Slam:
             self._start_graph(scan, odom, lidar_pts, base_pts)
             return self._finish(began, keyframe=True, loop=False, matched=True)
         assert self._odom is not None
-        delta = self._odom.inverse() * odom
+        restarted, self._odom_restarted = self._odom_restarted, False
+        delta = SE2() if restarted else self._odom.inverse() * odom
         self._odom = odom
         predicted = self._pose * delta
         last_kf = self.keyframes[-1]
@@ -183,9 +198,9 @@ class Slam:
             or abs(since_kf.yaw) >= cfg.front.keyframe_angle_rad
         )
         match_pts = subsample(base_pts, cfg.matcher.max_points)
-        info = self._odom_information(delta)
+        info = self._restart_information() if restarted else self._odom_information(delta)
         assert self._local is not None
-        if is_kf:
+        if is_kf or restarted:
             result = self._local.match(
                 match_pts, predicted, cfg.front.linear_window_m, cfg.front.angular_window_rad, info
             )
@@ -241,6 +256,13 @@ class Slam:
         syaw = math.radians(0.1) + f.odom_sigma_yaw_rad * (abs(delta.yaw) + dist)
         prior_cov = self._cov + np.diag([sxy**2, sxy**2, syaw**2])
         return np.asarray(np.linalg.inv(prior_cov), dtype=np.float64)
+
+    def _restart_information(self) -> FloatArray:
+        """Information of the prediction right after an odometry restart: std devs of
+        half the front end's search window (the window must hold the true pose)."""
+        f = self.config.front
+        sxy, syaw = 0.5 * f.linear_window_m, 0.5 * f.angular_window_rad
+        return np.diag([1.0 / sxy**2, 1.0 / sxy**2, 1.0 / syaw**2])
 
     def _start_graph(
         self, scan: Scan, odom: SE2, lidar_pts: FloatArray, base_pts: FloatArray
