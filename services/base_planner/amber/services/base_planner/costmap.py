@@ -191,12 +191,17 @@ class LocalCostmapConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True
     """Rays clear free space up to this range (beams with no return too), m."""
     use_static: bool = True
     """Also copy the static map's obstacles into the window."""
+    static_snap_cells: int = 1
+    """With ``use_static``: a return within this many cells (8-neighbourhood) of a static
+    obstacle cell is that obstacle seen through the range noise and marks nothing (the
+    window has the static cell already); 0 marks every return."""
 
     def __post_init__(self) -> None:
         require(self.resolution > 0, "resolution", "must be > 0")
         require(self.size_m >= 3 * self.resolution, "size_m", "must be >= 3 cells")
         require(self.obstacle_range > 0, "obstacle_range", "must be > 0")
         require(self.raytrace_range > 0, "raytrace_range", "must be > 0")
+        require(self.static_snap_cells >= 0, "static_snap_cells", "must be >= 0")
 
 
 class LocalCostmap:
@@ -212,7 +217,9 @@ class LocalCostmap:
 
     def __init__(self, config: LocalCostmapConfig, static_map: Costmap | None = None) -> None:
         self.config = config
-        self.static_map = static_map if config.use_static else None
+        self.static_map: Costmap | None = None
+        self._static_near: NDArray[np.bool_] | None = None
+        self.set_static_map(static_map)
         self.cells = max(3, round(config.size_m / config.resolution))
         self.marked = np.zeros((self.cells, self.cells), dtype=bool)
         self.origin_col = 0  # window cell (0, 0) in the global index frame of `resolution`
@@ -232,7 +239,18 @@ class LocalCostmap:
 
     def set_static(self, static_map: Costmap) -> None:
         """Use a new static map (same cell lattice: a grown SLAM map) from now on."""
+        self.set_static_map(static_map)
+
+    def set_static_map(self, static_map: Costmap | None) -> None:
+        """The static map (or none) and its obstacles grown by ``static_snap_cells``."""
         self.static_map = static_map if self.config.use_static else None
+        self._static_near = None
+        n = self.config.static_snap_cells
+        if self.static_map is not None and n > 0:
+            lethal = self.static_map.cost == LETHAL
+            self._static_near = ndimage.binary_dilation(
+                lethal, structure=np.ones((3, 3), dtype=bool), iterations=n
+            )
 
     def _index(self, x: float, y: float) -> tuple[int, int]:
         res = self.config.resolution
@@ -292,11 +310,23 @@ class LocalCostmap:
             px = sensor_xy[0] + np.cos(a)[:, None] * ray_len
             py = sensor_xy[1] + np.sin(a)[:, None] * ray_len
             self._set(px[keep], py[keep], False)
-        # Marking: returns within obstacle_range.
+        # Marking: returns within obstacle_range, but not the static map's own obstacles:
+        # the lidar's range noise (σ ≈ 1 cm) puts some returns off a mapped face into the
+        # free cell in front of it, and marked there they would stand a cell nearer than
+        # the static map the plans (arcs, lead-ins) were checked on, blocking them as
+        # they run.
         mark = valid & (r <= self.config.obstacle_range)
-        self._set(
-            sensor_xy[0] + np.cos(a[mark]) * r[mark], sensor_xy[1] + np.sin(a[mark]) * r[mark], True
-        )
+        mx = sensor_xy[0] + np.cos(a[mark]) * r[mark]
+        my = sensor_xy[1] + np.sin(a[mark]) * r[mark]
+        if self._static_near is not None and self.static_map is not None:
+            static = self.static_map
+            cols = np.floor((mx - static.origin_x) / static.resolution).astype(np.int64)
+            rows = np.floor((my - static.origin_y) / static.resolution).astype(np.int64)
+            on = (cols >= 0) & (cols < static.width) & (rows >= 0) & (rows < static.height)
+            near = np.zeros(len(mx), dtype=bool)
+            near[on] = self._static_near[rows[on], cols[on]]
+            mx, my = mx[~near], my[~near]
+        self._set(mx, my, True)
 
     def _set(self, x: NDArray[np.float64], y: NDArray[np.float64], value: bool) -> None:
         res = self.config.resolution

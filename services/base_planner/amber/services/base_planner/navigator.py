@@ -101,6 +101,10 @@ class NavigatorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """... or this close to the goal in a straight line, m."""
     max_approach_attempts: int = 3
     """Final approaches re-run when the latch closes outside the goal tolerance."""
+    direct_approach_time: float = 40.0
+    """A goal within ``approach_radius`` is driven by the final approach alone when,
+    simulated on a kinematic unicycle, it ends there within this long with the footprint
+    clear (no staging or undocking arcs), sim s (0: never)."""
     slowdown_decel: float = 0.3
     """Deceleration of the speed limit before the approach radius, m/s²."""
     approach_entry_speed: float = 0.18
@@ -152,6 +156,7 @@ class NavigatorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         require(self.pose_abort >= self.pose_timeout, "pose_abort", "must be >= pose_timeout")
         require(self.progress_window > 0, "progress_window", "must be > 0")
         require(self.max_recoveries >= 0, "max_recoveries", "must be >= 0")
+        require(self.direct_approach_time >= 0, "direct_approach_time", "must be >= 0")
         require(self.shim_release <= self.shim_angle, "shim_release", "must be <= shim_angle")
         require(self.local_path_length > 0, "local_path_length", "must be > 0")
 
@@ -400,16 +405,27 @@ class Navigator:
             The planning errors of :meth:`plan` (the goal is then not started).
         """
         self.goal = goal
-        self.target, self._dock = self._staging(goal, pose)
+        self.xy_tolerance = xy_tolerance
+        self.yaw_tolerance = yaw_tolerance
+        self.timeout = timeout
         self._dock_tracker = None
+        if self._direct_approach_free(pose, goal):
+            # a short move the final approach makes on its own (a re-park, the next
+            # station a few centimetres back along the wall): no staging, no undocking
+            self.target, self._dock, self._undock = goal, [], []
+            self.check_goal(goal)
+            path = _direct_path(pose, goal)
+            self.path = path
+            self.approach = self._target_approach()
+            self._reset_goal_state(now)
+            self.state = "approach"
+            return path
+        self.target, self._dock = self._staging(goal, pose)
         self._undock = self._undocking(pose)
         path = self.plan(sequence_end(pose, self._undock) if self._undock else pose, self.target)
         if self._undock:
             path.poses[0, :2] = pose[:2]  # progress is measured from where the base is
         self.path = path
-        self.xy_tolerance = xy_tolerance
-        self.yaw_tolerance = yaw_tolerance
-        self.timeout = timeout
         self.approach = self._target_approach()
         self._reset_goal_state(now)
         self.state = "follow"
@@ -419,6 +435,39 @@ class Navigator:
             self._dock_tracker = ArcTracker(pose, self._undock, self.config.tracking)
         return path
 
+    def _direct_approach_free(self, start: Pose2, goal: Pose2) -> bool:
+        """True if ``goal`` is within ``approach_radius`` of ``start`` and the final
+        approach alone, simulated on a kinematic unicycle from ``start``, ends at the goal
+        with the footprint clear by the margin along the way on both the static and the
+        current local costmap.
+
+        Why: the staging and undocking arcs (:meth:`_staging`, :meth:`_undocking`) exist
+        for goals and starts the base cannot turn at, and for a move of a few
+        centimetres between two such poses (the next station along a wall beside an
+        obstacle, a re-park) they replace a straight back-up by a manoeuvre of half a
+        metre or more around the obstacle, checked on the static map only: where the
+        map is more optimistic than the lidar (an obstacle face the exploration saw
+        poorly, range noise marking the cell in front of a face) those arcs are blocked
+        as they run, and the recoveries that follow found no way back (two l_room
+        stations beside its box were lost so)."""
+        c = self.config
+        if c.direct_approach_time <= 0:
+            return False
+        if math.hypot(goal[0] - start[0], goal[1] - start[1]) > c.approach_radius:
+            return False
+        poses = _simulate_approach(
+            FinalApproach(goal, self.xy_tolerance, self.yaw_tolerance, c.approach),
+            start,
+            c.dwa.control_period,
+            c.direct_approach_time,
+        )
+        if poses is None:
+            return False
+        for costmap in (self.costmap, self.local_costmap(start)):
+            if bool(np.any(self.footprint.collides(costmap, poses))):
+                return False
+        return True
+
     def _undocking(self, start: Pose2) -> list[Primitive]:
         """Arcs out of a start pose the footprint cannot turn at (the mirror of
         :meth:`_staging`): without them the follower's first turn toward the path is
@@ -427,16 +476,32 @@ class Navigator:
             return []
         if math.hypot(self.target[0] - start[0], self.target[1] - start[1]) < 0.05:
             return []
-        return self._arcs_to_turnable(start, self.target)
+        return self._arcs_to_turnable(start, self.target, start)
 
-    def _arcs_to_turnable(self, pose: Pose2, toward: Pose2) -> list[Primitive]:
+    def _arcs_costmap(self, robot: Pose2, pose: Pose2) -> Costmap:
+        """The costmap to plan arcs from ``pose`` on, the robot being at ``robot``: the
+        local window (the static map's obstacles plus what the lidar sees now, which is
+        what the arcs are checked against as they run) when ``pose`` lies far enough
+        inside it for the arcs to stay in it, else the static costmap."""
+        local = self.local_costmap(robot)
+        reach = self.config.escape.depth * self.config.escape.primitive_time * (
+            self.config.escape.speed
+        ) + self.footprint.circumscribed_radius
+        x0, y0 = local.origin_x, local.origin_y
+        x1 = x0 + local.width * local.resolution
+        y1 = y0 + local.height * local.resolution
+        inside = x0 + reach <= pose[0] <= x1 - reach and y0 + reach <= pose[1] <= y1 - reach
+        return local if inside else self.costmap
+
+    def _arcs_to_turnable(self, pose: Pose2, toward: Pose2, robot: Pose2) -> list[Primitive]:
         """Arcs from ``pose`` to where the base can turn, ending near ``toward``, with the
         widest footprint clearance some arcs keep (the tracker holds them to ~1 cm);
-        [] if none reach such a pose."""
+        [] if none reach such a pose. ``robot``: where the base is now."""
+        costmap = self._arcs_costmap(robot, pose)
         for extra in (0.03, 0.015, 0.0):
             arcs, reached = plan_escape(
                 self.footprint,
-                self.costmap,
+                costmap,
                 pose,
                 (toward[0], toward[1]),
                 self.config.escape,
@@ -457,7 +522,7 @@ class Navigator:
         self.check_goal(goal)
         if self._can_turn_at(goal):
             return goal, []
-        arcs = self._arcs_to_turnable(goal, start)
+        arcs = self._arcs_to_turnable(goal, start, start)
         if not arcs:
             return goal, []
         return sequence_end(goal, arcs), reversed_sequence(arcs)
@@ -799,6 +864,38 @@ class Navigator:
         self.state = "aborted"
         self._command = (0.0, 0.0)
         return StepOutput(0.0, 0.0, "aborted", error=error)
+
+
+def _simulate_approach(
+    approach: FinalApproach, start: Pose2, dt: float, limit_s: float
+) -> NDArray[np.float64] | None:
+    """The poses (N, 3) ``approach`` drives a kinematic unicycle through from ``start``
+    (map) at control period ``dt`` s until it is done; None if not done within
+    ``limit_s`` sim s. ``approach`` is consumed (its latches move)."""
+    x, y, yaw = start
+    poses = [(x, y, yaw)]
+    for _ in range(max(1, int(limit_s / dt))):
+        v, w = approach.step((x, y, yaw))
+        if approach.phase == "done":
+            return np.asarray(poses, dtype=np.float64)
+        # exact unicycle arc over one period (the commands are small and slow here)
+        if abs(w) > 1e-9:
+            x += v / w * (math.sin(yaw + w * dt) - math.sin(yaw))
+            y -= v / w * (math.cos(yaw + w * dt) - math.cos(yaw))
+        else:
+            x += v * dt * math.cos(yaw)
+            y += v * dt * math.sin(yaw)
+        yaw = wrap_angle(yaw + w * dt)
+        poses.append((x, y, yaw))
+    return None
+
+
+def _direct_path(start: Pose2, goal: Pose2) -> PlannedPath:
+    """A two-pose "plan" for a direct final approach (the progress checker and the
+    recoveries measure against it)."""
+    poses = np.array([[start[0], start[1], goal[2]], [goal[0], goal[1], goal[2]]])
+    length = math.hypot(goal[0] - start[0], goal[1] - start[1])
+    return PlannedPath(poses=poses, cost=length, length=length)
 
 
 def _until_cusp(path: NDArray[np.float64], max_turn: float = 0.5 * math.pi) -> NDArray[np.float64]:
