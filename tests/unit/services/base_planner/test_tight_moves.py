@@ -26,9 +26,7 @@ def _see(nav: Navigator, pose: tuple[float, float, float], points: np.ndarray) -
     ly = pose[1] + s * MOUNTS.lidar_xyz[0] + c * MOUNTS.lidar_xyz[1]
     d = points - np.array([lx, ly])
     nav.local.move_to(pose[0], pose[1])
-    nav.local.update(
-        (lx, ly), 0.0, np.arctan2(d[:, 1], d[:, 0]), np.hypot(d[:, 0], d[:, 1]), 30.0
-    )
+    nav.local.update((lx, ly), 0.0, np.arctan2(d[:, 1], d[:, 0]), np.hypot(d[:, 0], d[:, 1]), 30.0)
     nav._local_costmap = None
 
 

@@ -484,9 +484,12 @@ class Navigator:
         what the arcs are checked against as they run) when ``pose`` lies far enough
         inside it for the arcs to stay in it, else the static costmap."""
         local = self.local_costmap(robot)
-        reach = self.config.escape.depth * self.config.escape.primitive_time * (
-            self.config.escape.speed
-        ) + self.footprint.circumscribed_radius
+        reach = (
+            self.config.escape.depth
+            * self.config.escape.primitive_time
+            * (self.config.escape.speed)
+            + self.footprint.circumscribed_radius
+        )
         x0, y0 = local.origin_x, local.origin_y
         x1 = x0 + local.width * local.resolution
         y1 = y0 + local.height * local.resolution
