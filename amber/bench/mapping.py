@@ -10,7 +10,10 @@ evaluation reads the world file and ``sim/ground_truth``:
 * ``wall_angle_error_deg_max``: per wall, a total-least-squares line through those cells
   (away from the corners) against the true wall's direction; the worst wall.
 * ``trajectory_rmse_m``: every ``mapping/pose`` during the exploration against the
-  ground-truth pose at the same stamp (interpolated), RMS of the position error.
+  ground-truth pose at the same stamp (interpolated), RMS of the position error; also the
+  worst pose (``trajectory_error_max_m`` and its stamp) and the 99th percentile. A pose
+  whose stamp falls in a gap of more than 0.1 s of the truth record (50 Hz) is left out
+  and counted (``poses_skipped_truth_gap``).
 * ``explored_share``: mapped free area inside the true free floor (room minus obstacle
   footprints) over the true free floor reachable by the base's centre (the floor at least
   the base's half width from walls and obstacles, connected to the start), capped at 1.
@@ -162,6 +165,11 @@ def explored_share(grid: OccupancyMap, world: World) -> tuple[float, float, floa
 
 
 # ------------------------------------------------------------------ trajectory record
+TRUTH_GAP_S = 0.1
+"""Longest gap in the ground-truth record a SLAM pose is interpolated across, sim s (the
+sim publishes it every 0.02 s)."""
+
+
 class PoseRecorder:
     """Records ``mapping/pose`` and ``sim/ground_truth`` (evaluation only)."""
 
@@ -194,21 +202,31 @@ class PoseRecorder:
             subscribe(session, keys.sim_ground_truth, Odometry, on_truth),
         ]
 
-    def errors(self) -> list[float]:
-        """Position error of every recorded SLAM pose against the truth at its stamp, m."""
+    def errors(self) -> tuple[list[tuple[float, float]], int]:
+        """(stamp, position error) of every recorded SLAM pose against the truth at its
+        stamp (m), and how many poses were left out because the truth record has a gap
+        of more than ``TRUTH_GAP_S`` around their stamp (a dropped or late sample under
+        load: interpolating across it would score the harness, not the SLAM)."""
         with self.lock:
-            slam, tt, tp = list(self.slam), list(self.truth_t), list(self.truth)
-        out = []
+            slam = sorted(self.slam)
+            order = sorted(range(len(self.truth_t)), key=self.truth_t.__getitem__)
+            tt = [self.truth_t[i] for i in order]
+            tp = [self.truth[i] for i in order]
+        out: list[tuple[float, float]] = []
+        skipped = 0
         for stamp, x, y, _ in slam:
             k = bisect.bisect_left(tt, stamp)
             if k == 0 or k >= len(tt):
                 continue
             t0, t1 = tt[k - 1], tt[k]
+            if t1 - t0 > TRUTH_GAP_S:
+                skipped += 1
+                continue
             f = (stamp - t0) / (t1 - t0) if t1 > t0 else 0.0
             gx = tp[k - 1][0] + f * (tp[k][0] - tp[k - 1][0])
             gy = tp[k - 1][1] + f * (tp[k][1] - tp[k - 1][1])
-            out.append(math.hypot(x - gx, y - gy))
-        return out
+            out.append((stamp, math.hypot(x - gx, y - gy)))
+        return out, skipped
 
 
 # ------------------------------------------------------------------ runs
@@ -257,12 +275,17 @@ def bench_world(world_path: Path, args: argparse.Namespace) -> dict[str, Any]:
         "wall_s": wall_s,
         "map": str(out),
     }
-    errors = holder["rec"].errors() if "rec" in holder else []
+    stamped, skipped = holder["rec"].errors() if "rec" in holder else ([], 0)
+    errors = [e for _, e in stamped]
     result["trajectory_rmse_m"] = (
         float(math.sqrt(statistics.fmean(e * e for e in errors))) if errors else math.nan
     )
-    result["trajectory_error_max_m"] = max(errors) if errors else math.nan
+    worst = max(stamped, key=lambda se: se[1]) if stamped else (math.nan, math.nan)
+    result["trajectory_error_max_m"] = worst[1]
+    result["trajectory_error_max_stamp_s"] = worst[0]
+    result["trajectory_error_p99_m"] = float(np.percentile(errors, 99)) if errors else math.nan
     result["poses_compared"] = len(errors)
+    result["poses_skipped_truth_gap"] = skipped
     if outcome.saved is not None:
         grid = load_map(out)
         result.update(wall_figures(grid, world, args.wall_band, args.corner))
