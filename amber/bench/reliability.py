@@ -804,80 +804,138 @@ def _mission_call(
         return None
 
 
-def kills(log_dir: Path, seed: int, timeout_s: float = 1800.0) -> dict[str, Any]:
+END_STATES = ("completed", "canceled", "failed")
+"""Mission states after which it no longer moves (a failed one may be resumed)."""
+
+
+class MissionWatch:
+    """One mission of a running stack, watched by polling its status over Zenoh.
+
+    Every wait runs supervision passes (the supervisor restarts what died) until its
+    condition holds or its timeout passes. ``latest`` is the last status the mission
+    service answered (kept while it does not answer, e.g. during a kill or an outage);
+    ``states`` the distinct states seen in order.
+    """
+
+    def __init__(self, stack: RunningStack, mission_id: str) -> None:
+        self.stack = stack
+        self.mission_id = mission_id
+        self.latest: mission.MissionProgress | None = None
+        self.states: list[str] = []
+
+    def start(self, spec: mission.MissionSpec) -> None:
+        """Start the mission (``srv/start``) with ``spec``."""
+        from amber.common.bus import call
+
+        call(
+            self.stack.session,
+            self.stack.keys.scan_mission_srv_start,
+            mission.StartRequest(spec=spec, mission_id=self.mission_id),
+            mission.MissionProgress,
+            timeout=30.0,
+        )
+
+    def call(self, key: str, timeout: float = 5.0) -> mission.MissionProgress | None:
+        """``key`` (status, resume, ...) for this mission; its answer is noted."""
+        progress = _mission_call(self.stack, key, self.mission_id, timeout=timeout)
+        if progress is not None:
+            self.latest = progress
+            if not self.states or self.states[-1] != progress.state:
+                self.states.append(progress.state)
+        return progress
+
+    def poll(self, predicate: Callable[[mission.MissionProgress], bool]) -> bool:
+        """Ask the status once; True if the latest known status satisfies ``predicate``."""
+        self.call(self.stack.keys.scan_mission_srv_status)
+        return self.latest is not None and predicate(self.latest)
+
+    def wait(self, predicate: Callable[[mission.MissionProgress], bool], timeout_s: float) -> bool:
+        """Supervise and poll until ``predicate`` holds (True) or ``timeout_s`` (False)."""
+        return _supervise_until(self.stack, lambda: self.poll(predicate), timeout_s)
+
+    def wait_planned(self, timeout_s: float = 600.0) -> int | None:
+        """Wait until the mission has its plan; the planned points (None: it never had
+        one before it ended or the timeout)."""
+        self.wait(lambda p: p.points.planned > 0 or p.state in END_STATES, timeout_s)
+        if self.latest is None or self.latest.points.planned <= 0:
+            return None
+        return self.latest.points.planned
+
+    def wait_points(self, target: int, timeout_s: float) -> bool:
+        """Wait until ``target`` points are done or the mission ended."""
+        return self.wait(lambda p: p.points.done >= target or p.state in END_STATES, timeout_s)
+
+    def wait_ended(self, timeout_s: float) -> bool:
+        """Wait until the mission is in an end state."""
+        return self.wait(lambda p: p.state in END_STATES, timeout_s)
+
+    @property
+    def ended(self) -> bool:
+        """True if the latest known status is an end state."""
+        return self.latest is not None and self.latest.state in END_STATES
+
+    @property
+    def state(self) -> str:
+        """The latest known state (``unknown`` before any answer)."""
+        return self.latest.state if self.latest is not None else "unknown"
+
+    @property
+    def done(self) -> int:
+        """Points done by the latest known status (-1 before any answer)."""
+        return self.latest.points.done if self.latest is not None else -1
+
+
+def kills(
+    log_dir: Path,
+    seed: int,
+    timeout_s: float = 1800.0,
+    spec: mission.MissionSpec = KILL_SPEC,
+    *,
+    rtf: float = 4.0,
+) -> dict[str, Any]:
     """kill -9 each of localisation, base planner, arm planner and the mission service at
     seeded random moments of a short mission, resume the mission after its own kill,
     and count against the plan what the store holds."""
-    from amber.common.bus import call
+    from amber.common.messages.core import SafetyStatus
     from amber.processes import launch_pose_file
+    from amber.services.scan_mission.node import SafetyTracker
 
     rng = random.Random(seed)
     results_dir = log_dir / "results"
     started = time.monotonic()
     mission_id = f"kills-{uuid.uuid4().hex[:8]}"
     events: list[dict[str, Any]] = []
-    states: list[str] = []
     out: dict[str, Any] = {"kill_mission_id": mission_id}
-
-    def note(progress: mission.MissionProgress | None) -> mission.MissionProgress | None:
-        if progress is not None and (not states or states[-1] != progress.state):
-            states.append(progress.state)
-        return progress
-
     extra = {"results_dir": str(results_dir), "pose_file": launch_pose_file(log_dir)}
-    from amber.common.bus import subscribe
-    from amber.common.messages.core import SafetyStatus
-    from amber.services.scan_mission.node import SafetyTracker
-
-    with running_stack(KILL_SERVICES, log_dir, robot="relkill", rtf=4.0, extra=extra) as stack:
+    with running_stack(KILL_SERVICES, log_dir, robot="relkill", rtf=rtf, extra=extra) as stack:
         if not stack.wait_all_alive(180.0):
             return {**out, "kill_error": "stack did not come alive"}
         # The arm against the TRUE world over the whole run (the sim's safety controller).
         safety = SafetyTracker()
         safety_sub = subscribe(stack.session, stack.keys.sim_safety, SafetyStatus, safety)
         safety.begin()
-        call(
-            stack.session,
-            stack.keys.scan_mission_srv_start,
-            mission.StartRequest(spec=KILL_SPEC, mission_id=mission_id),
-            mission.MissionProgress,
-            timeout=30.0,
-        )
-        latest: list[mission.MissionProgress | None] = [None]
-
-        def poll(predicate: Callable[[mission.MissionProgress], bool]) -> bool:
-            status = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
-            latest[0] = note(status) or latest[0]
-            return latest[0] is not None and predicate(latest[0])
-
-        end_states = ("completed", "canceled", "failed")
-        if not _supervise_until(
-            stack, lambda: poll(lambda p: p.points.planned > 0 or p.state in end_states), 600.0
-        ):
+        watch = MissionWatch(stack, mission_id)
+        watch.start(spec)
+        planned = watch.wait_planned()
+        if planned is None:
             return {**out, "kill_error": "the mission was not planned"}
-        assert latest[0] is not None
-        planned = latest[0].points.planned
         for index, victim in enumerate(KILL_VICTIMS):
             # spread over the mission: after a share of the points, plus a random delay
             target = max(1, round(planned * (index + 1) / (len(KILL_VICTIMS) + 1)))
-
-            def reached(t: int = target) -> bool:
-                return poll(lambda p: p.points.done >= t or p.state in end_states)
-
-            if not _supervise_until(stack, reached, timeout_s):
+            if not watch.wait_points(target, timeout_s):
                 return {
                     **out,
                     "kill_error": f"no progress before killing {victim}",
                     "kill_events": events,
                 }
-            if latest[0] is not None and latest[0].state in end_states:
+            if watch.ended:
                 break
             delay = rng.uniform(0.0, 4.0)
             _supervise_until(stack, lambda: False, delay)
             proc = stack.supervisor.processes[victim]
             if proc.popen is None:
                 continue
-            done_before = latest[0].points.done if latest[0] is not None else -1
+            done_before = watch.done
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.popen.pid, signal.SIGKILL)
             killed_at = time.monotonic()
@@ -900,14 +958,13 @@ def kills(log_dir: Path, seed: int, timeout_s: float = 1800.0) -> dict[str, Any]
             event["back_after_s"] = round(time.monotonic() - killed_at, 1)
             if victim == "scan_mission" and back:
 
-                def resumed() -> bool:
-                    key = stack.keys.scan_mission_srv_resume
-                    return _mission_call(stack, key, mission_id, timeout=10.0) is not None
+                def resumed(key: str = stack.keys.scan_mission_srv_resume) -> bool:
+                    return watch.call(key, timeout=10.0) is not None
 
                 event["resumed"] = _supervise_until(stack, resumed, 60.0)
             events.append(event)
-        finished = _supervise_until(stack, lambda: poll(lambda p: p.state in end_states), timeout_s)
-        out["kill_mission_state"] = latest[0].state if latest[0] is not None else "unknown"
+        finished = watch.wait_ended(timeout_s)
+        out["kill_mission_state"] = watch.state
         out["kill_mission_finished"] = finished
         out["kill_restarts"] = {n: p.restarts for n, p in stack.supervisor.processes.items()}
         true_world = safety.evaluation() or {}
@@ -918,7 +975,7 @@ def kills(log_dir: Path, seed: int, timeout_s: float = 1800.0) -> dict[str, Any]
     out.update(
         kills=len(events),
         kill_events=events,
-        kill_states_seen=states,
+        kill_states_seen=watch.states,
         **store_figures(results_dir, mission_id, "kill"),
         kill_wall_s=round(time.monotonic() - started, 1),
     )
@@ -989,6 +1046,8 @@ def router_failure(
     router_kills: int = 2,
     timeout_s: float = 1800.0,
     spec: mission.MissionSpec = KILL_SPEC,
+    *,
+    rtf: float = 4.0,
 ) -> dict[str, Any]:
     """kill -9 the supervised Zenoh router ``router_kills`` times during a short mission.
 
@@ -998,7 +1057,6 @@ def router_failure(
     its dependencies are unreachable and resumes on its own. Counted against the plan
     like the kills.
     """
-    from amber.common.bus import call
     from amber.processes import launch_pose_file
 
     rng = random.Random(seed)
@@ -1008,14 +1066,12 @@ def router_failure(
     events: list[dict[str, Any]] = []
     states: list[str] = []
     out: dict[str, Any] = {"router_mission_id": mission_id}
-    end_states = ("completed", "canceled", "failed")
     extra = {"results_dir": str(results_dir), "pose_file": launch_pose_file(log_dir)}
     with running_stack(
-        KILL_SERVICES, log_dir, robot="relrouter", rtf=4.0, extra=extra, separate_router=True
+        KILL_SERVICES, log_dir, robot="relrouter", rtf=rtf, extra=extra, separate_router=True
     ) as stack:
         if not stack.wait_all_alive(180.0):
             return {**out, "router_error": "stack did not come alive"}
-        latest: list[mission.MissionProgress | None] = [None]
 
         def on_state(progress: mission.MissionProgress) -> None:
             if progress.mission_id == mission_id and (not states or states[-1] != progress.state):
@@ -1024,43 +1080,25 @@ def router_failure(
         _sub = subscribe(
             stack.session, stack.keys.scan_mission_state, mission.MissionProgress, on_state
         )
-        call(
-            stack.session,
-            stack.keys.scan_mission_srv_start,
-            mission.StartRequest(spec=spec, mission_id=mission_id),
-            mission.MissionProgress,
-            timeout=30.0,
-        )
-
-        def poll(predicate: Callable[[mission.MissionProgress], bool]) -> bool:
-            status = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
-            latest[0] = status or latest[0]
-            return latest[0] is not None and predicate(latest[0])
-
-        if not _supervise_until(
-            stack, lambda: poll(lambda p: p.points.planned > 0 or p.state in end_states), 600.0
-        ):
+        watch = MissionWatch(stack, mission_id)
+        watch.start(spec)
+        planned = watch.wait_planned()
+        if planned is None:
             return {**out, "router_error": "the mission was not planned"}
-        assert latest[0] is not None
-        planned = latest[0].points.planned
         router = stack.supervisor.processes[ROUTER]
         services = [n for n in stack.supervisor.processes if n != ROUTER]
         restarts_before = {n: stack.supervisor.processes[n].restarts for n in services}
         for index in range(router_kills):
             target = max(1, round(planned * (index + 1) / (router_kills + 1)))
-
-            def reached(t: int = target) -> bool:
-                return poll(lambda p: p.points.done >= t or p.state in end_states)
-
-            if not _supervise_until(stack, reached, timeout_s):
+            if not watch.wait_points(target, timeout_s):
                 return {**out, "router_error": f"no progress before router kill {index + 1}"}
-            if latest[0] is not None and latest[0].state in end_states:
+            if watch.ended:
                 break
             delay = rng.uniform(0.0, 4.0)
             _supervise_until(stack, lambda: False, delay)
             if router.popen is None:
                 continue
-            done_before = latest[0].points.done if latest[0] is not None else -1
+            done_before = watch.done
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(router.popen.pid, signal.SIGKILL)
             killed_at = time.monotonic()
@@ -1075,8 +1113,8 @@ def router_failure(
             )
             event["services_back_after_s"] = round(time.monotonic() - killed_at, 1)
             events.append(event)
-        finished = _supervise_until(stack, lambda: poll(lambda p: p.state in end_states), timeout_s)
-        out["router_mission_state"] = latest[0].state if latest[0] is not None else "unknown"
+        finished = watch.wait_ended(timeout_s)
+        out["router_mission_state"] = watch.state
         out["router_mission_finished"] = finished
         out["router_restarts"] = router.restarts
         # Reconnected by themselves: no service was restarted (hang watchdog, crash).
@@ -1469,29 +1507,11 @@ def network(
 
             def cut_during(mission_id: str) -> dict[str, Any]:
                 """Cut the link for ``partition_s`` after a third of the mission's points."""
-                states: list[str] = []
-
-                def poll(predicate: Callable[[mission.MissionProgress], bool]) -> bool:
-                    key = stack.keys.scan_mission_srv_status
-                    progress = _mission_call(stack, key, mission_id)
-                    if progress is not None and (not states or states[-1] != progress.state):
-                        states.append(progress.state)
-                    return progress is not None and predicate(progress)
-
-                end_states = ("completed", "canceled", "failed")
-                if not _supervise_until(
-                    stack,
-                    lambda: poll(lambda p: p.points.planned > 0 or p.state in end_states),
-                    600.0,
-                ):
+                watch = MissionWatch(stack, mission_id)
+                planned = watch.wait_planned()
+                if planned is None:
                     return {"network_error": "the partition mission was not planned"}
-                planned = _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id)
-                target = max(1, (planned.points.planned if planned else 3) // 3)
-                _supervise_until(
-                    stack,
-                    lambda: poll(lambda p: p.points.done >= target or p.state in end_states),
-                    timeout_s,
-                )
+                watch.wait_points(max(1, planned // 3), timeout_s)
                 cut_at = time.monotonic()
                 host.link(up=False)
                 paused_during_cut = False
@@ -1499,7 +1519,7 @@ def network(
                     # Waits for the pause (a condition); the cut itself lasts partition_s.
                     while time.monotonic() - cut_at < partition_s:
                         stack.supervisor.poll()
-                        paused_during_cut |= poll(lambda p: p.state == "paused")
+                        paused_during_cut |= watch.poll(lambda p: p.state == "paused")
                         time.sleep(0.5)  # status poll period during the cut
                 finally:
                     host.link(up=True)
@@ -1509,7 +1529,7 @@ def network(
                     "paused": paused_during_cut,
                     "moved": moved,
                     "turned": turned,
-                    "states": states,
+                    "states": watch.states,
                 }
 
             def run_mission(prefix: str, cut: bool) -> dict[str, Any]:
@@ -1603,7 +1623,6 @@ def sim_restart(
     before the kill vs after the restart); the mission completes with every point stored
     once. ``sim_restart_recovered`` is all of these.
     """
-    from amber.common.bus import call
     from amber.processes import launch_pose_file, launch_sim_state_file
 
     rng = random.Random(seed)
@@ -1611,7 +1630,6 @@ def sim_restart(
     started = time.monotonic()
     mission_id = f"simrestart-{uuid.uuid4().hex[:8]}"
     out: dict[str, Any] = {"sim_restart_mission_id": mission_id}
-    end_states = ("completed", "canceled", "failed")
     extra = {
         "results_dir": str(results_dir),
         "pose_file": launch_pose_file(log_dir),
@@ -1637,39 +1655,19 @@ def sim_restart(
                 stack.session, stack.keys.localization_pose, core.PoseWithCovariance, on_pose
             ),
         ]
-        call(
-            stack.session,
-            stack.keys.scan_mission_srv_start,
-            mission.StartRequest(spec=spec, mission_id=mission_id),
-            mission.MissionProgress,
-            timeout=30.0,
-        )
-        latest: list[mission.MissionProgress | None] = [None]
-
-        def poll(predicate: Callable[[mission.MissionProgress], bool]) -> bool:
-            latest[0] = (
-                _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id) or latest[0]
-            )
-            return latest[0] is not None and predicate(latest[0])
-
-        if not _supervise_until(
-            stack, lambda: poll(lambda p: p.points.planned > 0 or p.state in end_states), 600.0
-        ):
+        watch = MissionWatch(stack, mission_id)
+        watch.start(spec)
+        planned = watch.wait_planned()
+        if planned is None:
             return {**out, "sim_restart_error": "the mission was not planned"}
-        assert latest[0] is not None
-        target = max(1, latest[0].points.planned // 3)
-        _supervise_until(
-            stack,
-            lambda: poll(lambda p: p.points.done >= target or p.state in end_states),
-            timeout_s,
-        )
-        if latest[0] is not None and latest[0].state in end_states:
+        watch.wait_points(max(1, planned // 3), timeout_s)
+        if watch.ended:
             return {**out, "sim_restart_error": "the mission ended before the restart"}
         delay = rng.uniform(0.0, 4.0)
         _supervise_until(stack, lambda: False, delay)
         sim = stack.supervisor.processes["sim"]
         restarts_before = {n: p.restarts for n, p in stack.supervisor.processes.items()}
-        out["sim_restart_points_before"] = latest[0].points.done if latest[0] else -1
+        out["sim_restart_points_before"] = watch.done
         before = truth[-1] if truth else None
         assert sim.popen is not None
         with contextlib.suppress(ProcessLookupError):
@@ -1690,8 +1688,8 @@ def sim_restart(
             )
         _supervise_until(stack, lambda: time.monotonic() - back_at >= RESTART_TRACK_S, 60.0)
         tracked_until = time.monotonic()
-        finished = _supervise_until(stack, lambda: poll(lambda p: p.state in end_states), timeout_s)
-        out["sim_restart_mission_state"] = latest[0].state if latest[0] else "unknown"
+        finished = watch.wait_ended(timeout_s)
+        out["sim_restart_mission_state"] = watch.state
         out["sim_restart_mission_finished"] = finished
         out["sim_restart_service_restarts"] = {
             n: p.restarts - restarts_before[n] for n, p in stack.supervisor.processes.items()
@@ -1844,7 +1842,6 @@ def _disk_full_inside(
     """The full-disk phase's body, run inside its private mount namespace."""
     import sqlite3
 
-    from amber.common.bus import call
     from amber.processes import launch_pose_file
     from amber.services.scan_mission.service import STORE_NAME
 
@@ -1863,43 +1860,21 @@ def _disk_full_inside(
     mission_id = f"disk-{uuid.uuid4().hex[:8]}"
     out: dict[str, Any] = {"disk_full_mission_id": mission_id, "disk_size": DISK_SIZE}
     extra = {"results_dir": str(results_dir), "pose_file": launch_pose_file(log_dir)}
-    end_states = ("completed", "canceled", "failed")
     filler = disk / "filler"
     with running_stack(KILL_SERVICES, log_dir, robot="reldisk", rtf=rtf, extra=extra) as stack:
         if not stack.wait_all_alive(180.0):
             return {**out, "disk_full_error": "stack did not come alive"}
-        call(
-            stack.session,
-            stack.keys.scan_mission_srv_start,
-            mission.StartRequest(spec=spec, mission_id=mission_id),
-            mission.MissionProgress,
-            timeout=30.0,
-        )
-        latest: list[mission.MissionProgress | None] = [None]
-
-        def poll(predicate: Callable[[mission.MissionProgress], bool]) -> bool:
-            latest[0] = (
-                _mission_call(stack, stack.keys.scan_mission_srv_status, mission_id) or latest[0]
-            )
-            return latest[0] is not None and predicate(latest[0])
-
-        if not _supervise_until(
-            stack, lambda: poll(lambda p: p.points.planned > 0 or p.state in end_states), 600.0
-        ):
+        watch = MissionWatch(stack, mission_id)
+        watch.start(spec)
+        planned = watch.wait_planned()
+        if planned is None:
             return {**out, "disk_full_error": "the mission was not planned"}
-        assert latest[0] is not None
-        planned = latest[0].points.planned
-        target = max(1, planned // 3)
-        _supervise_until(
-            stack,
-            lambda: poll(lambda p: p.points.done >= target or p.state in end_states),
-            timeout_s,
-        )
-        out["disk_full_points_before_fill"] = latest[0].points.done if latest[0] else -1
+        watch.wait_points(max(1, planned // 3), timeout_s)
+        out["disk_full_points_before_fill"] = watch.done
         out["disk_filled_bytes"] = fill_disk(filler)
         filled_at = time.monotonic()
-        stopped = _supervise_until(stack, lambda: poll(lambda p: p.state in end_states), timeout_s)
-        status = latest[0]
+        stopped = watch.wait_ended(timeout_s)
+        status = watch.latest
         out["disk_full_stop_after_s"] = round(time.monotonic() - filled_at, 1)
         out["disk_full_state"] = status.state if status else "unknown"
         out["disk_full_error_code"] = status.error_code if status else ""
@@ -1926,15 +1901,15 @@ def _disk_full_inside(
                 ).fetchone()[0]
             )
         filler.unlink()
-        resumed = _mission_call(stack, stack.keys.scan_mission_srv_resume, mission_id, timeout=30.0)
+        resumed = watch.call(stack.keys.scan_mission_srv_resume, timeout=30.0)
         out["disk_full_resumed"] = resumed is not None
         # running again (the failed state was only held in memory), then to its end
         finished = (
             resumed is not None
-            and _supervise_until(stack, lambda: poll(lambda p: p.state not in end_states), 60.0)
-            and _supervise_until(stack, lambda: poll(lambda p: p.state in end_states), timeout_s)
+            and watch.wait(lambda p: p.state not in END_STATES, 60.0)
+            and watch.wait_ended(timeout_s)
         )
-        out["disk_full_resume_state"] = latest[0].state if latest[0] and finished else "unknown"
+        out["disk_full_resume_state"] = watch.state if finished else "unknown"
         report = results_dir / mission_id / "report.html"
         out["disk_full_report_written"] = _supervise_until(
             stack, lambda: report.exists() and report.stat().st_size > 0, 300.0
@@ -1954,8 +1929,13 @@ def _disk_full_inside(
 
 
 # ------------------------------------------------------------------------ soak
-#: The soak's mission: every wall of default_room at the mission's default heights.
-SOAK_SPEC = mission.MissionSpec(walls="all", name="soak")
+#: The soak's mission: every wall of default_room, stop-and-measure at two heights every
+#: 0.5 m, no follow-ups. A whole room (every wall, every station, the base around the
+#: room) but coarser than the mission's defaults: three default whole-room sweeps under
+#: one stack take ≥ 30 min even on a quiet machine (``--soak-mode sweep`` etc. run them).
+SOAK_SPEC = mission.MissionSpec(
+    walls="all", spacing=0.5, heights=[0.8, 1.2], mode="stop", followups=False, name="soak"
+)
 #: Largest RSS growth of any service between the end of the first and the last mission.
 SOAK_RSS_GROWTH_TARGET = 0.10
 
@@ -1979,62 +1959,56 @@ def soak(
     missions: int = 3,
     spec: mission.MissionSpec = SOAK_SPEC,
     timeout_s: float = 7200.0,
+    *,
+    services: Sequence[str] | None = None,
+    rtf: float = 4.0,
 ) -> dict[str, Any]:
-    """``missions`` missions back to back under one supervised stack (as ``amber up``).
+    """``missions`` missions back to back under one supervised stack (as ``amber up``:
+    ``services`` default to every available one, the mapping service included).
 
     After each mission ends and its report is written, every service's RSS, open fds
-    and threads are read from ``/proc``. ``soak_rss_growth_max`` is the largest per-service relative RSS growth
-    from the end of the first mission to the end of the last (target ≤ 10 %);
-    ``soak_fd_growth_max`` / ``soak_thread_growth_max`` the largest absolute growth of
-    fds and threads over the same span (target 0). A service restart during the soak
-    would reset its figures, so restarts are reported too.
+    and threads are read from ``/proc``. ``soak_rss_growth`` is each service's relative
+    RSS growth from the end of the first mission to the end of the last,
+    ``soak_rss_growth_max`` the largest (target ≤ :data:`SOAK_RSS_GROWTH_TARGET`);
+    ``soak_fd_growth`` / ``soak_thread_growth`` each service's absolute growth of fds
+    and threads over the same span (target 0), ``..._max`` the largest. A service
+    restart during the soak would reset its figures, so restarts are reported too.
     """
-    from amber.common.bus import call
-    from amber.processes import launch_pose_file
+    from amber.processes import available_processes, launch_pose_file
 
+    if services is None:
+        services = [p.name for p in available_processes()]
     results_dir = log_dir / "results"
     started = time.monotonic()
     extra = {"results_dir": str(results_dir), "pose_file": launch_pose_file(log_dir)}
-    out: dict[str, Any] = {"soak_spec": msgspec.to_builtins(spec)}
+    out: dict[str, Any] = {"soak_spec": msgspec.to_builtins(spec), "soak_services": list(services)}
     samples: list[dict[str, dict[str, int]]] = []
     mission_ids: list[str] = []
+    mission_wall_s: list[float] = []
     completed = 0
-    end_states = ("completed", "canceled", "failed")
-    with running_stack(KILL_SERVICES, log_dir, robot="relsoak", rtf=4.0, extra=extra) as stack:
+    reports = 0
+    with running_stack(services, log_dir, robot="relsoak", rtf=rtf, extra=extra) as stack:
         if not stack.wait_all_alive(180.0):
             return {**out, "soak_error": "stack did not come alive"}
         for _ in range(missions):
+            mission_started = time.monotonic()
             mission_id = f"soak-{uuid.uuid4().hex[:8]}"
             mission_ids.append(mission_id)
-            call(
-                stack.session,
-                stack.keys.scan_mission_srv_start,
-                mission.StartRequest(spec=spec, mission_id=mission_id),
-                mission.MissionProgress,
-                timeout=30.0,
-            )
-            last: list[mission.MissionProgress | None] = [None]
-
-            def ended(
-                mid: str = mission_id, seen: list[mission.MissionProgress | None] = last
-            ) -> bool:
-                seen[0] = _mission_call(stack, stack.keys.scan_mission_srv_status, mid) or seen[0]
-                return seen[0] is not None and seen[0].state in end_states
-
-            if not _supervise_until(stack, ended, timeout_s):
+            watch = MissionWatch(stack, mission_id)
+            watch.start(spec)
+            if not watch.wait_ended(timeout_s):
                 out["soak_error"] = f"mission {mission_id} did not end"
                 break
-            completed += last[0] is not None and last[0].state == "completed"
+            completed += watch.state == "completed"
             # The end of a mission includes its report (written after the final state):
             # sampling before it would count the report's first use of matplotlib as growth.
             page = results_dir / mission_id / "report.html"
-            out.setdefault("soak_reports", 0)
 
             def written(path: Path = page) -> bool:
                 return path.exists() and path.stat().st_size > 0
 
-            if _supervise_until(stack, written, 300.0):
-                out["soak_reports"] += 1
+            reports += _supervise_until(stack, written, 600.0)
+            mission_wall_s.append(round(time.monotonic() - mission_started, 1))
             sample: dict[str, dict[str, int]] = {}
             for name, proc in stack.supervisor.processes.items():
                 if proc.popen is not None:
@@ -2043,38 +2017,60 @@ def soak(
             samples.append(sample)
         restarts = {n: p.restarts for n, p in stack.supervisor.processes.items()}
     lost = duplicated = 0
+    points: list[dict[str, int]] = []
     for mission_id in mission_ids:
         figures = store_figures(results_dir, mission_id, "soak")
         lost += figures["lost_measurements"]
         duplicated += figures["duplicated_measurements"]
+        points.append(
+            {
+                "planned": figures["soak_points_planned"],
+                "measured": figures["soak_points_measured"],
+                "unreachable": figures["soak_points_unreachable"],
+                "skipped": figures["soak_points_skipped"],
+            }
+        )
     out.update(
         soak_missions=completed,
         soak_missions_attempted=missions,
+        soak_reports=reports,
+        soak_mission_wall_s=mission_wall_s,
+        soak_mission_points=points,
         soak_samples=samples,
         soak_restarts=restarts,
         soak_lost_measurements=lost,
         soak_duplicated_measurements=duplicated,
     )
-    if len(samples) >= 2:
-        first, final = samples[0], samples[-1]
-        common_names = [n for n in first if n in final]
-        out["soak_rss_growth"] = {
-            n: round(final[n]["rss_kb"] / first[n]["rss_kb"] - 1.0, 4) for n in common_names
-        }
-        out["soak_rss_growth_max"] = max(out["soak_rss_growth"].values(), default=None)
-        out["soak_fd_growth_max"] = max(
-            (final[n]["fds"] - first[n]["fds"] for n in common_names), default=None
-        )
-        out["soak_thread_growth_max"] = max(
-            (final[n]["threads"] - first[n]["threads"] for n in common_names), default=None
-        )
+    out.update(soak_growth(samples))
     out["soak_wall_s"] = round(time.monotonic() - started, 1)
     return out
+
+
+def soak_growth(samples: Sequence[dict[str, dict[str, int]]]) -> dict[str, Any]:
+    """Per-service growth from the first sample to the last: RSS relative, fds and threads
+    absolute, each with its largest over the services (empty with fewer than 2 samples)."""
+    if len(samples) < 2:
+        return {}
+    first, final = samples[0], samples[-1]
+    names = [n for n in first if n in final]
+    rss = {n: round(final[n]["rss_kb"] / first[n]["rss_kb"] - 1.0, 4) for n in names}
+    fds = {n: final[n]["fds"] - first[n]["fds"] for n in names}
+    threads = {n: final[n]["threads"] - first[n]["threads"] for n in names}
+    return {
+        "soak_rss_growth": rss,
+        "soak_rss_growth_max": max(rss.values(), default=None),
+        "soak_rss_growth_target": SOAK_RSS_GROWTH_TARGET,
+        "soak_fd_growth": fds,
+        "soak_fd_growth_max": max(fds.values(), default=None),
+        "soak_thread_growth": threads,
+        "soak_thread_growth_max": max(threads.values(), default=None),
+    }
 
 
 # ----------------------------------------------------------------------- main
 def main(argv: Sequence[str] | None = None) -> int:
     """``amber bench reliability``."""
+    from amber.common.clock import parse_real_time_factor
     from amber.processes import available_processes
 
     parser = argparse.ArgumentParser(prog="amber bench reliability", description=__doc__)
@@ -2095,6 +2091,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--soak-missions", type=int, default=3, help="missions in the soak")
     parser.add_argument(
         "--soak-spacing", type=float, default=SOAK_SPEC.spacing, help="soak missions' spacing, m"
+    )
+    parser.add_argument(
+        "--soak-heights",
+        type=float,
+        nargs="*",
+        default=SOAK_SPEC.heights,
+        help="soak missions' rows, m (`--soak-heights` alone: the mission's default rows)",
+    )
+    parser.add_argument("--soak-mode", choices=("stop", "sweep", "drive"), default=SOAK_SPEC.mode)
+    parser.add_argument(
+        "--soak-followups",
+        action=argparse.BooleanOptionalAction,
+        default=SOAK_SPEC.followups,
+        help="follow-up scans in the soak missions",
+    )
+    parser.add_argument(
+        "--soak-rtf",
+        type=parse_real_time_factor,
+        default=4.0,
+        help="the sim's real-time factor in the soak (`max`: adaptive)",
     )
     parser.add_argument(
         "--skip",
@@ -2138,8 +2154,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if "disk" not in skip:
         add_mission_phase("disk_full", disk_full(args.log_dir / "disk", args.seed))
     if "soak" not in skip:
-        spec = msgspec.structs.replace(SOAK_SPEC, spacing=args.soak_spacing)
-        figures = soak(args.log_dir / "soak", args.soak_missions, spec)
+        spec = msgspec.structs.replace(
+            SOAK_SPEC,
+            spacing=args.soak_spacing,
+            heights=args.soak_heights or None,
+            mode=args.soak_mode,
+            followups=args.soak_followups,
+        )
+        figures = soak(args.log_dir / "soak", args.soak_missions, spec, rtf=args.soak_rtf)
         for name in totals:
             totals[name] += figures.get(f"soak_{name}", 0)
         report.update(figures)

@@ -1,4 +1,5 @@
-"""Pieces of ``amber bench reliability``: the fuzz payloads and the leftover-process scan."""
+"""Pieces of ``amber bench reliability``: the fuzz payloads, the leftover-process scan and
+the soak's resource figures."""
 
 from __future__ import annotations
 
@@ -15,8 +16,10 @@ from amber.bench.reliability import (
     is_malformed,
     malformed_payload,
     malformed_payloads,
+    process_resources,
     processes_with_marker,
     request_types,
+    soak_growth,
 )
 from amber.common.codec import encode
 from amber.common.keys import Keys
@@ -68,3 +71,28 @@ def test_leftover_scan_finds_a_marked_process_and_not_after_it_ends() -> None:
         child.kill()
         child.wait()
     assert processes_with_marker(marker) == []
+
+
+def test_soak_growth_is_per_service_from_the_first_mission_end_to_the_last() -> None:
+    def sample(rss: int, fds: int, threads: int) -> dict[str, int]:
+        return {"rss_kb": rss, "fds": fds, "threads": threads}
+
+    samples = [
+        {"sim": sample(1000, 40, 20), "scan_mission": sample(2000, 50, 30)},
+        {"sim": sample(5000, 90, 90), "scan_mission": sample(2100, 51, 30)},  # middle: unused
+        {"sim": sample(1050, 40, 19), "scan_mission": sample(2300, 52, 31), "new": sample(1, 1, 1)},
+    ]
+    growth = soak_growth(samples)
+    assert growth["soak_rss_growth"] == {"sim": 0.05, "scan_mission": 0.15}
+    assert growth["soak_rss_growth_max"] == 0.15
+    assert growth["soak_fd_growth"] == {"sim": 0, "scan_mission": 2}
+    assert growth["soak_thread_growth"] == {"sim": -1, "scan_mission": 1}
+    assert growth["soak_fd_growth_max"] == 2 and growth["soak_thread_growth_max"] == 1
+    assert soak_growth(samples[:1]) == {}
+
+
+def test_process_resources_of_this_process() -> None:
+    mine = process_resources(os.getpid())
+    assert mine["rss_kb"] > 1000 and mine["threads"] >= 1 and mine["fds"] >= 3
+    with open(os.devnull) as _extra:
+        assert process_resources(os.getpid())["fds"] == mine["fds"] + 1
