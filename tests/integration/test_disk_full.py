@@ -18,8 +18,8 @@ import pytest
 from amber.bench.reliability import KILL_SPEC, disk_full, mount_namespace_unavailable
 from amber.common.messages.mission import MissionSpec
 
-#: A few points: the test stays short.
-SPEC = MissionSpec(walls=KILL_SPEC.walls, spacing=0.6, heights=[1.0], name="disk")
+#: A few points and no follow-ups (they would double the mission): the test stays short.
+SPEC = MissionSpec(walls=KILL_SPEC.walls, spacing=0.6, heights=[1.0], followups=False, name="disk")
 
 
 @pytest.mark.integration

@@ -17,7 +17,10 @@ import pytest
 from amber.bench.reliability import KILL_SPEC, RESTART_POSE_ERROR_M, sim_restart
 from amber.common.messages.mission import MissionSpec
 
-SPEC = MissionSpec(walls=KILL_SPEC.walls, spacing=0.6, heights=[1.0], name="simrestart")
+#: A few points and no follow-ups (they would triple the mission): the test stays short.
+SPEC = MissionSpec(
+    walls=KILL_SPEC.walls, spacing=0.6, heights=[1.0], followups=False, name="simrestart"
+)
 
 
 @pytest.mark.integration
