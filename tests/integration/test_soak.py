@@ -1,7 +1,8 @@
 """Missions back to back under one stack: no lost rows, no leaking fds or threads.
 
 Runs the ``soak`` phase of ``amber bench reliability`` with three short missions (the
-bench runs whole rooms). Checked: every mission completes with one row per planned point
+bench runs whole rooms) under ``amber up``'s process list, the mapping service included.
+Checked: every mission completes with one row per planned point
 and no service restarts; from the end of the second mission (report written) to the end of
 the third, no service gains a single fd or thread — a leak of one per mission (the
 matplotlib font each report thread used to keep open) fails it. The first mission is the
@@ -18,7 +19,7 @@ import pytest
 from amber.bench.reliability import KILL_SPEC, soak
 from amber.common.messages.mission import MissionSpec
 
-SPEC = MissionSpec(walls=KILL_SPEC.walls, spacing=0.5, heights=[1.0], followups=False, name="soak")
+SPEC = MissionSpec(walls=KILL_SPEC.walls, spacing=0.6, heights=[1.0], followups=False, name="soak")
 
 
 @pytest.mark.integration
