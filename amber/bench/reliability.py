@@ -1929,12 +1929,13 @@ def _disk_full_inside(
 
 
 # ------------------------------------------------------------------------ soak
-#: The soak's mission: every wall of default_room, stop-and-measure at two heights every
-#: 0.5 m, no follow-ups. A whole room (every wall, every station, the base around the
-#: room) but coarser than the mission's defaults: three default whole-room sweeps under
-#: one stack take ≥ 30 min even on a quiet machine (``--soak-mode sweep`` etc. run them).
+#: The soak's mission: every wall of default_room swept at two heights (cells every
+#: 0.5 m), no follow-ups. A whole room (every wall, every station, the base around the
+#: room) but coarser than the mission's defaults (rows 0.1 m apart across the band, then
+#: follow-ups): three default whole-room missions under one stack take ≥ 30 min even on a
+#: quiet machine (``--soak-heights`` alone and ``--soak-followups`` run them).
 SOAK_SPEC = mission.MissionSpec(
-    walls="all", spacing=0.5, heights=[0.8, 1.2], mode="stop", followups=False, name="soak"
+    walls="all", spacing=0.5, heights=[0.8, 1.2], mode="sweep", followups=False, name="soak"
 )
 #: Largest RSS growth of any service between the end of the first and the last mission.
 SOAK_RSS_GROWTH_TARGET = 0.10
@@ -2070,7 +2071,7 @@ def soak_growth(samples: Sequence[dict[str, dict[str, int]]]) -> dict[str, Any]:
 # ----------------------------------------------------------------------- main
 def main(argv: Sequence[str] | None = None) -> int:
     """``amber bench reliability``."""
-    from amber.common.clock import parse_real_time_factor
+    from amber.common.clock import RTF_MAX, parse_real_time_factor
     from amber.processes import available_processes
 
     parser = argparse.ArgumentParser(prog="amber bench reliability", description=__doc__)
@@ -2109,8 +2110,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--soak-rtf",
         type=parse_real_time_factor,
-        default=4.0,
-        help="the sim's real-time factor in the soak (`max`: adaptive)",
+        default=RTF_MAX,
+        help="the sim's real-time factor in the soak (default `max`, adaptive, as `amber demo`)",
     )
     parser.add_argument(
         "--skip",
