@@ -1986,6 +1986,7 @@ def soak(
     samples: list[dict[str, dict[str, int]]] = []
     mission_ids: list[str] = []
     mission_wall_s: list[float] = []
+    ends: list[dict[str, str]] = []
     completed = 0
     reports = 0
     with running_stack(services, log_dir, robot="relsoak", rtf=rtf, extra=extra) as stack:
@@ -2001,6 +2002,9 @@ def soak(
                 out["soak_error"] = f"mission {mission_id} did not end"
                 break
             completed += watch.state == "completed"
+            ends.append(
+                {"state": watch.state, "detail": watch.latest.detail if watch.latest else ""}
+            )
             # The end of a mission includes its report (written after the final state):
             # sampling before it would count the report's first use of matplotlib as growth.
             page = results_dir / mission_id / "report.html"
@@ -2035,6 +2039,7 @@ def soak(
         soak_missions=completed,
         soak_missions_attempted=missions,
         soak_reports=reports,
+        soak_mission_ends=ends,
         soak_mission_wall_s=mission_wall_s,
         soak_mission_points=points,
         soak_samples=samples,
