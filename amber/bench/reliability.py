@@ -1475,6 +1475,10 @@ def network(
                                 if spec.heights
                                 else []
                             ),
+                            # --mode is the session's here: the scan mode has its alias
+                            "--scan-mode",
+                            spec.mode,
+                            *([] if spec.followups else ["--no-followups"]),
                             "--id",
                             mission_id,
                             "--wait",
