@@ -59,3 +59,35 @@ def test_a_retreat_goes_back_along_the_last_path_from_where_the_arm_stopped() ->
     node._last_sent = sent
     with pytest.raises(ExecutionFailed):
         ArmPlannerNode._retreat(node, stopped + 0.2)  # type: ignore[arg-type]
+
+
+def test_a_retreat_never_goes_further_along_the_path_than_where_the_arm_halted() -> None:
+    """The arm halts between two samples of its trajectory. Going first to the nearest one
+    when it lies ahead, then back, reverses the path at a knot of the spline the time
+    parameterisation fits, which overshoots further ahead: into what stopped the arm."""
+    from types import SimpleNamespace
+
+    from amber.services.arm_planner.node import ArmPlannerNode
+    from amber.services.arm_planner.timing import TimeOptimalParameterization
+
+    limits = (np.full(6, np.pi), np.full(6, 4.0))
+    timing = TrapezoidalParameterization(*limits)
+    a, b = np.zeros(6), np.array([1.2, -0.6, 0.9, 0.3, -0.3, 0.6])
+    sent = timing.parameterize(np.array([a, b]))
+    node = SimpleNamespace(
+        _last_sent=sent,
+        planner=SimpleNamespace(
+            trapezoidal=timing,
+            smooth=TimeOptimalParameterization(*limits),
+            arm=SimpleNamespace(velocity_limit=limits[0], acceleration_limit=limits[1]),
+        ),
+    )
+    direction = (b - a) / float(np.dot(b - a, b - a))
+    k = len(sent.positions) // 2
+    for fraction in (0.1, 0.5, 0.9):  # how far from sample k to k + 1 the arm halted
+        halted = sent.positions[k] + fraction * (sent.positions[k + 1] - sent.positions[k])
+        node._last_sent = sent
+        back = ArmPlannerNode._retreat(node, halted)  # type: ignore[arg-type]
+        progress = (back.positions - a) @ direction
+        assert float(np.max(progress)) <= float((halted - a) @ direction) + 1e-6, fraction
+        assert np.allclose(back.positions[-1], a)

@@ -537,6 +537,14 @@ class ArmPlannerNode:
             raise ExecutionFailed(
                 f"the arm is {offsets[reached]:.2f} rad off its last path: no retreat along it"
             )
+        # The arm halted between two samples. If the nearest lies ahead of it (not yet
+        # reached), going there first and then back reverses the path at a knot of the
+        # spline the time parameterisation fits, which overshoots further ahead: into
+        # what stopped the arm (3.8 mm deeper into the pane in the protective-stop test).
+        if reached > 0:
+            step = positions[reached] - positions[reached - 1]
+            if float(np.dot(q_now - positions[reached], step)) < 0.0:
+                reached -= 1
         # Every executed sample, reversed: a subsampled path would cut the chords of the
         # curve the arm actually traversed, through space nobody checked.
         back = positions[reached::-1]
