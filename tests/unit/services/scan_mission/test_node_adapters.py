@@ -8,7 +8,7 @@ import pytest
 
 from amber.common.geometry import SE2
 from amber.common.messages.core import RadiationReading
-from amber.services.scan_mission.errors import DependencyUnavailable
+from amber.services.scan_mission.errors import DependencyUnavailable, MoveFailed
 from amber.services.scan_mission.node import (
     DriverLink,
     MoveGuards,
@@ -206,3 +206,59 @@ def test_the_driver_going_down_cancels_the_move_and_pauses_and_no_move_starts_wi
     assert client.canceled
     with pytest.raises(DependencyUnavailable, match="not running"):
         guards.check()
+
+
+class _ArmGoal(_RunningGoal):
+    """An arm goal that executes until canceled, then ends ``canceled`` after ``lag`` polls
+    (the arm planner stops the execution); it records who asked what, in order."""
+
+    def __init__(self, lag: int = 2) -> None:
+        super().__init__()
+        self.lag, self.events = lag, []
+
+    def status(self, goal_id: str, *, wait_s: float = 0.0) -> object:
+        from amber.common.messages.actions import ActionStatus
+
+        if self.canceled:
+            self.lag -= 1
+        state = "canceled" if self.canceled and self.lag <= 0 else "executing"
+        return ActionStatus(goal_id=goal_id, state=state)  # type: ignore[arg-type]
+
+    def wait(self, goal_id: str, *, timeout: float) -> object:
+        while True:
+            status = self.status(goal_id)
+            if status.state == "canceled":  # type: ignore[attr-defined]
+                self.events.append("ended")
+                return status
+
+    def cancel(self, goal_id: str) -> object:
+        self.events.append("cancel")
+        self.canceled = True
+        return self.status(goal_id)
+
+
+def test_a_protective_stop_ends_the_arm_move_at_once_and_waits_for_its_goal_to_end() -> None:
+    client = _ArmGoal()
+    polls = {"n": 0}
+
+    def halted() -> str | None:
+        polls["n"] += 1
+        return "probe touched obstacle_2" if polls["n"] >= 3 else None
+
+    with pytest.raises(MoveFailed, match="protective stop: probe touched") as failure:
+        wait_goal(
+            client, "g1", timeout=5.0, guard=OperatorLink(None, required=False), halted=halted
+        )  # type: ignore[arg-type]
+    assert failure.value.code == "protective_stop"
+    # Canceled, and ended before the runner may unlock the stop and back the arm off.
+    assert client.events == ["cancel", "ended"]
+    # Without a stop the move runs to its end (polled, not waited for blindly).
+    client = _RunningGoal(polls=3)
+    status = wait_goal(
+        client,  # type: ignore[arg-type]
+        "g2",
+        timeout=5.0,
+        guard=OperatorLink(None, required=False),
+        halted=lambda: None,
+    )
+    assert status.state == "succeeded" and not client.canceled

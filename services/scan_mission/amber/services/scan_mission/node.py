@@ -26,7 +26,7 @@ import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -503,30 +503,49 @@ class MoveGuards:
 
 #: Wall seconds between link checks (operator console, driver) while a move runs.
 OPERATOR_POLL_S = 0.5
+#: Wall seconds between checks of the arm's protective stop while an arm move runs.
+HALT_POLL_S = 0.1
 
 Guard = MoveGuards | OperatorLink | DriverLink
 
 
 def wait_goal(
-    client: ActionClient[Any], goal_id: str, timeout: float, guard: Guard
+    client: ActionClient[Any],
+    goal_id: str,
+    timeout: float,
+    guard: Guard,
+    halted: Callable[[], str | None] | None = None,
 ) -> ActionStatus:
     """Wait for a goal to end; cancel it and raise ``DependencyUnavailable`` if a link
-    the move needs (``guard``: the operator console, the driver) goes away meanwhile."""
-    if not guard.required:
+    the move needs (``guard``: the operator console, the driver) goes away meanwhile.
+
+    ``halted``: the arm controller's latched protective stop (its fault), if any. A halted
+    arm cannot finish the move, so the goal is canceled at once (and waited for, so that
+    nothing of it reaches the arm after the stop is unlocked) and ``MoveFailed`` raised
+    with code ``protective_stop``, instead of waiting for the arm planner's arrival check
+    to time out after the trajectory's end."""
+    if not guard.required and halted is None:
         return client.wait(goal_id, timeout=timeout)
+    poll = OPERATOR_POLL_S if halted is None else HALT_POLL_S
     deadline = time.monotonic() + timeout
     while True:
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             raise ServiceUnavailable(f"goal {goal_id} did not finish within {timeout:.0f} s")
-        status = client.status(goal_id, wait_s=min(OPERATOR_POLL_S, remaining))
+        status = client.status(goal_id, wait_s=min(poll, remaining))
         if status.state not in ("accepted", "executing"):
             return status
-        why = guard.lost()
+        why = guard.lost() if guard.required else None
         if why is not None:
             with contextlib.suppress(AmberError):
                 client.cancel(goal_id)
             raise DependencyUnavailable(why)
+        fault = halted() if halted is not None else None
+        if fault is not None:
+            with contextlib.suppress(AmberError):
+                client.cancel(goal_id)
+                client.wait(goal_id, timeout=max(1.0, deadline - time.monotonic()))
+            raise MoveFailed(f"protective stop: {fault}", code="protective_stop")
 
 
 #: The action server's code for a goal id it does not know: the server restarted (kill -9,
@@ -572,6 +591,9 @@ class BusBase:
 class BusArm:
     """:class:`~amber.services.scan_mission.runner.ArmMover` over the arm planner."""
 
+    halted: Callable[[], str | None] | None = None
+    """The arm's latched protective stop (the mission's :class:`BusSafety`), if set."""
+
     def __init__(self, ctx: NodeContext, wall_timeout: float, guard: Guard) -> None:
         self.ctx = ctx
         self.client = ActionClient(ctx.session, ctx.keys.arm_planner_move, MoveResult)
@@ -582,7 +604,9 @@ class BusArm:
         self.guard.check()
         try:
             goal_id = self.client.send(goal)
-            status = wait_goal(self.client, goal_id, self.wall_timeout, self.guard)
+            status = wait_goal(
+                self.client, goal_id, self.wall_timeout, self.guard, halted=self.halted
+            )
         except ServiceUnavailable as exc:
             raise DependencyUnavailable(f"arm planner: {exc.message}") from exc
         except RemoteError as exc:
@@ -889,6 +913,8 @@ def body(ctx: NodeContext) -> None:
     def make_runner(store: ResultsStore, mission_id: str) -> MissionRunner:
         sensors.safety.begin()
         drive_truth.begin()
+        safety = BusSafety(ctx, sensors.safety)
+        arm.halted = safety.protective_stop
         return MissionRunner(
             store,
             mission_id,
@@ -901,7 +927,7 @@ def body(ctx: NodeContext) -> None:
             on_progress=on_progress,
             on_measurement=measurement_pub.put,
             true_pose=sensors.true_pose,
-            safety=BusSafety(ctx, sensors.safety),
+            safety=safety,
             driver=driver,
             estimator=estimator,
         )
