@@ -2111,6 +2111,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--soak-mode", choices=("stop", "sweep", "drive"), default=SOAK_SPEC.mode)
     parser.add_argument(
+        "--soak-standoff",
+        type=float,
+        default=SOAK_SPEC.standoff,
+        help="soak missions' detector-to-wall distance, m",
+    )
+    parser.add_argument(
         "--soak-followups",
         action=argparse.BooleanOptionalAction,
         default=SOAK_SPEC.followups,
@@ -2169,6 +2175,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             spacing=args.soak_spacing,
             heights=args.soak_heights or None,
             mode=args.soak_mode,
+            standoff=args.soak_standoff,
             followups=args.soak_followups,
         )
         figures = soak(args.log_dir / "soak", args.soak_missions, spec, rtf=args.soak_rtf)
