@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from amber.common.codec import decode, encode
+from amber.common.geometry import SE2
+from amber.common.history import StampedHistory
 from amber.common.messages.core import JointTrajectory
 from amber.common.robot import ARM_JOINTS
 from amber.services.arm_planner.errors import ArmPlannerError
@@ -44,8 +46,13 @@ def test_a_retreat_goes_back_along_the_last_path_from_where_the_arm_stopped() ->
     timing = TrapezoidalParameterization(np.full(6, np.pi), np.full(6, 4.0))
     a, b, c = np.zeros(6), np.full(6, 0.3), np.array([0.6, 0.3, 0.3, 0.3, 0.3, 0.0])
     sent = timing.parameterize(np.array([a, b, c]))
+    odom: StampedHistory[SE2] = StampedHistory(capacity=10)
+    odom.add(0.0, SE2(1.0, 2.0, 0.5))
     node = SimpleNamespace(
-        _last_sent=sent, planner=SimpleNamespace(trapezoidal=timing, smooth=None)
+        _last_sent=sent,
+        _last_sent_base=SE2(1.0, 2.0, 0.5),
+        odom=odom,
+        planner=SimpleNamespace(trapezoidal=timing, smooth=None),
     )
     stopped = sent.positions[int(0.7 * len(sent.positions))]  # halted 70 % along
     back = ArmPlannerNode._retreat(node, stopped)  # type: ignore[arg-type]
@@ -76,6 +83,8 @@ def test_a_retreat_never_goes_further_along_the_path_than_where_the_arm_halted()
     sent = timing.parameterize(np.array([a, b]))
     node = SimpleNamespace(
         _last_sent=sent,
+        _last_sent_base=None,
+        odom=StampedHistory(capacity=1),
         planner=SimpleNamespace(
             trapezoidal=timing,
             smooth=TimeOptimalParameterization(*limits),
@@ -91,3 +100,32 @@ def test_a_retreat_never_goes_further_along_the_path_than_where_the_arm_halted()
         progress = (back.positions - a) @ direction
         assert float(np.max(progress)) <= float((halted - a) @ direction) + 1e-6, fraction
         assert np.allclose(back.positions[-1], a)
+
+
+def test_no_retreat_along_a_path_the_arm_took_before_the_base_drove() -> None:
+    """A stop that fires while the base drives (the arm at rest) leaves the last path where
+    the base stood before the drive: backing along it from the new pose pushes the arm
+    into space nobody checked (the wall the base now stands beside)."""
+    from types import SimpleNamespace
+
+    from amber.services.arm_planner.node import ArmPlannerNode, ExecutionFailed
+
+    timing = TrapezoidalParameterization(np.full(6, np.pi), np.full(6, 4.0))
+    sent = timing.parameterize(np.array([np.zeros(6), np.full(6, 0.3)]))
+    odom: StampedHistory[SE2] = StampedHistory(capacity=10)
+    odom.add(0.0, SE2(1.0, 2.0, 0.5))
+    node = SimpleNamespace(
+        _last_sent=sent,
+        _last_sent_base=SE2(1.0, 2.0, 0.5),
+        odom=odom,
+        planner=SimpleNamespace(trapezoidal=timing, smooth=None),
+    )
+    odom.add(1.0, SE2(1.4, 2.2, 1.7))  # the base drove and turned since
+    with pytest.raises(ExecutionFailed, match="base moved"):
+        ArmPlannerNode._retreat(node, sent.positions[-1])  # type: ignore[arg-type]
+    assert node._last_sent is None  # and that path is forgotten
+    # Standing still (odometry noise far below the bound) the retreat runs.
+    odom.add(2.0, SE2(1.4, 2.2, 1.7))
+    node._last_sent, node._last_sent_base = sent, SE2(1.4, 2.2, 1.7)
+    back = ArmPlannerNode._retreat(node, sent.positions[-1])  # type: ignore[arg-type]
+    assert np.allclose(back.positions[-1], np.zeros(6))

@@ -47,6 +47,8 @@ class FakeRobot:
         moves: Log of arm (planner, seed) attempts.
         navigations: Log of base goals.
         placed: True detector poses (map) after each successful arm move.
+        last_arm_failed: Whether the latest arm move failed (a protective stop may have
+            latched there, :class:`FakeSafety`).
     """
 
     outline: Sequence[tuple[float, float]]
@@ -70,6 +72,7 @@ class FakeRobot:
     sweep_refuses: Callable[[np.ndarray], bool] = lambda _p: False
     sweeps: list[float] = field(default_factory=list)
     tool_log: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    last_arm_failed: bool = False
 
     def detector_in_map(self) -> np.ndarray:
         return np.asarray(se2_to_matrix3d(self.pose) @ self.tool)
@@ -116,6 +119,7 @@ class FakeArm:
         self, tool_pose: np.ndarray, *, planner: str = "rrt_connect", ik_seed: int = 0
     ) -> None:
         self.robot.moves.append((planner, ik_seed))
+        self.robot.last_arm_failed = True
         if self.robot.arm_failures:
             code = self.robot.arm_failures.pop(0)
             raise MoveFailed(f"{code}: fake", code=code)
@@ -124,6 +128,7 @@ class FakeArm:
             raise MoveFailed("IK: no solution")
         if planner == "cartesian" and self.robot.cartesian_refuses(target[:3, 3]):
             raise MoveFailed("cartesian path in collision")
+        self.robot.last_arm_failed = False
         self.robot.now += 0.5
         self.robot.set_tool(tool_pose)
         self.robot.placed.append(self.robot.detector_in_map())
@@ -133,6 +138,7 @@ class FakeArm:
         the first pose ``sweep_refuses`` (reporting how many it reached)."""
         self.robot.moves.append(("sweep", 0))
         self.robot.sweeps.append(speed)
+        self.robot.last_arm_failed = True
         if self.robot.arm_failures:
             code = self.robot.arm_failures.pop(0)
             raise MoveFailed(f"{code}: fake", code=code)
@@ -154,21 +160,25 @@ class FakeArm:
             reached += 1
         if reached == 0:
             raise MoveFailed("cartesian path: no pose reached")
+        self.robot.last_arm_failed = False
         # Arrival is confirmed from joint states after the trajectory's end (settling).
         self.robot.now += 0.3
         self.robot.placed.append(self.robot.detector_in_map())
         return MoveTiming(0.0, 0.0, 0.0, reached)
 
     def stow(self) -> None:
+        self.robot.last_arm_failed = False
         self.robot.set_tool(np.eye(4))
 
     def retreat(self) -> None:
         self.robot.moves.append(("retreat", 0))
+        self.robot.last_arm_failed = False
         self.robot.set_tool(np.eye(4))
 
 
 class FakeSafety:
-    """A protective stop latched by each failed move listed in ``stops`` (its fault text)."""
+    """A protective stop latched by each failed arm move, one per fault text in ``stops``
+    (the stop is seen by the first check after the failed move)."""
 
     def __init__(self, robot: FakeRobot, stops: list[str]) -> None:
         self.robot = robot
@@ -177,8 +187,9 @@ class FakeSafety:
         self.unlocks = 0
 
     def protective_stop(self) -> str | None:
-        if self.latched is None and self.stops and self.robot.moves[-1][0] != "retreat":
+        if self.latched is None and self.stops and self.robot.last_arm_failed:
             self.latched = self.stops.pop(0)
+            self.robot.last_arm_failed = False
         return self.latched
 
     def unlock(self) -> None:

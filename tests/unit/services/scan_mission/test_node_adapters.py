@@ -87,10 +87,54 @@ def test_base_adapter_keeps_the_planner_code_so_stale_localisation_pauses(
     base.client = _ScriptedClient(reject, status)  # type: ignore[assignment]
     base.wall_timeout = 1.0
     base.guard = OperatorLink(None, required=False)
+    base.safety = None
     with pytest.raises(MoveFailed) as failure:
         base.navigate(SE2(1.0, 1.0, 0.0), Tolerances())
     assert (failure.value.code in BASE_DEPENDENCY_CODES) is pauses
     assert (reject or code) in failure.value.message
+
+
+def test_base_adapter_cancels_the_drive_when_a_protective_stop_fires() -> None:
+    """The arm touched something while the base drives: the drive is canceled at the next
+    poll (a stop latched before the drive began, already handled, does not cancel it)."""
+    from amber.common.messages.actions import ActionStatus
+    from amber.common.messages.core import SafetyStatus
+    from amber.services.scan_mission.errors import MoveFailed
+    from amber.services.scan_mission.node import BusBase, SafetyTracker
+    from amber.services.scan_mission.runner import Tolerances
+
+    tracker = SafetyTracker()
+    tracker(SafetyStatus(protective_stop=True, protective_stops=1, fault="old stop"))
+    polls: list[str] = []
+    canceled: list[str] = []
+
+    class Driving:
+        def send(self, goal: object) -> str:
+            return "g1"
+
+        def status(self, goal_id: str, *, wait_s: float) -> ActionStatus:
+            polls.append(goal_id)
+            if len(polls) == 3:  # the detector touches a wall during the drive
+                tracker(
+                    SafetyStatus(protective_stop=True, protective_stops=2, fault="probe/wall_2")
+                )
+            return ActionStatus(goal_id=goal_id, state="executing")
+
+        def cancel(self, goal_id: str) -> None:
+            canceled.append(goal_id)
+
+        def wait(self, goal_id: str, *, timeout: float) -> ActionStatus:
+            return ActionStatus(goal_id=goal_id, state="canceled")
+
+    base = BusBase.__new__(BusBase)
+    base.client = Driving()  # type: ignore[assignment]
+    base.wall_timeout = 30.0
+    base.guard = OperatorLink(None, required=False)
+    base.safety = tracker
+    with pytest.raises(MoveFailed) as failure:
+        base.navigate(SE2(1.0, 1.0, 0.0), Tolerances())
+    assert failure.value.code == "protective_stop" and "probe/wall_2" in failure.value.message
+    assert canceled == ["g1"] and len(polls) == 3
 
 
 def test_arm_adapter_keeps_ik_failed_honest_and_unavailable_a_pause() -> None:

@@ -287,6 +287,114 @@ def test_an_arm_that_cannot_be_stowed_stops_the_mission_before_the_base_drives(
     assert "could not be stowed" in store.mission(mid).detail
 
 
+def test_a_stow_that_ends_in_a_protective_stop_is_backed_off_before_the_base_drives(
+    tmp_path: Path,
+) -> None:
+    """The arm planner confirms a stow by its joints (within 0.01 rad): a stop that halts
+    the arm just short of the stow, touching something, would still pass. The stow is
+    done only with no stop latched; else the runner unlocks, backs off and stows again."""
+    store, mid = _mission(tmp_path)
+    robot = _robot()
+    parts = fakes(robot)
+    safety = FakeSafety(robot, [])
+    stowed = parts["arm"].stow  # type: ignore[attr-defined]
+    retreated = parts["arm"].retreat  # type: ignore[attr-defined]
+    navigate = parts["base"].navigate  # type: ignore[attr-defined]
+    events: list[str] = []
+    fault = "protective stop at t=9.1 s: ur5_detector_probe touched wall_2"
+    stops = [fault]
+
+    def stow() -> None:
+        events.append("stow")
+        stowed()
+        if stops:
+            safety.latched = stops.pop()  # "arrived", but a stop fired on the way
+
+    def retreat() -> None:
+        events.append("retreat")
+        retreated()
+
+    def drive(*args: object) -> None:
+        events.append("drive")
+        assert safety.latched is None  # never with a stop latched
+        navigate(*args)
+
+    parts["arm"].stow = stow  # type: ignore[attr-defined]
+    parts["arm"].retreat = retreat  # type: ignore[attr-defined]
+    parts["base"].navigate = drive  # type: ignore[attr-defined]
+    runner = MissionRunner(store, mid, **parts, safety=safety)  # type: ignore[arg-type]
+    assert runner.run() == "completed"
+    assert events[:4] == ["stow", "retreat", "stow", "drive"]
+    assert safety.unlocks == 1 and runner.protective_stops == [fault]
+
+
+def test_a_stow_that_always_ends_in_a_protective_stop_fails_the_mission_unmoved(
+    tmp_path: Path,
+) -> None:
+    store, mid = _mission(tmp_path)
+    robot = _robot()
+    parts = fakes(robot)
+    safety = FakeSafety(robot, [])
+    stowed = parts["arm"].stow  # type: ignore[attr-defined]
+
+    def stow() -> None:
+        stowed()
+        safety.latched = "protective stop at t=1.0 s: ur5_detector_probe touched wall_2"
+
+    parts["arm"].stow = stow  # type: ignore[attr-defined]
+    runner = MissionRunner(store, mid, **parts, safety=safety)  # type: ignore[arg-type]
+    assert runner.run() == "failed"
+    assert robot.navigations == []  # the base never drove
+    mission = store.mission(mid)
+    assert mission.error_code == "arm_not_stowed" and "protective stop" in mission.detail
+
+
+def test_a_protective_stop_while_the_base_drives_stops_the_mission_there(
+    tmp_path: Path,
+) -> None:
+    """An arm contact during a drive (the arm at rest, stowed): no arm path to back off
+    along, and driving on pushes further into what it touched. The base adapter cancels
+    the drive; the runner stores the fault and fails the mission with no further drive
+    and no arm move (a retreat along the pre-drive path would swing the arm out where
+    nobody checked)."""
+    from amber.services.scan_mission.errors import MoveFailed
+
+    store, mid = _mission(tmp_path)
+    robot = _robot()
+    parts = fakes(robot)
+    safety = FakeSafety(robot, [])
+    navigate = parts["base"].navigate  # type: ignore[attr-defined]
+    fault = "protective stop at t=40.0 s: ur5_detector_probe touched wall_2"
+
+    def drive(*args: object) -> None:
+        if len(robot.navigations) == 2:  # the third drive touches a wall with the arm
+            robot.navigations.append(args[0])  # type: ignore[arg-type]
+            safety.latched = fault
+            raise MoveFailed(f"move canceled: {fault}", code="protective_stop")
+        navigate(*args)
+
+    parts["base"].navigate = drive  # type: ignore[attr-defined]
+    progress: list[MissionProgress] = []
+    runner = MissionRunner(  # type: ignore[arg-type]
+        store, mid, **parts, safety=safety, on_progress=progress.append
+    )
+    moves_before: list[int] = []
+    original_unlock = safety.unlock
+
+    def unlock() -> None:
+        moves_before.append(len(robot.moves))
+        original_unlock()
+
+    safety.unlock = unlock  # type: ignore[method-assign]
+    assert runner.run() == "failed"
+    assert len(robot.navigations) == 3  # nothing after the stop
+    assert ("retreat", 0) not in robot.moves and moves_before == []
+    mission = store.mission(mid)
+    assert mission.error_code == "protective_stop" and fault in mission.detail
+    assert runner.protective_stops == [fault]
+    assert any(p.error_code == "protective_stop" for p in progress)
+
+
 def test_stale_localisation_pauses_and_retries_the_same_station(tmp_path: Path) -> None:
     store, mid = _mission(tmp_path)
     plan = store.plan(mid)

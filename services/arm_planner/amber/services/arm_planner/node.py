@@ -17,6 +17,7 @@ was when the cloud was taken); ``map → odom`` from the localisation re-anchors
 from __future__ import annotations
 
 import argparse
+import math
 import threading
 from collections.abc import Callable
 
@@ -118,6 +119,11 @@ JOINT_HISTORY = 400
 RETREAT_MAX_OFF_PATH_RAD = 0.05
 """A retreat starts only this close (largest joint offset, rad) to the last path: the
 arm halts within a few mrad of where the stop fired."""
+RETREAT_MAX_BASE_MOTION_M = 0.01
+"""A retreat runs only if the base moved at most this far (``odom``, m) since the last
+trajectory was sent: the path was traversed where the base stood then."""
+RETREAT_MAX_BASE_TURN_RAD = 0.01
+"""Likewise for the base's heading, rad."""
 ODOM_HISTORY = 1000
 """Odometry poses kept to find the base's pose when a cloud was taken (20 s at 50 Hz)."""
 
@@ -132,6 +138,7 @@ class ArmPlannerNode:
         self.odom: StampedHistory[SE2] = StampedHistory(capacity=ODOM_HISTORY)
         self.joint_states: Latest[JointState] = Latest()
         self._last_sent: TimedTrajectory | None = None
+        self._last_sent_base: SE2 | None = None  # the base's odom pose when it was sent
         self.clouds: dict[str, Latest[PointCloud]] = {m.frame: Latest() for m in DEPTH_SENSORS}
         self._clouds_used = dict.fromkeys(self.clouds, 0)
         self._map_from_odom: SE2 | None = None
@@ -338,6 +345,8 @@ class ArmPlannerNode:
             raise ExecutionFailed(f"sim refused the trajectory: {ack.detail}")
         if result is not None:
             self._last_sent = trajectory
+            newest = self.odom.newest()
+            self._last_sent_base = newest[1] if newest is not None else None
         sent_at = self.clock.now()
         duration = trajectory.duration
         state: dict[str, float] = {"error": float("inf"), "stamp": 0.0}
@@ -528,6 +537,20 @@ class ArmPlannerNode:
         last = self._last_sent
         if last is None:
             raise ExecutionFailed("nothing to retreat along: no trajectory was executed yet")
+        newest = self.odom.newest()
+        then = self._last_sent_base
+        if newest is not None and then is not None:
+            # The path was traversed where the base stood then: after a drive (a stop that
+            # fired while the base moved) it runs through space nobody checked, such as the
+            # wall the base now stands beside.
+            moved = then.inverse() * newest[1]
+            shift, turn = math.hypot(moved.x, moved.y), abs(moved.yaw)
+            if shift > RETREAT_MAX_BASE_MOTION_M or turn > RETREAT_MAX_BASE_TURN_RAD:
+                self._last_sent = None
+                raise ExecutionFailed(
+                    f"the base moved {shift:.2f} m / {turn:.2f} rad since the last trajectory: "
+                    "no retreat along it"
+                )
         positions = np.asarray(last.positions, dtype=np.float64)
         offsets = np.max(np.abs(positions - q_now), axis=1)
         reached = int(np.argmin(offsets))

@@ -503,7 +503,8 @@ class MoveGuards:
 
 #: Wall seconds between link checks (operator console, driver) while a move runs.
 OPERATOR_POLL_S = 0.5
-#: Wall seconds between checks of the arm's protective stop while an arm move runs.
+#: Wall seconds between checks of the arm's protective stop while an arm move or a drive
+#: runs (at a real-time factor of 40 the operator link's 0.5 s poll is 20 sim s).
 HALT_POLL_S = 0.1
 
 Guard = MoveGuards | OperatorLink | DriverLink
@@ -554,21 +555,51 @@ GOAL_LOST = "unknown_goal"
 
 
 class BusBase:
-    """:class:`~amber.services.scan_mission.runner.BaseMover` over the navigate action."""
+    """:class:`~amber.services.scan_mission.runner.BaseMover` over the navigate action.
 
-    def __init__(self, ctx: NodeContext, wall_timeout: float, guard: Guard) -> None:
+    With ``safety`` (the sim's ``sim/safety``, the arm controller's state) a protective
+    stop that fires while the base drives cancels the drive at once: the arm touched
+    something, and driving on would push it further in (the runner then stops the
+    mission).
+    """
+
+    def __init__(
+        self,
+        ctx: NodeContext,
+        wall_timeout: float,
+        guard: Guard,
+        safety: SafetyTracker | None = None,
+    ) -> None:
         self.client = ActionClient(ctx.session, ctx.keys.base_planner_navigate, NavigateResult)
         self.wall_timeout = wall_timeout
         self.guard = guard
+        self.safety = safety
+
+    def _halt(self) -> Callable[[], str | None] | None:
+        """A check for a protective stop newer than the drive's start, or None."""
+        tracker = self.safety
+        if tracker is None:
+            return None
+        latest = tracker.latest
+        before = latest.protective_stops if latest is not None else 0
+
+        def stop() -> str | None:
+            status = tracker.latest
+            if status is None or not status.protective_stop or status.protective_stops <= before:
+                return None
+            return status.fault or "protective stop"
+
+        return stop
 
     def navigate(self, pose: SE2, tolerances: Tolerances) -> None:
         goal = NavigateGoal(
             goal=pose.to_pose(), xy_tolerance=tolerances.xy, yaw_tolerance=tolerances.yaw
         )
         self.guard.check()
+        halt = self._halt()
         try:
             goal_id = self.client.send(goal)
-            status = wait_goal(self.client, goal_id, self.wall_timeout, self.guard)
+            status = wait_goal(self.client, goal_id, self.wall_timeout, self.guard, halt)
         except ServiceUnavailable as exc:
             raise DependencyUnavailable(f"base planner: {exc.message}") from exc
         except RemoteError as exc:
@@ -869,7 +900,7 @@ def body(ctx: NodeContext) -> None:
     clock, clock_sub = SimClock.attach(ctx.session, ctx.keys)
     sensors = BusSensors(ctx, clock)
     guards = MoveGuards(OperatorLink(ctx, args.require_operator), DriverLink(ctx))
-    base = BusBase(ctx, params.move_timeout, guards)
+    base = BusBase(ctx, params.move_timeout, guards, sensors.safety)
     arm = BusArm(ctx, params.move_timeout, guards)
     kinematics = DetectorKinematics()
     drive_truth = DriveTruth(kinematics)

@@ -529,11 +529,7 @@ class MissionRunner:
             if self.canceled:
                 return "canceled"
             try:
-                self._call(
-                    partial(self.base.navigate, pose, self.config.tolerances),
-                    transient=BASE_DEPENDENCY_CODES,
-                    ready=self._localisation_fresh,
-                )
+                self._navigate(pose)
                 reached = pose
                 break
             except MoveFailed as exc:
@@ -553,11 +549,7 @@ class MissionRunner:
             )
             self._progress(f"{label}: re-parking {offset * 100:+.1f} cm from the wall")
             try:
-                self._call(
-                    partial(self.base.navigate, goal, self.config.tolerances),
-                    transient=BASE_DEPENDENCY_CODES,
-                    ready=self._localisation_fresh,
-                )
+                self._navigate(goal)
                 arrived = self._call(self.clock.now)
                 localised = self._call(partial(self.sensors.pose_at, arrived))
                 fitted = self._fitted_walls(localised)
@@ -737,19 +729,15 @@ class MissionRunner:
         left = set(pending)
         began = self._now()
         self._progress(f"{label}: driving to the start")
-        self._stow()
+        self._stow_before_driving()
         # First facing the wall diagonally, so the depth cameras see the space beside the
         # base the arm is about to reach into (the planner treats unseen space as an
         # obstacle); the stow request integrates that view. The ends are turnable poses.
         look = SE2(station.pose.x, station.pose.y, station.pose.yaw - self.config.drive_look_rad)
         try:
             for pose in (look, station.pose):
-                self._call(
-                    partial(self.base.navigate, pose, self.config.tolerances),
-                    transient=BASE_DEPENDENCY_CODES,
-                    ready=self._localisation_fresh,
-                )
-                self._stow()
+                self._navigate(pose)
+                self._stow_before_driving()
         except MoveFailed as exc:
             log.warning("%s: start not reached (%s); left to the stations", label, exc.message)
             return
@@ -1269,24 +1257,73 @@ class MissionRunner:
             return exc.message
 
     def _stow_before_driving(self) -> None:
-        """Stow the arm before the base drives, backing it off its last path first if a
-        stow fails. The base never drives with the arm out: the base planner's footprint
-        is the chassis, and a driving base would sweep an extended arm through the walls.
+        """Stow the arm before the base drives, backing it off first if a stow fails. The
+        base never drives with the arm out: the base planner's footprint is the chassis,
+        and a driving base would sweep an extended arm through the walls. A stow is done only if it arrived *and* no protective stop latched: a
+        stop that halts the arm within the arrival tolerance of the stow still leaves it
+        touching something, locked.
 
         Raises:
             MissionError: ``arm_not_stowed`` if the arm cannot be stowed.
         """
-        reason = self._stow()
+        reason = self._stowed_or_why()
         if reason is None:
             return
-        with contextlib.suppress(MoveFailed):
-            self._call(self.arm.retreat, transient=ARM_DEPENDENCY_CODES)
-        again = self._stow()
+        if self._recover_from_stop() is None:  # no stop: back off along the last path
+            with contextlib.suppress(MoveFailed):
+                self._call(self.arm.retreat, transient=ARM_DEPENDENCY_CODES)
+        again = self._stowed_or_why()
         if again is not None:
             raise MissionError(
                 f"the arm could not be stowed ({again}); the base does not drive with the arm out",
                 code="arm_not_stowed",
             )
+
+    def _stowed_or_why(self) -> str | None:
+        """Stow; None if the arm is stowed with no protective stop latched, else why not."""
+        reason = self._stow()
+        if reason is not None:
+            return reason
+        fault = self._latched_stop()
+        if fault is None:
+            return None
+        log.warning("station %d: stow ended in a protective stop (%s)", self._station, fault)
+        return f"protective stop during the stow: {fault}"
+
+    def _latched_stop(self) -> str | None:
+        """The fault of a protective stop latched and not yet handled, else None."""
+        return None if self.safety is None else self._call(self.safety.protective_stop)
+
+    def _navigate(self, pose: SE2) -> None:
+        """Drive the base to ``pose``; the drive must end with no protective stop latched.
+
+        An arm contact while the base drives (the arm stowed: a part of it beyond the
+        chassis outline the base planner plans, or something the planner did not know of
+        above the chassis) stops the mission: the arm cannot back off along a path it did
+        not take, and the base must not drive on into whatever it touched. The base
+        adapter cancels the drive when the stop fires.
+
+        Raises:
+            MissionError: ``protective_stop`` if a stop latched during the drive.
+            MoveFailed: the base did not get there.
+        """
+        try:
+            self._call(
+                partial(self.base.navigate, pose, self.config.tolerances),
+                transient=BASE_DEPENDENCY_CODES,
+                ready=self._localisation_fresh,
+            )
+        finally:
+            fault = self._latched_stop()
+            if fault is not None:
+                self.protective_stops.append(fault)
+                log.warning("station %d: %s while the base drove", self._station, fault)
+                self._progress(f"protective stop while the base drove: {fault}", "protective_stop")
+                raise MissionError(
+                    f"the arm touched something while the base drove ({fault}); "
+                    "the base stopped there",
+                    code="protective_stop",
+                )
 
     def _move_arm(self, tool: FloatArray, previous_ok: bool) -> str | None:
         """Try the arm moves; ``None`` on success, else the joined failure reasons."""
@@ -1314,10 +1351,8 @@ class MissionRunner:
     def _recover_from_stop(self) -> str | None:
         """After a failed arm move: if a protective stop is latched, record it, unlock and
         back the arm off along its last path (then stow if that fails). Returns the fault."""
-        if self.safety is None:
-            return None
-        fault = self._call(self.safety.protective_stop)
-        if fault is None:
+        fault = self._latched_stop()
+        if fault is None or self.safety is None:
             return None
         self.protective_stops.append(fault)
         log.warning("station %d: %s; backing off and re-planning", self._station, fault)
