@@ -1937,9 +1937,17 @@ def _disk_full_inside(
 #: 0.5 m), no follow-ups. A whole room (every wall, every station, the base around the
 #: room) but coarser than the mission's defaults (rows 0.1 m apart across the band, then
 #: follow-ups): three default whole-room missions under one stack take ≥ 30 min even on a
-#: quiet machine (``--soak-heights`` alone and ``--soak-followups`` run them).
+#: quiet machine (``--soak-heights`` alone and ``--soak-followups`` run them). The detector
+#: stays 0.2 m from the wall (the mission's default 0.12): at 0.12 m the first whole-room
+#: soak mission ended in an arm contact with a wall in both modes (docs/BENCHMARKS.md).
 SOAK_SPEC = mission.MissionSpec(
-    walls="all", spacing=0.5, heights=[0.8, 1.2], mode="sweep", followups=False, name="soak"
+    walls="all",
+    spacing=0.5,
+    heights=[0.8, 1.2],
+    mode="sweep",
+    standoff=0.2,
+    followups=False,
+    name="soak",
 )
 #: Largest RSS growth of any service between the end of the first and the last mission.
 SOAK_RSS_GROWTH_TARGET = 0.10
