@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -129,3 +131,47 @@ def test_no_retreat_along_a_path_the_arm_took_before_the_base_drove() -> None:
     node._last_sent, node._last_sent_base = sent, SE2(1.4, 2.2, 1.7)
     back = ArmPlannerNode._retreat(node, sent.positions[-1])  # type: ignore[arg-type]
     assert np.allclose(back.positions[-1], np.zeros(6))
+
+
+def test_a_new_odometry_epoch_starts_the_collision_world_over() -> None:
+    """The driver restarted: its odom frame restarts, so the octree kept in the old one,
+    the old odometry and the clouds and localised poses placed in it are dropped."""
+    import logging
+    import threading
+    from types import SimpleNamespace
+
+    from amber.common.geometry import SE2
+    from amber.common.history import StampedHistory
+    from amber.common.messages.core import Odometry, PoseWithCovariance
+    from amber.services.arm_planner.node import ArmPlannerNode
+    from amber.services.arm_planner.occupancy_world import OccupancyWorld
+
+    world = OccupancyWorld()
+    wall = np.array([[1.5, y, z] for y in np.arange(-0.3, 0.3, 0.02) for z in (0.9, 1.0)])
+    world.add_cloud(wall, np.array([0.0, 0.0, 1.0]), SE2(0.0, 0.0, 0.0), 1.0)
+    assert world.labels_odom(np.array([[1.5, 0.0, 1.0]])).tolist() == [1]
+    node = SimpleNamespace(
+        ctx=SimpleNamespace(log=logging.getLogger("test")),
+        odom=StampedHistory(capacity=10),
+        _map_lock=threading.Lock(),
+        _map_from_odom=SE2(0.1, 0.0, 0.0),
+        _odom_epoch=None,
+        _odom_epoch_start=-math.inf,
+        _odom_frame_changed=False,
+        clouds={},
+        planner=SimpleNamespace(
+            lock=threading.RLock(), world=world, set_map_from_odom=world.set_map_from_odom
+        ),
+    )
+    node.planner.refresh_world = lambda pose, clear_body=True: None
+    ArmPlannerNode._on_odom(node, Odometry(stamp=2.0, epoch=7))  # type: ignore[arg-type]
+    ArmPlannerNode._on_odom(node, Odometry(stamp=3.0, epoch=7))  # type: ignore[arg-type]
+    assert not node._odom_frame_changed and len(node.odom) == 2
+    ArmPlannerNode._on_odom(node, Odometry(stamp=4.0, epoch=8))  # type: ignore[arg-type]
+    assert node._odom_frame_changed and len(node.odom) == 1 and node._map_from_odom is None
+    # A localised pose of the old frame is not combined with the new frame's odometry.
+    ArmPlannerNode._on_localised(node, PoseWithCovariance(stamp=3.5))  # type: ignore[arg-type]
+    assert node._map_from_odom is None
+    ArmPlannerNode.refresh_environment(node)  # type: ignore[arg-type]
+    assert not node._odom_frame_changed
+    assert world.keyframes == [] and world.labels_odom(np.array([[1.5, 0.0, 1.0]])).tolist() == [-1]

@@ -145,6 +145,11 @@ class ArmPlannerNode:
         self._map_from_odom_stamp = -1.0
         self._base_twist = (0.0, 0.0)
         self._map_lock = threading.Lock()
+        self._odom_epoch: int | None = None
+        # Sim time the current odometry epoch began (clouds older than it were placed in
+        # the previous odom frame) and whether the octree still holds that frame.
+        self._odom_epoch_start = -math.inf
+        self._odom_frame_changed = False
         self.trajectory_pub = publisher_for(
             ctx.session, ctx.keys.robot, topic("sim/cmd/arm_trajectory")
         )
@@ -179,10 +184,28 @@ class ArmPlannerNode:
         latest(message)
 
     def _on_odom(self, message: Odometry) -> None:
+        if self._odom_epoch is not None and message.epoch != self._odom_epoch:
+            # The driver restarted and its odom frame with it: the old frame's poses, the
+            # map → odom built on them and the octree (kept in odom) mean nothing in the
+            # new one. The octree is cleared at the next refresh (this callback must not
+            # wait for a plan holding the planner's lock).
+            self.ctx.log.warning(
+                "odometry epoch %d -> %d: the driver restarted; the collision world starts over",
+                self._odom_epoch,
+                message.epoch,
+            )
+            self.odom.clear()
+            with self._map_lock:
+                self._map_from_odom = None
+            self._odom_epoch_start = message.stamp
+            self._odom_frame_changed = True
+        self._odom_epoch = message.epoch
         self.odom.add(message.stamp, SE2.from_pose(message.pose.pose))
         self._base_twist = (message.twist.twist.linear.x, message.twist.twist.angular.z)
 
     def _on_localised(self, message: PoseWithCovariance) -> None:
+        if message.stamp < self._odom_epoch_start:
+            return  # localised against the previous odom frame
         # map → odom = (map → base) ∘ (odom → base)⁻¹ at the localisation's stamp.
         odom = self.odom.nearest(message.stamp)
         if odom is not None:
@@ -207,6 +230,10 @@ class ArmPlannerNode:
         The localisation's newest ``map → odom`` re-anchors the ``odom``-frame octree in
         ``map`` first (no re-insertion: a correction costs nothing). ``clear_body``: see
         :meth:`ArmPlanner.refresh_world`."""
+        if self._odom_frame_changed:
+            self._odom_frame_changed = False
+            with self.planner.lock:
+                self.planner.world.clear()
         with self._map_lock:
             correction = self._map_from_odom
         if correction is not None:
@@ -215,6 +242,9 @@ class ArmPlannerNode:
             count = latest.count
             cloud = latest.get()
             if cloud is None or count == self._clouds_used[frame]:
+                continue
+            if cloud.stamp < self._odom_epoch_start:
+                self._clouds_used[frame] = count  # taken in the previous odom frame
                 continue
             odom = self.odom.nearest(cloud.stamp)
             if odom is None:

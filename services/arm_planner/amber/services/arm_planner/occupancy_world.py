@@ -334,11 +334,13 @@ class OccupancyWorld:
         return len(unknown)
 
     def clear(self) -> None:
-        """Forget everything."""
+        """Forget everything (e.g. the odom frame restarted)."""
         self.keyframes.clear()
         self.tree = self._new_tree()
+        self._dropped_since_rebuild = 0
         self.version += 1
         self.stats.keyframes = 0
+        self.stats.octree_nodes = 0
 
     # -- octree -----------------------------------------------------------------------
 
