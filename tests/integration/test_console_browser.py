@@ -165,21 +165,24 @@ def test_mission_from_the_console_page(
         )
 
         # Progress updates arrive while it runs; the wall's heatmap fills.
+        # Points that end unreachable or skipped count as done but leave no reading,
+        # so the heatmap is checked against the measured count, not the done count.
         def measured() -> int:
-            done = browser.find_element(By.ID, "progress-counts").get_attribute("data-done")
-            return int(done or 0)
+            count = browser.find_element(By.ID, "progress-counts").get_attribute("data-measured")
+            return int(count or 0)
 
         wait_for(lambda: text_of(browser, "progress-text").startswith(MISSION_ID), 60, "progress")
         first = text_of(browser, "progress-text")
         wait_for(lambda: measured() >= 1, MISSION_TIMEOUT_S, "a first reading")
         wait_for(lambda: measured() >= 3, MISSION_TIMEOUT_S, "three readings")
         assert text_of(browser, "progress-text") != first or measured() >= 3
-        heatmap = wait_for(
-            lambda: browser.find_elements(By.CSS_SELECTOR, '#heatmaps [data-wall="1"]'),
-            30,
-            "the wall 1 heatmap",
-        )[0]
-        assert int(heatmap.get_attribute("data-measured") or 0) >= 3
+
+        def heatmap_measured() -> int:
+            figures = browser.find_elements(By.CSS_SELECTOR, '#heatmaps [data-wall="1"]')
+            return int(figures[0].get_attribute("data-measured") or 0) if figures else 0
+
+        # The heatmap redraws on the next animation frame after the readings arrive.
+        wait_for(lambda: heatmap_measured() >= 3, 30, "three measured cells in the wall 1 heatmap")
         canvas_pixels = browser.execute_script(
             "const c = document.querySelector('#heatmaps [data-wall=\"1\"] canvas');"
             "const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;"

@@ -188,6 +188,7 @@ function showProgress(p) {
     `${(100 * p.fraction).toFixed(1)} % — ${doneOf(p.points)}/${p.points.planned} points: ` +
     `measured ${p.points.measured}, unreachable ${p.points.unreachable}, skipped ${p.points.skipped}`;
   $("progress-counts").dataset.done = String(doneOf(p.points));
+  $("progress-counts").dataset.measured = String(p.points.measured);
   const listed = state.missions.find((m) => m.mission_id === p.mission_id);
   if (!listed || listed.state !== p.state) {
     refreshMissions();
