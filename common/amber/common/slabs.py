@@ -88,16 +88,30 @@ def _turns_left(p: tuple[float, float], q: tuple[float, float], r: tuple[float, 
     return (q[0] - p[0]) * (r[1] - q[1]) - (q[1] - p[1]) * (r[0] - q[0]) > 0.0
 
 
+#: Margin of the bounding-box test that skips a (segment, box) pair, m: far above the
+#: slab method's rounding (~1e-15 m), so a skipped pair is one the exact method finds empty.
+_CULL_MARGIN = 1e-6
+
+
 @lru_cache(maxsize=64)
 def _slab_arrays(
     slabs: tuple[WallSlab, ...],
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Box centres (B, 3), cos/sin of yaw (B,), half extents (B, 3) of ``slabs`` (cached)."""
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Box centres (B, 3), cos/sin of yaw (B,), half extents (B, 3) of ``slabs``, and
+    their axis-aligned bounding boxes in ``map`` (B, 3) low and high corners (cached)."""
     centers = np.array([[s.center[0], s.center[1], s.height / 2.0] for s in slabs])
     cos_yaw = np.array([math.cos(s.yaw) for s in slabs])
     sin_yaw = np.array([math.sin(s.yaw) for s in slabs])
     half = np.array([[s.length / 2.0, s.thickness / 2.0, s.height / 2.0] for s in slabs])
-    return centers, cos_yaw, sin_yaw, half
+    reach = np.stack(
+        [
+            np.abs(cos_yaw) * half[:, 0] + np.abs(sin_yaw) * half[:, 1],
+            np.abs(sin_yaw) * half[:, 0] + np.abs(cos_yaw) * half[:, 1],
+            half[:, 2],
+        ],
+        axis=1,
+    )
+    return centers, cos_yaw, sin_yaw, half, centers - reach, centers + reach
 
 
 def path_lengths_in_slabs(
@@ -107,7 +121,13 @@ def path_lengths_in_slabs(
 
     Each box is clipped with the slab method in its own frame, giving a parameter
     interval per (segment, box); overlapping intervals (wall corners) are merged before
-    summing. Vectorised over segments and boxes.
+    summing. Vectorised over segments, one box at a time.
+
+    Why it is fast: a segment crosses one or two of a room's boxes, so the pairs whose
+    bounding boxes do not overlap are skipped (they would clip to an empty interval),
+    and the union's sort runs only for the segments with two or more intervals (one
+    interval is its own union). Both shortcuts give the same floating-point result as
+    clipping every pair and sorting every segment.
 
     Args:
         points: (N, 3) or (3,) segment starts, m, ``map``.
@@ -119,46 +139,55 @@ def path_lengths_in_slabs(
     n = len(p)
     if not slabs or n == 0:
         return np.zeros(n)
-    centers, cos_yaw, sin_yaw, half = _slab_arrays(tuple(slabs))
+    centers, cos_yaw, sin_yaw, half, box_lo, box_hi = _slab_arrays(tuple(slabs))
     direction = q - p  # (N, 3)
-    rel = p[:, None, :] - centers[None, :, :]  # (N, B, 3)
-    # Into each box's frame (rotation by −yaw about z).
-    origin = np.stack(
-        [
-            cos_yaw * rel[..., 0] + sin_yaw * rel[..., 1],
-            -sin_yaw * rel[..., 0] + cos_yaw * rel[..., 1],
-            rel[..., 2],
-        ],
-        axis=-1,
-    )
-    dx, dy, dz = direction[:, None, 0], direction[:, None, 1], direction[:, None, 2]
-    velocity = np.stack(
-        [
-            cos_yaw * dx + sin_yaw * dy,
-            -sin_yaw * dx + cos_yaw * dy,
-            np.broadcast_to(dz, origin.shape[:2]),
-        ],
-        axis=-1,
-    )
-    parallel = np.abs(velocity) < 1e-15
-    safe = np.where(parallel, 1.0, velocity)
-    t1 = (-half[None] - origin) / safe
-    t2 = (half[None] - origin) / safe
-    inside = np.abs(origin) <= half[None]
-    lo = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2))
-    hi = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2))
-    starts = np.maximum(lo.max(axis=-1), 0.0)  # (N, B)
-    ends = np.minimum(hi.min(axis=-1), 1.0)
-    empty = ends <= starts
-    starts = np.where(empty, 1.0, starts)
-    ends = np.where(empty, 1.0, ends)
-    # Union of intervals: sort by start; each interval adds what lies beyond the running end.
-    order = np.argsort(starts, axis=1)
-    s_sorted = np.take_along_axis(starts, order, axis=1)
-    e_sorted = np.take_along_axis(ends, order, axis=1)
-    running_end = np.maximum.accumulate(e_sorted, axis=1)
-    previous_end = np.concatenate([np.full((n, 1), -np.inf), running_end[:, :-1]], axis=1)
-    covered = np.clip(e_sorted - np.maximum(s_sorted, previous_end), 0.0, None).sum(axis=1)
+    seg_lo = np.minimum(p, q) - _CULL_MARGIN
+    seg_hi = np.maximum(p, q) + _CULL_MARGIN
+    b_count = len(centers)
+    # Empty intervals are [1, 1] (they sort last and add nothing to the union).
+    starts = np.ones((n, b_count))
+    ends = np.ones((n, b_count))
+    for b in range(b_count):
+        near = np.flatnonzero(np.all((seg_lo <= box_hi[b]) & (seg_hi >= box_lo[b]), axis=1))
+        if len(near) == 0:
+            continue
+        rel = p[near] - centers[b]
+        d = direction[near]
+        c, s = cos_yaw[b], sin_yaw[b]
+        # Into the box's frame (rotation by −yaw about z).
+        origin = (c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2])
+        velocity = (c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2])
+        lo_max = np.full(len(near), -np.inf)
+        hi_min = np.full(len(near), np.inf)
+        for o, v, h in zip(origin, velocity, half[b], strict=True):
+            parallel = np.abs(v) < 1e-15
+            safe = np.where(parallel, 1.0, v)
+            t1 = (-h - o) / safe
+            t2 = (h - o) / safe
+            inside = np.abs(o) <= h
+            lo = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2))
+            hi = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2))
+            lo_max = np.maximum(lo_max, lo)
+            hi_min = np.minimum(hi_min, hi)
+        first = np.maximum(lo_max, 0.0)
+        last = np.minimum(hi_min, 1.0)
+        empty = last <= first
+        starts[near, b] = np.where(empty, 1.0, first)
+        ends[near, b] = np.where(empty, 1.0, last)
+    covered = (ends - starts).sum(axis=1)
+    several = np.flatnonzero(np.count_nonzero(ends > starts, axis=1) > 1)
+    if len(several):
+        # Union of intervals: sort by start; each adds what lies beyond the running end.
+        order = np.argsort(starts[several], axis=1)
+        s_sorted = np.take_along_axis(starts[several], order, axis=1)
+        e_sorted = np.take_along_axis(ends[several], order, axis=1)
+        running_end = np.maximum.accumulate(e_sorted, axis=1)
+        previous_end = np.concatenate(
+            [np.full((len(several), 1), -np.inf), running_end[:, :-1]], axis=1
+        )
+        covered[several] = np.clip(e_sorted - np.maximum(s_sorted, previous_end), 0.0, None).sum(
+            axis=1
+        )
     return np.asarray(covered * np.linalg.norm(direction, axis=1), dtype=np.float64)
 
 

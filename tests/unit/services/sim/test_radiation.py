@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from amber.common.slabs import path_length_in_slabs_scalar
 from amber.common.world import load_world, point_in_polygon
 from amber.services.sim.radiation import (
     PointSource,
@@ -187,3 +188,31 @@ def test_counts_are_poisson_and_seedable() -> None:
     assert counts_to_dose_rate(100, dwell, sensitivity_cps_per_usv_h=sensitivity) == pytest.approx(
         2.0
     )
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.sampled_from(["l_room", "tilted_room"]), st.integers(0, 2**32 - 1))
+def test_chords_equal_the_per_box_clip(name: str, seed: int) -> None:
+    # The vectorised chords skip (segment, box) pairs whose bounding boxes miss and sort
+    # only segments with several intervals; they must equal clipping every box one by one
+    # (rotated boxes in tilted_room, overlapping corner boxes, segments starting in walls).
+    room = load_world(ROOT / f"worlds/{name}.toml").room
+    slabs = wall_slabs(room)
+    xs = [p[0] for p in room.outline]
+    ys = [p[1] for p in room.outline]
+    rng = np.random.default_rng(seed)
+
+    def anywhere(n: int) -> np.ndarray:
+        return np.column_stack(
+            [
+                rng.uniform(min(xs) - 0.4, max(xs) + 0.4, n),
+                rng.uniform(min(ys) - 0.4, max(ys) + 0.4, n),
+                rng.uniform(-0.2, 2.4, n),
+            ]
+        )
+
+    starts = anywhere(200)
+    ends = np.concatenate([anywhere(100), starts[100:] + rng.normal(0.0, 0.2, (100, 3))])
+    chords = path_lengths_in_slabs(starts, ends, slabs)
+    one_by_one = [path_length_in_slabs_scalar(p, q, slabs) for p, q in zip(starts, ends)]
+    np.testing.assert_allclose(chords, one_by_one, rtol=1e-9, atol=1e-12)

@@ -450,6 +450,11 @@ class _Context:
             ]
         ).reshape(-1, 3)
         self._cache: dict[bytes, tuple[FloatArray, FloatArray, FloatArray]] = {}
+        # Fits and births already computed in this estimation, by (source walls, start θ):
+        # a round that changes nothing repeats the previous round's last birth, split,
+        # merge and death trials from the same model, and these are deterministic.
+        self.fits: dict[tuple[tuple[int, ...], bytes], _Fit] = {}
+        self.births: dict[tuple[tuple[int, ...], bytes], _Fit | None] = {}
 
     def _regions(self) -> dict[int, tuple[float, float, float, float]]:
         """Per seen wall: (u_lo, u_hi, z_lo, z_hi) where its sources may lie."""
@@ -731,6 +736,14 @@ class PoissonMLEstimator:
 
     def _birth(self, ctx: _Context, fit: _Fit) -> _Fit | None:
         """The best candidate atom near the largest residuals, refined by the full fit."""
+        key = (tuple(fit.walls), fit.theta.tobytes())
+        if key not in ctx.births:
+            born = self._new_birth(ctx, fit)
+            ctx.births[key] = born
+            return born
+        return ctx.births[key]
+
+    def _new_birth(self, ctx: _Context, fit: _Fit) -> _Fit | None:
         cfg = self.config
         model = _Model(ctx, fit.walls)
         lam = model.rates(fit.theta)
@@ -961,6 +974,10 @@ class PoissonMLEstimator:
         model = _Model(ctx, walls)
         lo, hi = model.bounds()
         x0 = np.clip(theta, lo + 1e-9, hi - 1e-9)
+        key = (tuple(walls), x0.tobytes())
+        done = ctx.fits.get(key)
+        if done is not None:
+            return done
         counts = ctx.counts
         prior = self.config.attenuation_prior
 
@@ -989,7 +1006,9 @@ class PoissonMLEstimator:
         )
         x = np.asarray(solution.x, dtype=np.float64)
         objective = self._objective(model, x)
-        return _Fit(walls, x, objective, objective + model.size * self._log_n)
+        fit = _Fit(list(walls), x, objective, objective + model.size * self._log_n)
+        ctx.fits[key] = fit
+        return fit
 
     def _fisher(self, model: _Model, theta: FloatArray) -> FloatArray:
         _, grads = model.rates_and_jacobian(theta)
