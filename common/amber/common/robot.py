@@ -39,8 +39,18 @@ ARM_VELOCITY_LIMIT = np.full(6, math.pi)
 ARM_ACCELERATION_LIMIT = np.full(6, 4.0)
 """Joint acceleration limits used for time parameterisation, rad/s² (conservative)."""
 
-ARM_HOME = np.array([0.0, -1.9, 2.2, -0.3, 1.5708, 0.0])
-"""Stowed configuration: tool tucked above the chassis, rad."""
+ARM_HOME = np.array([0.0, -2.25, 1.55, -0.9, 1.5708, 0.0])
+"""Stowed configuration, rad: upper arm leaning back, forearm folded over it, the detector
+pointing up above the pedestal. Every part of the arm (the detector included) lies inside
+the chassis footprint (``BaseGeometry.footprint``, 8 cm in from its outline) and above
+the chassis, because the base planner plans the chassis outline only: an arm that sticks
+out of it while the base drives is swept through whatever the planner kept the chassis
+clear of. It also lies in space the depth cameras see from the stow: leaning the upper
+arm further back (shoulder lift below about -2.3 rad) puts it in the mast camera's blind
+spot below the mast, where unknown cells (``unknown_is_occupied``) next to the arm make
+every plan from the stow start "in collision". (The earlier stow,
+``[0, -1.9, 2.2, -0.3, 1.5708, 0]``, held the probe 0.66 m ahead of ``base_link``, 0.2 m
+beyond the chassis front: a base turning near a wall pushed it into the wall.)"""
 
 
 @dataclass(frozen=True)

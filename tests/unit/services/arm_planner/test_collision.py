@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 
+from amber.common.robot import BASE
 from amber.services.arm_planner.collision import CollisionModel
 from amber.services.arm_planner.core import ArmPlanner
 
@@ -13,6 +15,24 @@ from .scene import facing_wall, wall_cloud
 def test_home_is_collision_free(planner: ArmPlanner) -> None:
     assert planner.collision.contacts(planner.arm.home) == []
     assert planner.collision.is_valid(planner.arm.home)
+
+
+def test_stowed_arm_lies_inside_the_chassis_footprint(planner: ArmPlanner) -> None:
+    """The base planner plans the chassis outline only, so the base drives only with the
+    whole arm (detector included) over the chassis: every point of every arm body's
+    collision shape at the stow, inside the footprint by a margin and above the chassis."""
+    collision = planner.collision
+    pin.forwardKinematics(planner.arm.model, collision.data, planner.arm.home)
+    points = np.vstack(
+        [
+            local @ collision.data.oMi[joint].rotation.T + collision.data.oMi[joint].translation
+            for joint, local in collision._link_points()
+        ]
+    )
+    margin = 0.07
+    assert np.all(np.abs(points[:, 0]) <= BASE.length / 2 - margin)
+    assert np.all(np.abs(points[:, 1]) <= BASE.width / 2 - margin)
+    assert points[:, 2].min() > BASE.chassis_top + 0.2
 
 
 def test_arm_pointing_down_hits_the_chassis(planner: ArmPlanner) -> None:

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from amber.common.geometry import SE2
+from amber.common.geometry import SE2, se2_to_matrix3d
 from amber.common.robot import DEPTH_SENSORS, DepthMount
 from amber.common.world import parse_world
 from amber.services.arm_planner.core import ArmPlanner, ArmPlannerConfig
@@ -142,10 +142,22 @@ def test_a_plan_into_unseen_space_is_refused_until_the_cameras_have_seen_it() ->
         planner.plan(goal_pose=goal, start=planner.arm.home)
     look(sim, planner, STATION_A)
     result = planner.plan(goal_pose=goal, start=planner.arm.home)
-    # Every state it will execute lies in seen space: the whole sweep is known.
-    body = np.vstack([planner._body_points(q, STATION_A) for q in result.trajectory.positions[::3]])
-    body = body[body[:, 2] > planner.world.config.floor_margin + 0.02]
-    assert np.count_nonzero(planner.world.labels_odom(body) == -1) == 0
+    # Every state it will execute keeps the environment padding from the unseen voxels
+    # (the octree's unknown cells as boxes, minus the chassis'), checked on the
+    # time-parameterised samples the sim will execute, not on the planner's path checks.
+    # (The arm's bounding capsules are fatter than its collision shapes and may graze an
+    # unseen voxel next to the stow that its own links hide from the cameras.)
+    world = planner.world
+    shoulder_odom = np.append(STATION_A.apply(planner._shoulder[None, :2])[0], planner._shoulder[2])
+    cells, labels = world._region_labels(shoulder_odom)
+    unknown = cells[labels == -1]
+    unknown_base = np.column_stack([STATION_A.inverse().apply(unknown[:, :2]), unknown[:, 2]])
+    unseen = unknown[~planner.collision.on_fixed_bodies(unknown_base, 0.05)]
+    unseen = unseen[unseen[:, 2] > world.config.floor_margin + world.config.resolution]
+    assert len(unseen) > 1000  # the room beyond the cameras' view is still unknown
+    base_from_odom = np.linalg.inv(se2_to_matrix3d(STATION_A))
+    planner.collision.set_environment_cells(unseen, base_from_odom, world.config.resolution)
+    assert not any(planner.collision.in_collision(q) for q in result.trajectory.positions)
 
 
 def test_a_localisation_correction_moves_no_cell_relative_to_the_base_and_costs_nothing() -> None:

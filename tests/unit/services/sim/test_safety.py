@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from amber.common.robot import ARM_HOME, DEPTH_SENSORS
+from amber.common.robot import ARM_HOME, BASE, DEPTH_SENSORS
 from amber.services.sim.core import SimConfig, Simulation
 from amber.services.sim.errors import TrajectoryError
 
@@ -109,3 +109,22 @@ def test_an_obstacle_no_sensor_sees_still_stops_the_arm() -> None:
     status = sim.safety_status()
     assert status.protective_stop and "obstacle_0" in status.fault
     assert -0.01 < status.min_arm_clearance_m <= 0.0
+
+
+def test_a_base_turning_in_place_beside_a_wall_keeps_the_stowed_arm_clear() -> None:
+    """The base planner keeps the chassis outline clear of walls and lets the base turn in
+    place wherever its circumscribed circle clears them: a stowed arm inside that outline
+    then clears the wall too. (The first stow held the probe 0.2 m beyond the chassis
+    front, and a base turning in a corner touched the wall with it.)"""
+    gap = 0.03  # the circumscribed circle 3 cm from the east wall's inner face (x = 6)
+    sim = facing_east_wall(6.0 - BASE.circumscribed_radius - gap)
+    sim.set_arm_configuration(ARM_HOME)
+    turn_s = 2 * np.pi / 1.0 + 1.0
+    while sim.time < turn_s:
+        sim.set_base_velocity(0.0, 1.0)  # a full turn at 1 rad/s (the watchdog wants commands)
+        sim.advance(0.05)
+    status = sim.safety_status()
+    assert abs(sim.base_pose()[0] - (6.0 - BASE.circumscribed_radius - gap)) < 0.02
+    assert status.arm_contacts == 0 and not status.protective_stop
+    # The stowed arm lies 8 cm inside the outline: its clearance is the chassis' and more.
+    assert status.min_arm_clearance_m > gap + 0.05
