@@ -51,6 +51,13 @@ def build_parser() -> argparse.ArgumentParser:
         pass
     else:
         add_scan_args(parser)
+    parser.add_argument(
+        "--map",
+        type=Path,
+        default=None,
+        help="occupancy map (map_server YAML) the localisation and base planner use "
+        "(default: maps/<world name>.yaml, explored by SLAM first if missing)",
+    )
     parser.add_argument("--out", type=Path, default=Path("results"), help="results directory")
     parser.add_argument(
         "--rtf",
@@ -255,7 +262,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     world = load_world(world_path)
     specs = available_processes()
-    map_path = ensure_map(world_path, world.name) if len(specs) > 1 else map_path_for(world.name)
+    if args.map is not None:
+        if not args.map.is_file():
+            print(f"amber demo: no map file {args.map}", file=sys.stderr)
+            return 2
+        map_path = args.map.resolve()
+    elif len(specs) > 1:
+        map_path = ensure_map(world_path, world.name)
+    else:
+        map_path = map_path_for(world.name)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     context = LaunchContext(
         world=world,

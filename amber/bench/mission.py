@@ -1,11 +1,16 @@
 """Benchmark of the whole scan mission: the full stack as ``amber demo`` runs it.
 
-``amber bench mission [--json] [--world W] [--spacing M] [--walls all|IDS] [--rtf R]``
+``amber bench mission [--json] [--world W] [--spacing M] [--walls all|IDS] [--rtf R]
+[--map M | --oracle-map]``
 
 Starts every service under the supervisor (via :func:`amber.demo.main`, into a fresh
 results directory), runs the mission to its end, then reads the results store and the
 report's ``summary.json``. The world's true sources are used for the evaluation only
 (the demo's report scores the estimate against them; the pipeline never reads them).
+The stack runs on the world's map (``maps/<world>.yaml``, built by SLAM exploration),
+on ``--map M``, or with ``--oracle-map`` on the known-pose map built first from the sim's
+true poses (evaluation only: the side-by-side for the explored map; ``map`` in the figures
+says which).
 
 Figures:
 
@@ -179,6 +184,18 @@ def _scan_flags(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def _build_oracle_map(world_path: Path, yaml_path: Path) -> Path:
+    """The known-pose map of the world at ``world_path`` saved to ``yaml_path`` (the
+    mapping bench's oracle; evaluation only, it places the sim at true poses)."""
+    from amber.bench.mapping import oracle_map
+    from amber.common.occupancy import save_map
+    from amber.common.world import load_world
+
+    yaml_path.parent.mkdir(parents=True, exist_ok=True)
+    save_map(oracle_map(load_world(world_path), seed=1), yaml_path)
+    return yaml_path
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the benchmark; prints one JSON object with ``--json``."""
     parser = argparse.ArgumentParser(prog="amber bench mission", description=__doc__)
@@ -199,6 +216,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--out", type=Path, default=None, help="results/log directory (default: a temp dir)"
     )
+    maps = parser.add_mutually_exclusive_group()
+    maps.add_argument(
+        "--map", type=Path, default=None, help="map YAML for the stack (default: the demo's)"
+    )
+    maps.add_argument(
+        "--oracle-map",
+        action="store_true",
+        help="evaluation only: run on the known-pose map (teleported lidar sweeps from the "
+        "sim's true poses, amber.mapbuild.oracle) built first into the output directory, to "
+        "compare against the explored map side by side",
+    )
     args = parser.parse_args(list(argv) if argv is not None else None)
 
     from amber import demo
@@ -209,6 +237,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         base = args.out or Path(stack.enter_context(tempfile.TemporaryDirectory()))
         results_dir, log_dir = base / "results", base / "logs"
         world = args.world if args.world.exists() else ROOT / args.world
+        map_path: Path | None = args.map
+        if args.oracle_map:
+            map_path = _build_oracle_map(world, base / "oracle_map.yaml")
         started = time.monotonic()
         # The demo prints its report to stdout; keep stdout for the one JSON object.
         with contextlib.redirect_stdout(sys.stderr):
@@ -226,6 +257,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "--log-dir",
                     str(log_dir),
                     *_scan_flags(args),
+                    *([] if map_path is None else ["--map", str(map_path)]),
                 ]
             )
         bench_wall = time.monotonic() - started
@@ -240,6 +272,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 1
         result = {
             "world": world.stem,
+            "map": "oracle" if args.oracle_map else str(map_path or "default"),
             "spacing": args.spacing,
             "rtf": demo.DEFAULT_RTF if args.rtf is None else format_real_time_factor(args.rtf),
             **figures(results_dir, mission_id),
