@@ -16,6 +16,7 @@ joint-state updates take only a small lock of their own.
 from __future__ import annotations
 
 import importlib.util
+import logging
 import threading
 import time
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ from amber.common.params import require
 from amber.common.registry import Registry
 from amber.common.robot import ARM_JOINTS
 from amber.services.arm_planner.collision import (
+    ENVIRONMENT,
     CollisionModel,
     EnvironmentStats,
     depth_sensor_transform,
@@ -60,6 +62,8 @@ from amber.services.arm_planner.timing import (
     TrapezoidalParameterization,
     limit_ratio,
 )
+
+log = logging.getLogger(__name__)
 
 PATH_PLANNERS: Registry[PathPlanner] = Registry("arm path planner")
 """Path planner slot: factories ``(ArmPlanner) -> PathPlanner``, built in this order (a
@@ -136,6 +140,14 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             that reach them but are no obstacle (the floor is its own half-space), m.
         seed: Seed of the IK restarts and RRT-Connect sampling.
         servo: The detector servo (``srv/servo``, :mod:`.servo`).
+        start_repair_radii: A start that collides with the environment only (a voxel the
+            cameras added within ``environment_padding`` of the arm after the last plan
+            ended there) is repaired, like MoveIt's ``FixStartStateCollision`` adapter:
+            random states within each of these joint-space radii in turn (largest joint
+            offset, rad) are tried, and the valid one closest to the start becomes the
+            plan's start, reached by a short rest-to-rest move first. Empty: never repair
+            (the plan fails with ``collision``). Self or floor contacts are never repaired.
+        start_repair_samples: Random states tried per radius.
     """
 
     environment_padding: float = 0.02
@@ -152,8 +164,17 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     floor_margin: float = 0.03
     seed: int = 0
     servo: ServoConfig = msgspec.field(default_factory=ServoConfig)
+    start_repair_radii: tuple[float, ...] = (0.01, 0.02, 0.05)
+    start_repair_samples: int = 64
 
     def __post_init__(self) -> None:
+        require(
+            all(r > 0 for r in self.start_repair_radii)
+            and list(self.start_repair_radii) == sorted(self.start_repair_radii),
+            "start_repair_radii",
+            "must be > 0 and increasing",
+        )
+        require(self.start_repair_samples >= 1, "start_repair_samples", "must be >= 1")
         for name in ("environment_padding", "self_padding", "robot_filter_margin"):
             require(getattr(self, name) >= 0, name, "must be >= 0")
         for name in ("voxel_size", "validation_resolution", "sample_dt"):
@@ -186,6 +207,19 @@ class PlanResult:
         return len(self.path.segment_ends) if self.path.segment_ends else 1
 
 
+def _after_escape(escape: TimedTrajectory, main: TimedTrajectory) -> TimedTrajectory:
+    """``escape`` then ``main`` as one trajectory (both start and end at rest, so the
+    joint is continuous in position and velocity)."""
+    offset = escape.times[-1]
+    return TimedTrajectory(
+        times=np.concatenate([escape.times, main.times[1:] + offset]),
+        positions=np.vstack([escape.positions, main.positions[1:]]),
+        velocities=np.vstack([escape.velocities, main.velocities[1:]]),
+        accelerations=np.vstack([escape.accelerations, main.accelerations[1:]]),
+        method=main.method,
+    )
+
+
 def _cut_at_last_pose(path: PlannedPath) -> PlannedPath:
     """``path`` up to the waypoint of the last via pose it reached."""
     end = path.segment_ends[-1] + 1
@@ -214,6 +248,7 @@ class ArmPlanner:
         )
         self.ik = LevenbergMarquardtIK(self.arm, self.collision, seed_rng=seed)
         self.seed = seed
+        self._repairs = 0
         self.planners: dict[str, PathPlanner] = {}
         for name in PATH_PLANNERS.names():
             self.planners[name] = PATH_PLANNERS.create(name, self)
@@ -450,6 +485,9 @@ class ArmPlanner:
             if not self.arm.within_limits(start_q):
                 raise CollisionError("start configuration is outside the joint limits")
             began = time.perf_counter()
+            escape_from: FloatArray | None = None
+            if not self.collision.is_valid(start_q):
+                escape_from, start_q = start_q, self._repaired_start(start_q)
             problem = PlanningProblem(
                 start=start_q,
                 goal_q=None if goal_q is None else np.asarray(goal_q, dtype=np.float64),
@@ -460,9 +498,48 @@ class ArmPlanner:
             path, trajectory, timings = self._plan_validated(
                 self.planners[planner], problem, planner, tool_speed, allow_partial
             )
+            if escape_from is not None:
+                trajectory = _after_escape(
+                    self.trapezoidal.parameterize(np.vstack([escape_from, start_q])), trajectory
+                )
+                path.details["start_repair_rad"] = float(np.max(np.abs(start_q - escape_from)))
             timings["total_s"] = time.perf_counter() - began
         return PlanResult(
             path=path, trajectory=trajectory, goal_q=path.waypoints[-1].copy(), timings=timings
+        )
+
+    def _repaired_start(self, start: FloatArray) -> FloatArray:
+        """The valid state nearest ``start`` among random ones within the repair radii.
+
+        Only a start whose contacts are all with the environment is repaired: the arm
+        stands where the last validated plan left it, and a voxel seen since then lies
+        within the padding of it (the true clearance is still positive, else a protective
+        stop would have latched). The short move to the repaired state is the only motion
+        not checked against the collision world; it is at most the radius that found it.
+
+        Raises:
+            CollisionError: self or floor contacts, or no valid state within the radii.
+        """
+        contacts = self.collision.contacts(start)
+        if not self.config.start_repair_radii or any(ENVIRONMENT not in pair for pair in contacts):
+            raise CollisionError(f"start configuration is in collision: {contacts}")
+        rng = np.random.default_rng([self.seed, self._repairs])
+        self._repairs += 1
+        for radius in self.config.start_repair_radii:
+            offsets = rng.uniform(-radius, radius, size=(self.config.start_repair_samples, 6))
+            # Nearest first: the first valid candidate is the closest of this radius.
+            for offset in offsets[np.argsort(np.max(np.abs(offsets), axis=1))]:
+                candidate = start + offset
+                if self.arm.within_limits(candidate) and self.collision.is_valid(candidate):
+                    log.info(
+                        "start in collision with the environment (%s): repaired by %.3f rad",
+                        contacts,
+                        float(np.max(np.abs(offset))),
+                    )
+                    return np.asarray(candidate, dtype=np.float64)
+        raise CollisionError(
+            f"start configuration is in collision: {contacts} (no valid state within "
+            f"{self.config.start_repair_radii[-1]} rad)"
         )
 
     def _plan_validated(

@@ -29,7 +29,6 @@ unreachable with every attempt's reason — never with a copied value.
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import logging
 import math
@@ -1270,8 +1269,10 @@ class MissionRunner:
         if reason is None:
             return
         if self._recover_from_stop() is None:  # no stop: back off along the last path
-            with contextlib.suppress(MoveFailed):
+            try:
                 self._call(self.arm.retreat, transient=ARM_DEPENDENCY_CODES)
+            except MoveFailed as exc:
+                log.warning("station %d: no back-off before the stow (%s)", self._station, exc)
         again = self._stowed_or_why()
         if again is not None:
             raise MissionError(
