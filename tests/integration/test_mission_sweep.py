@@ -89,7 +89,11 @@ def test_one_wall_section_is_swept_at_constant_speed(stack: Stack, tmp_path: Pat
     speeds = np.linalg.norm(end - start, axis=1) / np.array([r["dwell_s"] for r in readings])
     along = np.array([wall.along(p) for p in mid_xy])
     section = [p.u for p in plan.points if p.point_id in set(station.point_ids)]
-    inner = near & (along > min(section) + 0.08) & (along < max(section) - 0.08)
+    # Readings taken standing (at a sweep's first pose while its trajectory is planned;
+    # where a cut sweep resumes mid-row, that is inside the row) are no sweep: the detector
+    # did not move during them.
+    moving = np.linalg.norm(end - start, axis=1) > 1e-3
+    inner = near & moving & (along > min(section) + 0.08) & (along < max(section) - 0.08)
     assert inner.sum() >= 5
     assert np.median(speeds[inner]) == np.clip(np.median(speeds[inner]), 0.9 * SPEED, 1.1 * SPEED)
     # Every planned point of the section has a row, measured from its cell's readings.
