@@ -250,3 +250,17 @@ def test_an_object_that_arrives_in_a_settled_view_is_integrated() -> None:
     for _ in range(planner.world.settle_clouds):
         look(boxed, planner, STATION_A, (FRONT,))
     assert planner.world.labels(top)[0] == 1
+
+
+def test_the_stow_is_never_blocked_by_the_unseen_space_it_hides() -> None:
+    """Nothing seen yet (every cell unknown, as after a rebuild forgot the arm's body marks)
+    and the arm out: the stow is still a valid goal, the rest of the unseen space is not."""
+    reach = down_at(0.75, 0.0, 0.8)
+    for stowed_arm_is_robot in (True, False):
+        planner = ArmPlanner(ArmPlannerConfig(stowed_arm_is_robot=stowed_arm_is_robot), seed=5)
+        out = planner.solve_ik(reach, seed=planner.arm.home)[0].q if stowed_arm_is_robot else None
+        planner.refresh_world(STATION_A, planner.arm.home, clear_body=False)
+        assert planner.world.stats.last_cells_unknown > 10_000
+        assert planner.collision.is_valid(planner.arm.home) == stowed_arm_is_robot
+        if out is not None:
+            assert not planner.collision.is_valid(out)  # the unseen space ahead is refused

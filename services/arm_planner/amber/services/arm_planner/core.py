@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import msgspec
 import numpy as np
 import pinocchio as pin
+from numpy.typing import NDArray
 
 from amber.common.geometry import SE2, se2_to_matrix3d
 from amber.common.params import require
@@ -148,6 +149,13 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             plan's start, reached by a short rest-to-rest move first. Empty: never repair
             (the plan fails with ``collision``). Self or floor contacts are never repaired.
         start_repair_samples: Random states tried per radius.
+        stowed_arm_is_robot: The cells inside the stowed arm's bounding capsules (at
+            ``arm.home``, plus ``robot_filter_margin``) are the robot's, like the chassis':
+            the stow lies inside the chassis footprint above it, in the volume the robot
+            drives with. The cameras never see those cells while the arm stands there (it
+            hides them), so they are unknown but for the arm's own body marks, which a
+            rebuild of the octree (keyframes dropped) forgets: every stow then ended "goal
+            configuration is in collision" (whole-room l_room, station 35 of 44).
     """
 
     environment_padding: float = 0.02
@@ -166,6 +174,7 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     servo: ServoConfig = msgspec.field(default_factory=ServoConfig)
     start_repair_radii: tuple[float, ...] = (0.01, 0.02, 0.05)
     start_repair_samples: int = 64
+    stowed_arm_is_robot: bool = True
 
     def __post_init__(self) -> None:
         require(
@@ -357,11 +366,7 @@ class ArmPlanner:
             key = (world.version, tuple(np.round(odom_pose.as_tuple(), 4)))
             if key == self._cells_key:
                 return
-            cells = world.collision_cells(
-                odom_pose,
-                self._shoulder,
-                lambda pts: self.collision.on_fixed_bodies(pts, self.config.robot_filter_margin),
-            )
+            cells = world.collision_cells(odom_pose, self._shoulder, self._robots_own)
             base_from_odom = np.asarray(
                 np.linalg.inv(se2_to_matrix3d(cells.base_in_odom)), dtype=np.float64
             )
@@ -507,6 +512,14 @@ class ArmPlanner:
         return PlanResult(
             path=path, trajectory=trajectory, goal_q=path.waypoints[-1].copy(), timings=timings
         )
+
+    def _robots_own(self, points_base: FloatArray) -> NDArray[np.bool_]:
+        """Mask of ``points_base`` ((N, 3), ``base_link``) that are the robot's own space:
+        the bodies fixed to the base and, with ``stowed_arm_is_robot``, the stowed arm."""
+        margin = self.config.robot_filter_margin
+        if self.config.stowed_arm_is_robot:
+            return self.collision.on_robot(points_base, self.arm.home, margin)
+        return self.collision.on_fixed_bodies(points_base, margin)
 
     def _repaired_start(self, start: FloatArray) -> FloatArray:
         """The valid state nearest ``start`` among random ones within the repair radii.
