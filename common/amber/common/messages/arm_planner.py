@@ -90,6 +90,7 @@ class PlanRequest(Message, kw_only=True):
             ``goal_pose`` (straight lines between them; needs ``planner="cartesian"``).
         tool_speed: Cruise speed of the detector along a Cartesian path, m/s; 0 = time
             optimal. The detector holds it wherever the UR5 limits allow.
+        allow_partial: As in :class:`MoveGoal` (used by a move's ``then``).
     """
 
     stamp: Stamp = 0.0
@@ -101,6 +102,7 @@ class PlanRequest(Message, kw_only=True):
     mode: IkModeName = "5dof"
     via_poses: ViaPoses = msgspec.field(default_factory=list)
     tool_speed: ToolSpeed = 0.0
+    allow_partial: bool = False
 
 
 class PlanReply(Message, kw_only=True):
@@ -136,6 +138,14 @@ class MoveGoal(Message, kw_only=True):
             of failing; ``MoveResult.poses_reached`` says how many.
         position_tolerance: Largest joint error accepted at arrival, rad.
         settle_timeout_s: Sim seconds allowed after the trajectory's end to arrive.
+        then: The goal the caller will send next if this move completes (at most one is
+            used; ``start`` is ignored): the planner plans it from this trajectory's end
+            while the arm moves, and answers that goal from the plan if nothing changed
+            (``arm_planner.lookahead``). A hint: a different next goal is planned anew.
+        resumable: With via poses, per pose (via poses, then the goal): whether the caller
+            resumes there by RRT-Connect if the path is cut before it (a cut sweep's
+            continuation is planned ahead from the first resumable pose not reached).
+            Empty: every pose is.
     """
 
     frame_id: FrameId = "base_link"
@@ -148,6 +158,10 @@ class MoveGoal(Message, kw_only=True):
     allow_partial: bool = False
     position_tolerance: Positive = 0.01
     settle_timeout_s: Positive = 2.0
+    then: Annotated[list[PlanRequest], Meta(max_length=1)] = msgspec.field(default_factory=list)
+    resumable: Annotated[list[bool], Meta(max_length=MAX_VIA_POSES + 1)] = msgspec.field(
+        default_factory=list
+    )
 
 
 class MoveResult(Message, kw_only=True):
@@ -165,6 +179,8 @@ class MoveResult(Message, kw_only=True):
         poses_reached: Via poses + goal the executed path reached, in order (all of them
             unless the goal allowed a partial path); 1 for a move without via poses.
         stop_reason: Why a partial path stopped ("" if it did not).
+        planned_ahead: The trajectory was planned while the previous move executed (its
+            goal was that move's ``then``, or a cut sweep's continuation).
     """
 
     positions: Joints
@@ -176,6 +192,7 @@ class MoveResult(Message, kw_only=True):
     started: Stamp = 0.0
     poses_reached: Annotated[int, Meta(ge=0)] = 1
     stop_reason: Text = ""
+    planned_ahead: bool = False
 
 
 ServoFrame = Literal["map", "base_link"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from amber.common.geometry import SE2
@@ -461,8 +462,9 @@ def test_arm_planner_unavailable_pauses_but_ik_failure_is_an_honest_failure(
     store2, mid2 = _mission(tmp_path / "b")
     progress2: list[MissionProgress] = []
     robot2 = _robot(arm_failures=["ik_failed"] * 3)
+    reseed = msgspec.structs.replace(config, reseed_after_ik_failure=True)
     runner2 = MissionRunner(
-        store2, mid2, **fakes(robot2), config=config, on_progress=progress2.append
+        store2, mid2, **fakes(robot2), config=reseed, on_progress=progress2.append
     )  # type: ignore[arg-type]
     assert runner2.run() == "completed"
     assert not any(p.state == "paused" for p in progress2)
@@ -555,3 +557,25 @@ def test_a_point_that_stops_the_arm_every_time_is_marked_with_the_fault(tmp_path
     marked = [r for r in first if r["reason"] and fault in r["reason"]]
     assert marked and all(r["status"] == "unreachable" for r in marked)
     assert store.counts(mid).measured == store.counts(mid).planned - len(marked)
+
+
+def test_no_ik_branch_for_a_pose_skips_the_re_seeded_attempts(tmp_path: Path) -> None:
+    # The first RRT-Connect attempt finds no collision-free IK solution at all: the
+    # re-seeded attempts (the 2nd and 3rd IK branch) have none to start from and are not
+    # asked for; the point's reason says so. A plan that failed for another reason (the
+    # RRT budget) is re-seeded as before.
+    store, mid = _mission(tmp_path)
+    robot = _robot(arm_failures=["ik_failed"])
+    assert MissionRunner(store, mid, **fakes(robot)).run() == "completed"  # type: ignore[arg-type]
+    assert robot.moves[:2] == [("rrt_connect", 0), ("rrt_connect", 0)]  # then the next point
+    first = store.plan(mid).stations[0].point_ids[0]
+    row = next(r for r in store.rows(mid) if r["point_id"] == first)
+    if row["status"] == "unreachable":
+        assert "rrt_connect#1: skipped (no collision-free IK branch)" in row["reason"]
+
+    (tmp_path / "b").mkdir()
+    store2, mid2 = _mission(tmp_path / "b")
+    robot2 = _robot(arm_failures=["plan_failed"])
+    assert MissionRunner(store2, mid2, **fakes(robot2)).run() == "completed"  # type: ignore[arg-type]
+    assert robot2.moves[:2] == [("rrt_connect", 0), ("rrt_connect", 1)]
+    assert store2.counts(mid2).measured == len(store2.plan(mid2).points)

@@ -4,18 +4,20 @@ that never store a reading twice, and the time budget."""
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from amber.common.geometry import SE2
 from amber.common.messages.mission import MissionSpec
-from amber.services.scan_mission.runner import MissionRunner
+from amber.services.scan_mission.runner import MissionRunner, MoveTiming, NextMove
 from amber.services.scan_mission.stations import plan_room
 from amber.services.scan_mission.store import ResultsStore
 from amber.services.sim.radiation import PointSource
 
-from .fakes import FakeRobot, fakes
+from .fakes import FakeArm, FakeRobot, fakes
 from .synthetic import rasterise
 
 ROOM = [(0.0, 0.0), (3.0, 0.0), (3.0, 2.4), (0.0, 2.4)]
@@ -107,3 +109,88 @@ def test_stop_mode_on_the_same_grid_stores_no_readings(tmp_path: Path) -> None:
     assert MissionRunner(store, mid, **fakes(robot)).run() == "completed"  # type: ignore[arg-type]
     assert not store.readings(mid) and not robot.sweeps
     assert store.counts(mid).measured == len(store.plan(mid).points)
+
+
+class HintedArm(FakeArm):
+    """A fake arm that takes the runner's hints and logs every move with the hint it got."""
+
+    def __init__(self, robot: FakeRobot) -> None:
+        super().__init__(robot)
+        self.log: list[dict[str, object]] = []
+        self._hint: tuple[NextMove | None, list[bool]] = (None, [])
+
+    def hint(self, then: NextMove | None, resumable: Sequence[bool] = ()) -> None:
+        self._hint = (then, list(resumable))
+
+    def _entry(self, kind: str, **fields: object) -> dict[str, object]:
+        then, resumable = self._hint
+        self._hint = (None, [])
+        entry = {"kind": kind, "then": then, "resumable": resumable, **fields}
+        self.log.append(entry)
+        return entry
+
+    def move_to(
+        self, tool_pose: np.ndarray, *, planner: str = "rrt_connect", ik_seed: int = 0
+    ) -> None:
+        entry = self._entry("move_to", pose=np.array(tool_pose), planner=planner)
+        entry["failed"] = True
+        super().move_to(tool_pose, planner=planner, ik_seed=ik_seed)
+        entry["failed"] = False
+
+    def sweep(self, tool_poses: Sequence[np.ndarray], *, speed: float) -> MoveTiming | None:
+        entry = self._entry("sweep", poses=[np.array(p) for p in tool_poses], speed=speed)
+        entry["failed"] = True  # not even the first pose: nothing executed, nothing planned ahead
+        timing = super().sweep(tool_poses, speed=speed)
+        entry["failed"] = False
+        entry["reached"] = timing.reached if timing is not None else None
+        return timing
+
+    def stow(self) -> None:
+        self._entry("stow")
+        super().stow()
+
+
+def test_every_hint_names_the_move_the_runner_sends_next(tmp_path: Path) -> None:
+    # With cut sweeps (nothing below 0.8 m by a Cartesian path) and without: every move's
+    # hint must be the move that follows it, so the arm planner's plan made ahead is the one asked for. A
+    # cut sweep is followed by a transit to the first pose not reached that is resumable.
+    log: list[dict[str, object]] = []
+    for k, refuses in enumerate([lambda p: bool(p[2] < 0.8), lambda _p: False]):
+        (tmp_path / str(k)).mkdir()
+        store, mid = _mission(tmp_path / str(k))
+        robot = _robot(sweep_refuses=refuses)
+        arm = HintedArm(robot)
+        kwargs = fakes(robot)
+        kwargs["arm"] = arm
+        assert MissionRunner(store, mid, **kwargs).run() == "completed"  # type: ignore[arg-type]
+        log += [*arm.log, {"kind": "end", "then": None}]
+    checked = {"sweep after a transit": 0, "stow after a sweep": 0, "transit after a cut": 0}
+    for move, following in itertools.pairwise(log):
+        if move.get("failed"):
+            continue
+        reached = move.get("reached")
+        poses = move.get("poses")
+        if move["kind"] == "sweep" and reached is not None and reached < len(poses):  # type: ignore[arg-type]
+            flags = move["resumable"]
+            assert len(flags) == len(poses)  # type: ignore[arg-type]
+            index = next(k for k in range(reached, len(flags)) if flags[k])  # type: ignore[arg-type, index]
+            assert following["kind"] == "move_to" and following["planner"] == "rrt_connect"
+            assert np.array_equal(following["pose"], poses[index])  # type: ignore[index]
+            checked["transit after a cut"] += 1
+            continue
+        then = move["then"]
+        if then is None:
+            continue
+        assert isinstance(then, NextMove)
+        if then.kind == "sweep":
+            assert following["kind"] == "sweep" and following["speed"] == then.speed
+            assert len(following["poses"]) == len(then.poses)  # type: ignore[arg-type]
+            assert all(
+                np.array_equal(a, b)
+                for a, b in zip(following["poses"], then.poses, strict=True)  # type: ignore[call-overload]
+            )
+            checked["sweep after a transit"] += 1
+        else:
+            assert following["kind"] == "stow"
+            checked["stow after a sweep"] += 1
+    assert all(count > 0 for count in checked.values()), checked

@@ -44,6 +44,7 @@ from amber.services.arm_planner.errors import (
     PlanFailed,
 )
 from amber.services.arm_planner.ik import IkMode, IkSolution, LevenbergMarquardtIK
+from amber.services.arm_planner.lookahead import LookaheadConfig
 from amber.services.arm_planner.model import ArmModel, FloatArray
 from amber.services.arm_planner.occupancy_world import OccupancyConfig, OccupancyWorld
 from amber.services.arm_planner.planners import (
@@ -156,6 +157,8 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             hides them), so they are unknown but for the arm's own body marks, which a
             rebuild of the octree (keyframes dropped) forgets: every stow then ended "goal
             configuration is in collision" (whole-room l_room, station 35 of 44).
+        lookahead: Planning the next move while the current one executes
+            (:mod:`.lookahead`).
     """
 
     environment_padding: float = 0.02
@@ -175,6 +178,7 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     start_repair_radii: tuple[float, ...] = (0.01, 0.02, 0.05)
     start_repair_samples: int = 64
     stowed_arm_is_robot: bool = True
+    lookahead: LookaheadConfig = msgspec.field(default_factory=LookaheadConfig)
 
     def __post_init__(self) -> None:
         require(
@@ -281,6 +285,7 @@ class ArmPlanner:
         pin.forwardKinematics(self.arm.model, self.collision.data, self.arm.home)
         self._shoulder = np.array(self.collision.data.oMi[1].translation, dtype=np.float64)
         self._cells_key: tuple[int, tuple[float, ...]] | None = None
+        self._cells_odom: tuple[float, ...] = ()
 
     # -- inputs -----------------------------------------------------------------------
 
@@ -364,6 +369,7 @@ class ArmPlanner:
             if clear_body:
                 world.mark_unknown_free(self._body_points(q, odom_pose))
             key = (world.version, tuple(np.round(odom_pose.as_tuple(), 4)))
+            self._cells_odom = tuple(float(v) for v in key[1])
             if key == self._cells_key:
                 return
             cells = world.collision_cells(odom_pose, self._shoulder, self._robots_own)
@@ -374,6 +380,14 @@ class ArmPlanner:
                 cells.centres_odom, base_from_odom, cells.resolution
             )
             self._cells_key = key
+
+    def world_key(self) -> tuple[int, tuple[float, ...]]:
+        """What the collision environment's obstacles depend on: the octree's obstacle
+        version and the base's ``odom`` pose (rounded to 0.1 mm / 0.1 mrad) of the last
+        :meth:`refresh_world`. A path checked at one key is collision-free at any later
+        refresh with the same key (only never-observed voxels were freed since)."""
+        with self.lock:
+            return self.world.obstacle_version, self._cells_odom
 
     def _arm_body_samples(self, spacing: float) -> list[tuple[int, FloatArray]]:
         """Points filling each link's bounding capsule, in its joint frame (for clearing)."""

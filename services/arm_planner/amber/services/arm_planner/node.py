@@ -19,7 +19,9 @@ from __future__ import annotations
 import argparse
 import math
 import threading
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import msgspec
 import numpy as np
@@ -70,6 +72,14 @@ from amber.services.arm_planner.core import (
     PlanResult,
 )
 from amber.services.arm_planner.errors import ExecutionFailed, InvalidRequest, TrackingError
+from amber.services.arm_planner.lookahead import (
+    PlanCache,
+    Prepared,
+    bridge_start,
+    goal_key,
+    lead_s,
+    successors,
+)
 from amber.services.arm_planner.servo import (
     ArmServo,
     relative_target,
@@ -128,6 +138,19 @@ ODOM_HISTORY = 1000
 """Odometry poses kept to find the base's pose when a cloud was taken (20 s at 50 Hz)."""
 
 
+@dataclass
+class _LookaheadJob:
+    """The look-ahead of one executing move: refresh the world shortly before ``end``
+    (sim s) and plan ``goals`` from ``end_q`` (the trajectory's planned final joints)."""
+
+    generation: int
+    end: float
+    end_q: np.ndarray
+    goals: list[msgspec.Struct]
+    sent_sim: float
+    sent_wall: float
+
+
 class ArmPlannerNode:
     """Wiring between the bus and :class:`ArmPlanner`."""
 
@@ -153,6 +176,15 @@ class ArmPlannerNode:
         self.trajectory_pub = publisher_for(
             ctx.session, ctx.keys.robot, topic("sim/cmd/arm_trajectory")
         )
+        # Look-ahead (:mod:`.lookahead`): the executing move's job, the move counter that
+        # supersedes it, the world refreshed for the next request (base odom pose, sim s).
+        self.cache = PlanCache(planner.config.lookahead)
+        self._generation = 0
+        self._job: _LookaheadJob | None = None
+        self._job_cond = threading.Condition()
+        self._prefetched: tuple[SE2, float] | None = None
+        self._pending_key = b""  # the plan-shaping fields of the move waiting to be planned
+        self._work_wall_s = 0.0  # wall s of the last refresh + plan (the look-ahead's lead)
         self.clock, self._clock_sub = SimClock.attach(ctx.session, ctx.keys)
         self._subs = [
             subscribe(ctx.session, ctx.keys.sim_joint_states, JointState, self._on_joints),
@@ -224,39 +256,50 @@ class ArmPlannerNode:
             return None
         return correction * newest[1], newest[0], stamp
 
-    def refresh_environment(self, *, clear_body: bool = True) -> None:
+    def refresh_environment(self, *, clear_body: bool = True, reuse: bool = False) -> None:
         """Integrate each camera's newest cloud (if new) and rebuild the collision cells.
 
         The localisation's newest ``map → odom`` re-anchors the ``odom``-frame octree in
         ``map`` first (no re-insertion: a correction costs nothing). ``clear_body``: see
-        :meth:`ArmPlanner.refresh_world`."""
-        if self._odom_frame_changed:
-            self._odom_frame_changed = False
-            with self.planner.lock:
-                self.planner.world.clear()
-        with self._map_lock:
-            correction = self._map_from_odom
-        if correction is not None:
-            self.planner.set_map_from_odom(correction)
-        for frame, latest in self.clouds.items():
-            count = latest.count
-            cloud = latest.get()
-            if cloud is None or count == self._clouds_used[frame]:
-                continue
-            if cloud.stamp < self._odom_epoch_start:
-                self._clouds_used[frame] = count  # taken in the previous odom frame
-                continue
-            odom = self.odom.nearest(cloud.stamp)
-            if odom is None:
-                continue
-            xyz = np.frombuffer(cloud.data, dtype="<f4").reshape(-1, 3).astype(np.float64)
-            q = self.history.nearest(cloud.stamp)
-            self.planner.add_cloud(xyz, depth_sensor_transform(frame), odom, cloud.stamp, q)
-            self._clouds_used[frame] = count
-        newest = self.odom.newest()
-        if newest is not None:
-            self.planner.refresh_world(newest[1], clear_body=clear_body)
-            self.ctx.log.debug("occupancy: %s", self.planner.world.stats)
+        :meth:`ArmPlanner.refresh_world`. ``reuse``: if the look-ahead refreshed the world
+        for this request (:meth:`_prefetch_fresh`), integrate no newer cloud (only the
+        arm's own body is marked where it now stands).
+
+        Holds the planner's lock throughout: a look-ahead refreshing meanwhile finishes
+        first, and this one then sees what it did."""
+        with self.planner.lock:
+            if reuse and self._prefetch_fresh():
+                newest = self.odom.newest()
+                if newest is not None:
+                    self.planner.refresh_world(newest[1], clear_body=clear_body)
+                return
+            if self._odom_frame_changed:
+                self._odom_frame_changed = False
+                with self.planner.lock:
+                    self.planner.world.clear()
+            with self._map_lock:
+                correction = self._map_from_odom
+            if correction is not None:
+                self.planner.set_map_from_odom(correction)
+            for frame, latest in self.clouds.items():
+                count = latest.count
+                cloud = latest.get()
+                if cloud is None or count == self._clouds_used[frame]:
+                    continue
+                if cloud.stamp < self._odom_epoch_start:
+                    self._clouds_used[frame] = count  # taken in the previous odom frame
+                    continue
+                odom = self.odom.nearest(cloud.stamp)
+                if odom is None:
+                    continue
+                xyz = np.frombuffer(cloud.data, dtype="<f4").reshape(-1, 3).astype(np.float64)
+                q = self.history.nearest(cloud.stamp)
+                self.planner.add_cloud(xyz, depth_sensor_transform(frame), odom, cloud.stamp, q)
+                self._clouds_used[frame] = count
+            newest = self.odom.newest()
+            if newest is not None:
+                self.planner.refresh_world(newest[1], clear_body=clear_body)
+                self.ctx.log.debug("occupancy: %s", self.planner.world.stats)
 
     # -- services ---------------------------------------------------------------------
 
@@ -264,7 +307,7 @@ class ArmPlannerNode:
         """``srv/ik``."""
         target = _pose_goal(request.frame_id, request.pose)
         assert target is not None
-        self.refresh_environment()
+        self.refresh_environment(reuse=True)
         seed = _joints(request.seed, "seed")
         solutions = self.planner.solve_ik(
             target, seed, mode=request.mode, max_solutions=request.max_solutions
@@ -282,10 +325,30 @@ class ArmPlannerNode:
             ],
         )
 
-    def _plan(self, request: PlanRequest | MoveGoal, start: np.ndarray | None) -> PlanResult:
-        self.refresh_environment()
+    def _prefetch_fresh(self) -> bool:
+        """Whether the look-ahead refreshed the world for the next request: since the last
+        trajectory was sent, within ``max_world_age_s`` sim s, the base not moved since."""
+        prefetched = self._prefetched
+        newest = self.odom.newest()
+        if prefetched is None or newest is None:
+            return False
+        pose, stamp = prefetched
+        moved = pose.inverse() * newest[1]
+        return (
+            self.clock.now() - stamp <= self.planner.config.lookahead.max_world_age_s
+            and math.hypot(moved.x, moved.y) <= RETREAT_MAX_BASE_MOTION_M
+            and abs(moved.yaw) <= RETREAT_MAX_BASE_TURN_RAD
+        )
+
+    def _plan(
+        self, request: PlanRequest | MoveGoal, start: np.ndarray | None, *, refresh: bool = True
+    ) -> PlanResult:
+        began = time.perf_counter()
+        if refresh:
+            self.refresh_environment()
+        refreshed = time.perf_counter()
         via = [_pose_goal(request.frame_id, p) for p in request.via_poses]
-        return self.planner.plan(
+        result = self.planner.plan(
             goal_q=_joints(request.goal_joints, "goal_joints"),
             goal_pose=_pose_goal(request.frame_id, request.goal_pose),
             start=start,
@@ -293,8 +356,122 @@ class ArmPlannerNode:
             mode=request.mode,
             via_poses=[v for v in via if v is not None],
             tool_speed=request.tool_speed,
-            allow_partial=isinstance(request, MoveGoal) and request.allow_partial,
+            allow_partial=request.allow_partial,
         )
+        result.timings["refresh_s"] = refreshed - began
+        return result
+
+    def _prepared_plan(self, goal: MoveGoal, start: np.ndarray, fresh: bool) -> PlanResult | None:
+        """The look-ahead's plan for ``goal`` from the measured ``start``, bridged from
+        there onto its planned start (:func:`.lookahead.bridge_start`), or None.
+
+        In the world it was checked in (``fresh``: the look-ahead's, and
+        :meth:`PlanCache.same_world`) only the bridge is checked; otherwise the world is
+        refreshed as for any request and the whole trajectory checked in it."""
+        prepared = self.cache.take(goal, start)
+        newest = self.odom.newest()
+        if prepared is None or newest is None:
+            return None
+        result = prepared.result
+        assert isinstance(result, PlanResult)
+        arm, cfg = self.planner.arm, self.planner.config
+        trajectory, bridge = bridge_start(
+            result.trajectory, start, cfg.sample_dt, arm.velocity_limit, arm.acceleration_limit
+        )
+        world = (self.planner.world.obstacle_version, newest[1].as_tuple())
+        if fresh and self.cache.same_world(prepared.world, world):
+            checked = trajectory.positions[: bridge + 1] if bridge else trajectory.positions[:1]
+        else:
+            self.refresh_environment(reuse=fresh)
+            checked = trajectory.positions
+            result.timings = {**result.timings, "rechecked": 1.0}
+        if self.planner.collision.first_invalid(checked, cfg.validation_resolution) is not None:
+            self.cache.last_miss = "the plan made ahead is in collision in the world now"
+            return None
+        result.trajectory = trajectory
+        result.timings = {**result.timings, "prepared": 1.0}
+        return result
+
+    def _schedule_lookahead(
+        self, goal: MoveGoal, result: PlanResult, generation: int, sent_at: float
+    ) -> None:
+        """Hand the executing move's successors (:func:`.lookahead.successors`) to the
+        look-ahead worker."""
+        if not self.planner.config.lookahead.enabled:
+            return
+        goals = successors(
+            goal,
+            cut=bool(result.path.details.get("cut")),
+            reached=result.poses_reached,
+            resumable=list(goal.resumable),
+        )
+        if not goals:
+            return
+        job = _LookaheadJob(
+            generation=generation,
+            end=sent_at + result.trajectory.duration,
+            end_q=result.trajectory.positions[-1].copy(),
+            goals=goals,
+            sent_sim=sent_at,
+            sent_wall=time.monotonic(),
+        )
+        with self._job_cond:
+            self._job = job
+            self._job_cond.notify_all()
+
+    def _superseded(self, job: _LookaheadJob) -> bool:
+        return job.generation != self._generation or self.ctx.stop.is_set()
+
+    def lookahead_loop(self) -> None:
+        """The look-ahead worker (a thread): for each executing move's job, wait until its
+        trajectory is ``lead`` sim s from its end (:func:`.lookahead.lead_s`, the lead
+        measured from this worker's last run and the real-time factor since the move was
+        sent), refresh the world and plan the job's goals into the cache."""
+        cfg = self.planner.config.lookahead
+        while not self.ctx.stop.is_set():
+            with self._job_cond:
+                if self._job is None:
+                    self._job_cond.wait(0.5)
+                job = self._job
+                self._job = None
+            if job is None:
+                continue
+            while not self._superseded(job):
+                now, wall = self.clock.now(), time.monotonic()
+                rate = (now - job.sent_sim) / max(wall - job.sent_wall, 1e-3)
+                if now >= job.end - lead_s(cfg, self._work_wall_s, rate):
+                    break
+                with self._job_cond:
+                    self._job_cond.wait(0.02)
+            if self._superseded(job):
+                continue
+            began = time.perf_counter()
+            self.ctx.log.debug(
+                "look-ahead: %d goal(s), %.2f sim s before the end",
+                len(job.goals),
+                job.end - self.clock.now(),
+            )
+            with self.planner.lock:
+                if self._superseded(job):
+                    continue
+                self.refresh_environment()
+                newest = self.odom.newest()
+                if newest is not None:
+                    self._prefetched = (newest[1], self.clock.now())
+                for next_goal in job.goals:
+                    # A request that came meanwhile waits for this lock: plan on only if
+                    # it is for this goal (it then takes this plan instead of its own).
+                    if self._superseded(job) and goal_key(next_goal) != self._pending_key:
+                        break
+                    try:
+                        planned = self._plan(next_goal, job.end_q, refresh=False)  # type: ignore[arg-type]
+                    except AmberError as exc:  # the request will plan (and fail) itself
+                        self.ctx.log.debug("look-ahead: %s", exc)
+                        continue
+                    self.cache.add(
+                        Prepared(goal_key(next_goal), job.end_q, self.planner.world_key(), planned)
+                    )
+            self._work_wall_s = time.perf_counter() - began
 
     def on_plan(self, request: PlanRequest) -> PlanReply:
         """``srv/plan``."""
@@ -332,6 +509,12 @@ class ArmPlannerNode:
     ) -> MoveResult:
         """``srv/move``: plan from the measured joints, execute, confirm arrival."""
         goal: MoveGoal = handle.goal
+        accepted_sim, accepted_wall = self.clock.now(), time.perf_counter()
+        with self._job_cond:  # a look-ahead not yet started is for a move now replaced
+            self._generation += 1
+            generation = self._generation
+            self._pending_key = goal_key(goal)
+            self._job_cond.notify_all()
         try:
             self.joint_states.wait(timeout=10.0)
         except ServiceUnavailable as exc:
@@ -341,11 +524,27 @@ class ArmPlannerNode:
         index = {n: i for i, n in enumerate(latest.name)}
         start = np.array([latest.position[index[j]] for j in ARM_JOINTS])
         result: PlanResult | None = None
+        lookahead = ""
         if goal.planner == "retreat":
             trajectory = self._retreat(start)
             planner_name = "retreat"
         else:
-            result = self._plan(goal, start)
+            began = time.perf_counter()
+            refreshed = 0.0
+            with self.planner.lock:  # after a look-ahead still at work (it may be this plan)
+                fresh = self._prefetch_fresh()
+                result = self._prepared_plan(goal, start, fresh)
+                self.cache.clear()
+                if result is None:
+                    lookahead = f" (not planned ahead: {self.cache.last_miss})"
+                    self.refresh_environment(reuse=True)
+                    refreshed = time.perf_counter() - began
+                    result = self._plan(goal, start, refresh=False)
+                    self._work_wall_s = time.perf_counter() - began
+                else:
+                    rechecked = result.timings.get("rechecked")
+                    lookahead = " planned ahead" + (", re-checked" if rechecked else "")
+            result.timings["refresh_s"] = refreshed
             trajectory = result.trajectory
             planner_name = result.path.planner
         target = trajectory.positions[-1]
@@ -373,12 +572,29 @@ class ArmPlannerNode:
             raise ExecutionFailed("sim did not answer the trajectory command") from exc
         if not ack.ok:
             raise ExecutionFailed(f"sim refused the trajectory: {ack.detail}")
+        self._prefetched = None  # the arm moves: the next request sees what it uncovers
         if result is not None:
             self._last_sent = trajectory
             newest = self.odom.newest()
             self._last_sent_base = newest[1] if newest is not None else None
         sent_at = self.clock.now()
         duration = trajectory.duration
+        timings = result.timings if result is not None else {}
+        self.ctx.log.info(
+            "move %s (%d via)%s: %.2f sim s to send (wall %.3f s: refresh %.3f, plan %.3f, "
+            "timing %.3f), %.2f s trajectory",
+            planner_name,
+            len(goal.via_poses),
+            lookahead,
+            sent_at - accepted_sim,
+            time.perf_counter() - accepted_wall,
+            timings.get("refresh_s", 0.0),
+            timings.get("plan_s", 0.0),
+            timings.get("timing_s", 0.0),
+            duration,
+        )
+        if result is not None:
+            self._schedule_lookahead(goal, result, generation, sent_at)
         state: dict[str, float] = {"error": float("inf"), "stamp": 0.0}
 
         def arrived() -> bool:
@@ -431,6 +647,7 @@ class ArmPlannerNode:
                 if result is not None and result.path.details.get("cut")
                 else ""
             ),
+            planned_ahead=bool(result is not None and result.timings.get("prepared")),
         )
 
     # -- servo ------------------------------------------------------------------------
@@ -703,6 +920,8 @@ def body(ctx: NodeContext) -> None:
     if planner.smooth is not None:  # pay the imports now, not in the first request
         planner.smooth.parameterize(np.array([planner.arm.home, planner.arm.home + 0.1]))
     node = ArmPlannerNode(ctx, planner)
+    worker = threading.Thread(target=node.lookahead_loop, name="lookahead", daemon=True)
+    worker.start()
     keys = ctx.keys
     servers = [
         QueryServer(ctx.session, keys.arm_planner_srv_ik, IkRequest, node.on_ik),

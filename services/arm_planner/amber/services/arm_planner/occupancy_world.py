@@ -206,6 +206,10 @@ class OccupancyWorld:
         self.map_from_odom = SE2(0.0, 0.0, 0.0)
         self.stats = OccupancyStats()
         self.version = 0
+        self.obstacle_version = 0
+        """Bumped by every change that may add an obstacle (a cloud, a rebuild, a clear), not
+        by :meth:`mark_unknown_free`: a plan checked at one obstacle version stays
+        collision-free at any later :attr:`version` of the same obstacle version."""
         self.tree = self._new_tree()
         self._dropped_since_rebuild = 0
         # Labels of the last planning region (its centre's voxel key, cells, labels, the
@@ -280,6 +284,7 @@ class OccupancyWorld:
                 return
         self._insert(keyframe)
         self.version += 1
+        self.obstacle_version += 1
         self.stats.keyframes = len(self.keyframes)
         self.stats.octree_nodes = int(self.tree.size())
 
@@ -339,6 +344,7 @@ class OccupancyWorld:
         self.tree = self._new_tree()
         self._dropped_since_rebuild = 0
         self.version += 1
+        self.obstacle_version += 1
         self.stats.keyframes = 0
         self.stats.octree_nodes = 0
 
@@ -370,6 +376,7 @@ class OccupancyWorld:
         self.stats.keyframes = len(self.keyframes)
         self.stats.octree_nodes = int(self.tree.size())
         self.version += 1
+        self.obstacle_version += 1
 
     # -- queries ----------------------------------------------------------------------
 

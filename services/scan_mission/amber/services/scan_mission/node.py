@@ -52,6 +52,7 @@ from amber.common.messages.arm_planner import (
     IkRequest,
     MoveGoal,
     MoveResult,
+    PlanRequest,
     ServoGoal,
     ServoResult,
 )
@@ -85,7 +86,7 @@ from amber.services.scan_mission.errors import DependencyUnavailable, MissionErr
 from amber.services.scan_mission.estimate import SOURCE_ESTIMATORS
 from amber.services.scan_mission.kinematics import DetectorKinematics
 from amber.services.scan_mission.params import ScanMissionParams
-from amber.services.scan_mission.runner import MissionRunner, MoveTiming, Tolerances
+from amber.services.scan_mission.runner import MissionRunner, MoveTiming, NextMove, Tolerances
 from amber.services.scan_mission.service import MissionService, ServiceConfig
 from amber.services.scan_mission.stations import GridMap
 from amber.services.scan_mission.store import ResultsStore
@@ -624,6 +625,8 @@ class BusArm:
 
     halted: Callable[[], str | None] | None = None
     """The arm's latched protective stop (the mission's :class:`BusSafety`), if set."""
+    _then: tuple[PlanRequest, ...] = ()
+    _resumable: tuple[bool, ...] = ()
 
     def __init__(self, ctx: NodeContext, wall_timeout: float, guard: Guard) -> None:
         self.ctx = ctx
@@ -631,7 +634,16 @@ class BusArm:
         self.wall_timeout = wall_timeout
         self.guard = guard
 
+    def hint(self, then: NextMove | None, resumable: Sequence[bool] = ()) -> None:
+        """What the next move is followed by (:class:`~.runner.NextMove`), and for a sweep
+        which poses the runner resumes at after a cut: sent with the next move as its
+        ``then`` and ``resumable``, so the arm planner plans that ahead."""
+        self._then = () if then is None else (_next_request(then),)
+        self._resumable = tuple(bool(x) for x in resumable)
+
     def _move(self, goal: MoveGoal) -> MoveTiming:
+        goal = msgspec.structs.replace(goal, then=list(self._then), resumable=list(self._resumable))
+        self._then, self._resumable = (), ()
         self.guard.check()
         try:
             goal_id = self.client.send(goal)
@@ -703,26 +715,44 @@ class BusArm:
         )
 
     def sweep(self, tool_poses: Sequence[FloatArray], *, speed: float) -> MoveTiming:
-        poses = [matrix_to_pose(np.asarray(p, dtype=np.float64)) for p in tool_poses]
-        if not poses:
+        if not len(tool_poses):
             raise MoveFailed("a sweep needs at least one pose")
-        return self._move(
-            MoveGoal(
-                frame_id="base_link",
-                goal_pose=poses[-1],
-                via_poses=poses[:-1],
-                planner="cartesian",
-                mode="5dof",
-                tool_speed=speed,
-                allow_partial=True,
-            )
-        )
+        return self._move(MoveGoal(**_sweep_fields(tool_poses, speed)))
 
     def stow(self) -> MoveTiming:
-        return self._move(MoveGoal(goal_joints=[float(v) for v in ARM_HOME], planner="rrt_connect"))
+        return self._move(MoveGoal(**_STOW_FIELDS))
 
     def retreat(self) -> MoveTiming:
         return self._move(MoveGoal(planner="retreat"))
+
+
+_STOW_FIELDS: dict[str, Any] = {
+    "goal_joints": [float(v) for v in ARM_HOME],
+    "planner": "rrt_connect",
+}
+"""The stow's goal (a move goal and the plan request of a hint alike)."""
+
+
+def _sweep_fields(tool_poses: Sequence[FloatArray], speed: float) -> dict[str, Any]:
+    """A sweep's goal fields (a move goal and the plan request of a hint alike): straight
+    lines through ``tool_poses`` (4×4 in ``base_link``) at the tool speed ``speed``."""
+    poses = [matrix_to_pose(np.asarray(p, dtype=np.float64)) for p in tool_poses]
+    return {
+        "frame_id": "base_link",
+        "goal_pose": poses[-1],
+        "via_poses": poses[:-1],
+        "planner": "cartesian",
+        "mode": "5dof",
+        "tool_speed": speed,
+        "allow_partial": True,
+    }
+
+
+def _next_request(move: NextMove) -> PlanRequest:
+    """The plan request of a hinted next move: the goal the runner will send for it."""
+    if move.kind == "stow":
+        return PlanRequest(**_STOW_FIELDS)
+    return PlanRequest(**_sweep_fields(move.poses, move.speed))
 
 
 class BusDriver:

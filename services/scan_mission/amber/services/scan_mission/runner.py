@@ -37,7 +37,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, Protocol, TypeVar
+from typing import Any, Literal, Protocol, TypeVar
 
 import msgspec
 import numpy as np
@@ -126,6 +126,27 @@ class MoveTiming:
     arrived: float
     reached: int | None = None
     stop_reason: str = ""
+
+
+@dataclass(frozen=True)
+class NextMove:
+    """The arm move that follows the next one, as a hint to the arm planner (which plans it
+    while the arm moves): ``"stow"``, or ``"sweep"`` through ``poses`` (4×4 in
+    ``base_link``) at ``speed`` m/s (as :meth:`ArmMover.sweep`)."""
+
+    kind: Literal["stow", "sweep"]
+    poses: tuple[FloatArray, ...] = ()
+    speed: float = 0.0
+
+
+class ArmHints(Protocol):
+    """An :class:`ArmMover` that takes hints about what follows its next move (optional)."""
+
+    def hint(self, then: NextMove | None, resumable: Sequence[bool] = ()) -> None:
+        """``then``: the move the runner sends after the next one if that one completes;
+        ``resumable``: for a sweep, per pose, whether the runner resumes there after a
+        cut. Applies to the next move only."""
+        ...
 
 
 class ArmMover(Protocol):
@@ -271,6 +292,12 @@ class RunnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         drive_look_rad: Drive mode: the base first stops at a section's start turned
             this far towards the wall, so the depth cameras see the space beside it, rad.
         followup: Follow-up scans at the estimator's candidates after the survey.
+        reseed_after_ik_failure: Try the re-seeded attempts (``ik_seed`` > 0: the k-th IK
+            branch, by the arm planner's IK query) even after an RRT-Connect attempt found no
+            collision-free IK solution for the pose at all. Off: that pose has no branch to
+            re-seed from (the move's IK tries 48 starts, the query 24), and each hopeless
+            query cost planner time the mission waited for (200–250 per wall with
+            follow-ups, docs/BENCHMARKS.md).
     """
 
     tolerances: Tolerances = msgspec.field(default_factory=Tolerances)
@@ -293,6 +320,7 @@ class RunnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     lines: SplitAndMerge = msgspec.field(default_factory=SplitAndMerge)
     drive_look_rad: float = 0.6
     followup: FollowupConfig = msgspec.field(default_factory=FollowupConfig)
+    reseed_after_ik_failure: bool = False
 
 
 #: Point ids of the published follow-up readings start here (never a plan's point id):
@@ -629,6 +657,7 @@ class MissionRunner:
             path,
             self.spec.sweep_speed,
             lambda pids, readings: self._store_sweep(station, pids, readings, left),
+            after=NextMove("stow"),  # the stow before the next drive
         )
         for pid in pending:
             if pid in left and pid not in reasons:
@@ -641,10 +670,17 @@ class MissionRunner:
         path: list[tuple[list[int], FloatArray]],
         speed: float,
         store: Callable[[list[int], Sequence[RadiationReading]], None],
+        after: NextMove | None = None,
     ) -> dict[int, str]:
         """Sweep ``path`` (poses in ``base_link`` with the ids each stands for) at ``speed``
         m/s, handing each executed piece's readings to ``store`` with the ids it swept;
-        returns why ids were passed over (``_sweep_station`` says how a cut is handled)."""
+        returns why ids were passed over (``_sweep_station`` says how a cut is handled).
+
+        Each move tells the arm planner what follows it (:class:`NextMove`, planned while
+        the arm moves): a transit, the sweep from where it ends (``after`` if it is the
+        last pose); a sweep, ``after`` (the arm move that follows the path) and the poses a
+        cut sweep resumes at (those that stand for points: a cut inside a U-turn resumes at
+        the next row)."""
         reasons: dict[int, str] = {}
         i = 0
         while i < len(path) and not self.canceled:
@@ -652,6 +688,8 @@ class MissionRunner:
             if not pids:  # inside a U-turn where a cut path stopped: go on to the next row
                 i += 1
                 continue
+            rest = path[i + 1 :]
+            self._hint(NextMove("sweep", tuple(p for _, p in rest), speed) if rest else after)
             error = self._move_arm(pose, False)
             if error is not None:
                 for pid in pids:
@@ -664,9 +702,10 @@ class MissionRunner:
             # From here the detector stands at the sweep's first pose until the sweep's
             # trajectory starts (the planner's time): those readings are its cell's too.
             began = self._now()
+            self._hint(after, [bool(ids) for ids, _ in rest])
             try:
                 timing = self._call(
-                    partial(self.arm.sweep, [p for _, p in path[i + 1 :]], speed=speed),
+                    partial(self.arm.sweep, [p for _, p in rest], speed=speed),
                     transient=ARM_DEPENDENCY_CODES,
                 )
             except MoveFailed as exc:
@@ -701,6 +740,12 @@ class MissionRunner:
             store(swept, readings)
             i += 1 + reached
         return reasons
+
+    def _hint(self, then: NextMove | None, resumable: Sequence[bool] = ()) -> None:
+        """Tell the arm (if it takes hints, :class:`ArmHints`) what follows its next move."""
+        hint = getattr(self.arm, "hint", None)
+        if hint is not None:
+            hint(then, resumable)
 
     # -------------------------------------------------------------- drive
 
@@ -1332,7 +1377,11 @@ class MissionRunner:
             self.config.arm_attempts
         )
         reasons: list[str] = []
+        no_branch = False
         for planner, seed in attempts:
+            if no_branch and seed > 0 and not self.config.reseed_after_ik_failure:
+                reasons.append(f"{planner}#{seed}: skipped (no collision-free IK branch)")
+                continue
             began = self._now()
             try:
                 timing = self._call(
@@ -1344,6 +1393,7 @@ class MissionRunner:
             except MoveFailed as exc:
                 self._spend("planner_wait", began)
                 reasons.append(f"{planner}#{seed}: {exc.message}")
+                no_branch |= planner == "rrt_connect" and exc.code == "ik_failed"
                 fault = self._recover_from_stop()
                 if fault is not None:
                     reasons.append(f"protective stop: {fault}")
