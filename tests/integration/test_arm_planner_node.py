@@ -8,7 +8,13 @@ import pytest
 
 from amber.common.bus import ActionClient, Latest, call, subscribe
 from amber.common.geometry import matrix_to_pose
-from amber.common.messages.arm_planner import IkReply, IkRequest, MoveGoal, MoveResult
+from amber.common.messages.arm_planner import (
+    IkReply,
+    IkRequest,
+    MoveGoal,
+    MoveResult,
+    PlanRequest,
+)
 from amber.common.messages.core import JointState, Status
 from amber.common.robot import ARM_JOINTS
 from amber.services.arm_planner.model import ArmModel
@@ -81,4 +87,45 @@ def test_move_to_three_wall_points_and_confirm_arrival(stack) -> None:  # type: 
         timeout=10.0,
     )
     assert reply.solutions and reply.joint_names == list(ARM_JOINTS)
+    del subscriber, status_subscriber
+
+
+def test_the_announced_next_move_is_planned_while_the_arm_moves(stack) -> None:  # type: ignore[no-untyped-def]
+    """A transit that announces the sweep after it (``then``): the planner plans the sweep
+    from the transit's end while the arm moves and serves the request from that plan; a
+    move nobody announced is planned on request, as before."""
+    stack.start("sim", "--world", "worlds/default_room.toml", "--rtf", "3")
+    stack.start("arm_planner")
+    stack.wait_alive("sim")
+    stack.wait_alive("arm_planner")
+    status: Latest[Status] = Latest()
+    status_subscriber = subscribe(stack.session, stack.keys.status("arm_planner"), Status, status)
+    status.wait(lambda m: m.state == "ok", timeout=60.0)
+    joints: Latest[JointState] = Latest()
+    subscriber = subscribe(stack.session, stack.keys.sim_joint_states, JointState, joints)
+    joints.wait(timeout=30.0)
+    client = ActionClient(stack.session, stack.keys.arm_planner_move, MoveResult)
+
+    def move(goal: MoveGoal) -> MoveResult:
+        goal_id = client.send(goal, timeout=10.0)
+        done = client.wait(goal_id, timeout=60.0)
+        assert done.state == "succeeded", f"{done.error_code}: {done.error_message}"
+        return client.result(done)
+
+    row = [matrix_to_pose(facing_wall(0.75, y, 1.0)) for y in np.linspace(0.15, -0.15, 16)]
+    sweep = {
+        "goal_pose": row[-1],
+        "via_poses": row[1:-1],
+        "planner": "cartesian",
+        "mode": "5dof",
+        "tool_speed": 0.2,
+        "allow_partial": True,
+    }
+    transit = move(MoveGoal(goal_pose=row[0], planner="rrt_connect", then=[PlanRequest(**sweep)]))
+    assert not transit.planned_ahead
+    swept = move(MoveGoal(**sweep))
+    assert swept.planned_ahead  # planned from the transit's end while the arm moved
+    assert swept.poses_reached == len(row) - 1  # the whole row, as planned on request
+    back = move(MoveGoal(goal_pose=row[0], planner="rrt_connect"))
+    assert not back.planned_ahead
     del subscriber, status_subscriber
