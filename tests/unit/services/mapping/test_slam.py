@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 
 from amber.common.geometry import SE2
@@ -156,3 +157,83 @@ def test_an_odometry_restart_re_anchors_instead_of_jumping() -> None:
     # the same data without the restart being announced: the frame change is taken as motion
     jumped, _ = _restart_run(announce=False)
     assert jumped > 0.5
+
+
+ROOM = room_segments(
+    [(0.0, 0.0), (5.0, 0.0), (5.0, 4.0), (0.0, 4.0)],
+    [(2.2, 1.8, 2.8, 2.3), (0.0, 3.4, 0.5, 4.0)],
+)
+
+
+def _laps(
+    laps: int, cover_distance_m: float, inset_last_m: float = 0.0, seed: int = 11
+) -> tuple[Slam, list[int], list[float]]:
+    """The same 2.4 × 1.6 m rectangle driven ``laps`` times (turning in place at the corners)
+    with drifting odometry; the last lap ``inset_last_m`` inside the others. Returns the
+    SLAM, the keyframes after each lap and the position error at each lap's end."""
+    rng = np.random.default_rng(seed)
+    start = SE2(1.0, 0.9, 0.0)
+    front = msgspec.structs.replace(MappingConfig().front, cover_distance_m=cover_distance_m)
+    slam = Slam(start, MappingConfig(front=front))
+    lidar = lidar_mount()
+    true, odom, t = start, SE2(), 0.0
+    counts: list[int] = []
+    errors: list[float] = []
+
+    def move(step: SE2) -> None:
+        nonlocal true, odom, t
+        true, t = true * step, t + 0.1
+        odom = odom * SE2(step.x * 1.01, 0.0, step.yaw * 1.01 + 0.01 * step.x)
+        ranges = raycast(ROOM, true * lidar, 0.01, rng, range_max=8.0)
+        slam.process(Scan(t, ranges, ANGLE_MIN, ANGLE_INC, 0.1, 8.0), odom)
+
+    move(SE2())
+    stride, inset_steps = 0.08, round(inset_last_m / 0.08)
+    for lap in range(laps):
+        inset = inset_steps if lap == laps - 1 else 0
+        if inset:  # left, inset, right, inset: to the inner rectangle's corner
+            for turn in (1.0, -1.0):
+                for _ in range(8):
+                    move(SE2(0.0, 0.0, turn * math.pi / 16))
+                for _ in range(inset):
+                    move(SE2(stride, 0.0, 0.0))
+        for leg in range(4):
+            for _ in range((30 if leg % 2 == 0 else 20) - 2 * inset):
+                move(SE2(stride, 0.0, 0.0))
+            for _ in range(8):
+                move(SE2(0.0, 0.0, math.pi / 16))
+        counts.append(slam.stats.keyframes)
+        errors.append(slam.pose.distance(true))
+    return slam, counts, errors
+
+
+def _wall_error_p95(slam: Slam) -> float:
+    grid = slam.occupancy_map()
+    occ = grid.cell_centers(grid.occupied())
+    d = np.min(
+        np.abs(np.column_stack([occ[:, 0], occ[:, 0] - 5.0, occ[:, 1], occ[:, 1] - 4.0])), axis=1
+    )
+    outer = d < 0.3  # the room's walls, not the boxes
+    return float(np.percentile(d[outer], 95))
+
+
+def test_driving_the_same_loop_again_adds_no_nodes_and_keeps_the_map() -> None:
+    # Laps 1-3 on the same rectangle, lap 4 0.48 m inside it (new ground: its legs are
+    # 1.44 and 0.64 m long against 2.4 and 1.6).
+    bounded, counts, errors = _laps(4, cover_distance_m=0.3, inset_last_m=0.5)
+    unbounded, counts_all, errors_all = _laps(2, cover_distance_m=0.0)
+    # Without the bound every lap adds its keyframes again (the control).
+    assert counts_all[1] >= 1.8 * counts_all[0]
+    # With it, laps 2 and 3 drive over mapped places: (almost) no node is added ...
+    assert counts[2] <= counts[0] + 3
+    assert bounded.stats.covered > counts[0]
+    # ... while new ground still adds its nodes.
+    assert counts[3] - counts[2] >= 0.25 * counts[0]
+    assert len(bounded.graph.poses) == counts[3]  # type: ignore[union-attr]
+    # The loop at the end of lap 1 is still closed, and the pose stays as good.
+    assert bounded.stats.loop_closures >= 1
+    assert max(errors) < 0.01
+    assert max(errors[:2]) <= max(errors_all) + 0.003
+    res = bounded.occupancy_map().resolution
+    assert _wall_error_p95(bounded) <= 0.5 * res + 0.015
+    assert _wall_error_p95(bounded) <= _wall_error_p95(unbounded) + 0.005

@@ -62,6 +62,16 @@ class FrontEndConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
         min_match_sigma_m: Floor on the translation std dev of a match factor, m (the
             point-to-line Hessian alone is over-confident: residuals are not independent).
         min_match_sigma_rad: Floor on its rotation std dev, rad.
+        cover_distance_m: A scan due to become a keyframe whose pose (after matching)
+            lies within this distance of an existing keyframe, and within
+            ``cover_angle_rad`` of its heading, adds no node: that place and view are
+            mapped already. The tracker re-anchors on that keyframe (its local submap
+            becomes the keyframes around it), so the pose graph and the keyframe scans
+            grow with the area seen, not with the path driven (missions repeated in one
+            room, a robot driving back and forth). Entering mapped space from a fresh
+            chain still adds one node and tries to close the loop there. 0 disables it
+            (every keyframe-due scan is a node), m.
+        cover_angle_rad: Heading tolerance of ``cover_distance_m``, rad.
     """
 
     keyframe_distance_m: float = 0.20
@@ -74,6 +84,8 @@ class FrontEndConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     odom_sigma_yaw_rad: float = 0.05
     min_match_sigma_m: float = 0.004
     min_match_sigma_rad: float = math.radians(0.15)
+    cover_distance_m: float = 0.30
+    cover_angle_rad: float = 0.30
 
 
 class LoopConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

@@ -65,13 +65,17 @@ class PoseGraph:
     def __len__(self) -> int:
         return len(self.poses)
 
-    def add_node(self, initial: SE2, relative: SE2, covariance: FloatArray) -> int:
-        """A new keyframe after the last one: ``relative`` = last⁻¹ · new, with its
-        covariance in the new pose's axes. Returns the node's index."""
+    def add_node(
+        self, initial: SE2, relative: SE2, covariance: FloatArray, previous: int | None = None
+    ) -> int:
+        """A new keyframe tracked from node ``previous`` (default: the last one):
+        ``relative`` = previous⁻¹ · new, with its covariance in the new pose's axes.
+        Returns the node's index."""
         key = len(self.poses)
+        before = key - 1 if previous is None else previous
         self._pending.add(
             gtsam.BetweenFactorPose2(
-                key - 1, key, to_gtsam(relative), gtsam.noiseModel.Gaussian.Covariance(covariance)
+                before, key, to_gtsam(relative), gtsam.noiseModel.Gaussian.Covariance(covariance)
             )
         )
         self._values.insert(key, to_gtsam(initial))

@@ -13,12 +13,22 @@ Per scan:
    prediction with the odometry as a Gaussian prior; a scan that has moved
    ``keyframe_distance_m`` / ``keyframe_angle_rad`` from the last keyframe is first
    searched correlatively over a window around the prediction, then refined, and
-   becomes a keyframe: a node of the pose graph with a factor to the previous keyframe.
-3. **Loop closure**: a new keyframe is matched against older submaps (keyframes at
+   becomes a keyframe: a node of the pose graph with a factor to the keyframe it was
+   tracked from.
+3. **Mapped places add no nodes**: a keyframe-due scan whose matched pose lies within
+   ``cover_distance_m`` / ``cover_angle_rad`` of an existing keyframe re-anchors the
+   tracker on that keyframe instead (its submap becomes the keyframes nearest to it),
+   so the graph grows with the area and the views seen, not with the path driven
+   (slam_toolbox bounds its graph in its lifelong mode by removing nodes again; here
+   they are never added). A fresh chain that reaches mapped space still adds that one
+   node and searches loops from it at once: that closure is what corrects the chain's
+   drift. Once anchored, the pose is tracked against the map; the next new node (new
+   ground) gets its factor to the anchor.
+4. **Loop closure**: a new keyframe is matched against older submaps (keyframes at
    least ``min_separation_keyframes`` older, within ``search_radius_m``, each with its
    ``submap_keyframes`` neighbours) over a wider window; an accepted match becomes a
    robust factor and iSAM2 re-solves the graph.
-4. **Grid**: keyframe scans are integrated as they come; when the optimisation moves any
+5. **Grid**: keyframe scans are integrated as they come; when the optimisation moves any
    keyframe by more than ``rebuild_shift_m`` the grid is rebuilt from every keyframe at
    its optimised pose (lazily, on the next :meth:`Slam.occupancy_map`).
 """
@@ -81,13 +91,15 @@ class Scan:
 @dataclass
 class Keyframe:
     """A graph node: its scan (end points in the lidar frame and, thinned, in
-    ``base_link``) and the odometry pose it was taken at."""
+    ``base_link``), the odometry pose it was taken at and the distance the wheels had
+    travelled by then (``odometer``, m)."""
 
     index: int
     stamp: float
     odom: SE2
     lidar_points: FloatArray
     base_points: FloatArray
+    odometer: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -120,6 +132,8 @@ class SlamStats:
     loop_closures: int = 0
     failed_matches: int = 0
     rebuilds: int = 0
+    covered: int = 0
+    """Keyframe-due scans that found their place mapped and re-anchored (no node)."""
     update_ms: list[float] = field(default_factory=list)
 
 
@@ -143,8 +157,16 @@ class Slam:
         self._odom: SE2 | None = None
         self._cov = np.diag([1e-4, 1e-4, 1e-4])
         self._local: Reference | None = None
+        self._local_ids: list[int] = []
+        """Keyframes of the local submap, the one to drop first first."""
+        self._ref: Keyframe | None = None
+        """The keyframe the tracked pose is relative to: the newest node, or the mapped
+        keyframe the tracker re-anchored on."""
+        self._anchored = False
+        """The tracker is re-anchored on mapped space (no node added since)."""
+        self._odometer = 0.0
         self._kf_offset = SE2()
-        """Tracked pose relative to the last keyframe (kept through graph updates)."""
+        """Tracked pose relative to ``_ref`` (kept through graph updates)."""
         self._grid_dirty = False
         self._integrated = 0
         self._odom_restarted = False
@@ -189,9 +211,10 @@ class Slam:
         restarted, self._odom_restarted = self._odom_restarted, False
         delta = SE2() if restarted else self._odom.inverse() * odom
         self._odom = odom
+        self._odometer += math.hypot(delta.x, delta.y)
         predicted = self._pose * delta
-        last_kf = self.keyframes[-1]
-        kf_pose = self.graph.poses[last_kf.index]
+        assert self._ref is not None
+        kf_pose = self.graph.poses[self._ref.index]
         since_kf = kf_pose.inverse() * predicted
         is_kf = (
             math.hypot(since_kf.x, since_kf.y) >= cfg.front.keyframe_distance_m
@@ -213,11 +236,21 @@ class Slam:
             pose, cov = predicted, self._cov + np.linalg.inv(info)
         self._pose, self._cov = pose, cov
         self._kf_offset = kf_pose.inverse() * pose
-        loop = False
+        loop = added = False
         if is_kf:
-            self._add_keyframe(scan, odom, lidar_pts, base_pts, pose, cov, result.ok)
-            loop = self._close_loops()
-        return self._finish(began, keyframe=is_kf, loop=loop, matched=result.ok)
+            cover = self._covering(pose)
+            if cover is not None and (self._anchored or not self._older(cover)):
+                self._reanchor(cover, pose)
+            else:
+                self._add_keyframe(scan, odom, lidar_pts, base_pts, pose, cov, result.ok)
+                added = True
+                # Reaching mapped space from a fresh chain: search the loop now (not on
+                # every n-th keyframe only); once closed, track against the map.
+                loop = self._close_loops(force=cover is not None)
+                if cover is not None and loop:
+                    self._anchored = True
+                    self._set_local(self._nearest(self.keyframes[-1]))
+        return self._finish(began, keyframe=added, loop=loop, matched=result.ok)
 
     def occupancy_map(self) -> OccupancyMap:
         """The map: rebuilt from every keyframe at its optimised pose when the graph moved
@@ -272,9 +305,57 @@ class Slam:
             0, scan.stamp, odom, lidar_pts, voxel_filter(base_pts, self.config.front.voxel_m)
         )
         self.keyframes.append(kf)
+        self._ref = kf
         self.stats.keyframes = 1
         self._integrate(kf, self.start)
-        self._rebuild_local()
+        self._set_local([0])
+
+    def _covering(self, pose: SE2) -> Keyframe | None:
+        """The keyframe nearest to ``pose`` within ``cover_distance_m`` and
+        ``cover_angle_rad`` of it, other than the one tracked from (None: new ground)."""
+        f = self.config.front
+        assert self.graph is not None and self._ref is not None
+        if f.cover_distance_m <= 0.0 or len(self.keyframes) < 2:
+            return None
+        xyt = np.array([(p.x, p.y, p.yaw) for p in self.graph.poses])
+        dist = np.hypot(xyt[:, 0] - pose.x, xyt[:, 1] - pose.y)
+        turn = np.abs(np.remainder(xyt[:, 2] - pose.yaw + math.pi, 2.0 * math.pi) - math.pi)
+        ok = (dist <= f.cover_distance_m) & (turn <= f.cover_angle_rad)
+        ok[self._ref.index] = False
+        if not ok.any():
+            return None
+        best = int(np.argmin(np.where(ok, dist, np.inf)))
+        return self.keyframes[best]
+
+    def _older(self, kf: Keyframe) -> bool:
+        """Whether ``kf`` is old enough to be a loop candidate of the next node."""
+        return kf.index <= len(self.keyframes) - self.config.loop.min_separation_keyframes
+
+    def _nearest(self, kf: Keyframe) -> list[int]:
+        """The ``local_map_keyframes`` keyframes nearest to ``kf`` (itself included),
+        farthest first."""
+        assert self.graph is not None
+        here = self.graph.poses[kf.index]
+        xy = np.array([(p.x, p.y) for p in self.graph.poses])
+        dist = np.hypot(xy[:, 0] - here.x, xy[:, 1] - here.y)
+        dist[kf.index] = -1.0
+        order = np.argsort(dist, kind="stable")[: self.config.front.local_map_keyframes]
+        return [int(i) for i in order[::-1]]
+
+    def _reanchor(self, kf: Keyframe, pose: SE2) -> None:
+        """Track from mapped keyframe ``kf`` (no node): ``pose`` becomes relative to it
+        and the local submap the keyframes around it."""
+        assert self.graph is not None
+        self._ref = kf
+        self._kf_offset = self.graph.poses[kf.index].inverse() * pose
+        self._anchored = True
+        self.stats.covered += 1
+        self._set_local(self._nearest(kf))
+
+    def _set_local(self, ids: list[int]) -> None:
+        if ids != self._local_ids or self._local is None:
+            self._local_ids = ids
+            self._rebuild_local()
 
     def _match_covariance(self, cov: FloatArray, yaw: float) -> FloatArray:
         f = self.config.front
@@ -297,26 +378,36 @@ class Slam:
         cov: FloatArray,
         matched: bool,
     ) -> None:
-        assert self.graph is not None
-        prev = self.keyframes[-1]
+        assert self.graph is not None and self._ref is not None
+        prev = self._ref
         prev_pose = self.graph.poses[prev.index]
         relative = prev_pose.inverse() * pose
-        index = self.graph.add_node(pose, relative, self._match_covariance(cov, pose.yaw))
+        index = self.graph.add_node(
+            pose, relative, self._match_covariance(cov, pose.yaw), previous=prev.index
+        )
         kf = Keyframe(
-            index, scan.stamp, odom, lidar_pts, voxel_filter(base_pts, self.config.front.voxel_m)
+            index,
+            scan.stamp,
+            odom,
+            lidar_pts,
+            voxel_filter(base_pts, self.config.front.voxel_m),
+            self._odometer,
         )
         self.keyframes.append(kf)
+        self._ref = kf
+        self._anchored = False
         self.stats.keyframes = len(self.keyframes)
         self._kf_offset = SE2()
         moved = self.graph.optimize()
         self._after_optimize(moved)
         if not self._grid_dirty:
             self._integrate(kf, self.graph.poses[index])
+        self._local_ids = [*self._local_ids, index][-self.config.front.local_map_keyframes :]
         self._rebuild_local()
 
     def _after_optimize(self, moved: float) -> None:
-        assert self.graph is not None
-        kf_pose = self.graph.poses[self.keyframes[-1].index]
+        assert self.graph is not None and self._ref is not None
+        kf_pose = self.graph.poses[self._ref.index]
         self._pose = kf_pose * self._kf_offset
         if moved > REBUILD_SHIFT_M:
             self._grid_dirty = True
@@ -336,15 +427,12 @@ class Slam:
         return voxel_filter(np.vstack(parts), self.config.front.voxel_m)
 
     def _rebuild_local(self) -> None:
-        n = len(self.keyframes)
-        lo = max(0, n - self.config.front.local_map_keyframes)
-        self._local = Reference(self._cloud(range(lo, n), SE2()), self.config.matcher)
+        self._local = Reference(self._cloud(self._local_ids, SE2()), self.config.matcher)
 
     def _travelled(self, older: int, newer: int) -> float:
-        """Path length between two keyframes along the current estimates, m."""
-        assert self.graph is not None
-        p = self.graph.poses
-        return float(sum(p[k].distance(p[k + 1]) for k in range(older, newer)))
+        """Distance the wheels travelled between two keyframes, m (the path the drift
+        between them accumulated over)."""
+        return abs(self.keyframes[newer].odometer - self.keyframes[older].odometer)
 
     def _loop_plausible(self, result: MatchResult, guess: SE2, travelled: float) -> bool:
         """Accept a loop match only if it is good, not at the window's edge and no larger
@@ -362,12 +450,13 @@ class Slam:
             return False
         return shift <= lc.max_correction_m + lc.max_correction_per_m * travelled
 
-    def _close_loops(self) -> bool:
-        """Match the newest keyframe against older submaps; True if a closure was added."""
+    def _close_loops(self, *, force: bool = False) -> bool:
+        """Match the newest keyframe against older submaps (on every ``every_keyframes``-th
+        keyframe, or ``force``); True if a closure was added."""
         assert self.graph is not None
         lc = self.config.loop
         newest = self.keyframes[-1]
-        if newest.index % max(1, lc.every_keyframes) != 0:
+        if not force and newest.index % max(1, lc.every_keyframes) != 0:
             return False
         poses = self.graph.poses
         here = poses[newest.index]
