@@ -1,7 +1,8 @@
 """Source characterisation on random rooms: recall, errors, calibration, follow-up time.
 
 ``amber bench characterisation [--n 200] [--seed0 0] [--jobs 2] [--mode sweep|stop]
-[--no-followup] [--json]``
+[--no-followup] [--runs-out FILE [--resume]] [--from-runs FILE] [--json]``;
+``amber bench characterisation --calibrate [--n 40] [--target 0.95] ...``
 
 Each scenario (seeded) draws a room never seen before — a rectangle (convex corners
 only) or an L (one reflex corner), 3–8 m sides, wall attenuation μ 5–20 /m, background
@@ -35,9 +36,21 @@ matched; ``false_per_scenario`` the unmatched estimates per scenario; position a
 relative strength errors are over the matched sources; ``coverage_2sigma`` is the share
 of true sources inside their estimate's 2σ position region (Mahalanobis radius of a
 3-D Gaussian's 95.45 % region, 2.83) — unmatched sources count as outside.
+The reported σ include the estimator's systematic floors
+(``EstimatorConfig.systematic_position_sigma``, ``systematic_strength_rel``); each
+source's record also keeps its Fisher part, so any floor can be scored afterwards.
 Categories: ``close_pair`` (a partner within 0.40 m), ``deep_or_attenuating``
 (depth ≥ 3 cm or μ ≥ 15 /m), ``corner`` (within 0.3 m of a wall end), ``weak`` (the
 1:8 partner). ``close_pair_recall`` counts pairs 25 cm apart or more.
+
+Calibration (``--calibrate``): the same scenarios, but from seed
+:data:`CALIBRATION_SEED0` on (the scored runs refuse those seeds and the calibration
+refuses the others, so the two sets never share a scenario); it prints the floors that
+give ``--target`` 2σ coverage of the calibration set's found sources
+(:func:`amber.bench.calibration.fit_floors`), and as a check the floors fitted on its
+first half applied to its second. ``--from-runs FILE --calibrate`` fits them from an
+earlier calibration's runs. The fitted values are the estimator's defaults
+(``config/scan_mission.toml``, ``[estimator]``).
 """
 
 from __future__ import annotations
@@ -55,9 +68,15 @@ from typing import Any
 
 import numpy as np
 
+from amber.bench.calibration import TARGET_COVERAGE, TWO_SIGMA_3D, coverage, fit_floors
 from amber.common.messages.mission import MissionSpec
 from amber.common.world import World, load_world, parse_world
-from amber.services.scan_mission.estimate import EstimatorConfig, PoissonMLEstimator, Readings
+from amber.services.scan_mission.estimate import (
+    Estimate,
+    EstimatorConfig,
+    PoissonMLEstimator,
+    Readings,
+)
 from amber.services.scan_mission.followup import FollowupConfig, plan_followups
 from amber.services.scan_mission.report import match_sources
 from amber.services.scan_mission.scan_points import ScanPoint, Wall, layout_chain, wall_ranges
@@ -66,8 +85,9 @@ from amber.services.sim.radiation import RadiationField
 
 #: Match radius of a found source, m.
 MATCH_RADIUS = 0.05
-#: Mahalanobis radius holding 95.45 % of a 3-D Gaussian (χ²₃ quantile 8.03).
-TWO_SIGMA_3D = math.sqrt(8.0249)
+#: First seed of the calibration set (:mod:`amber.bench.calibration`): the scored
+#: scenarios use seeds below it, the floors are fitted on seeds from it on.
+CALIBRATION_SEED0 = 1_000_000
 #: Along-wall length one station measures (≈ the station planner's section), m.
 SECTION_LENGTH = 1.1
 
@@ -504,11 +524,42 @@ def run_world(
     decided_s = time.perf_counter() - started
     if binned is not readings:
         estimate = estimator_.estimate(readings, walls, start=estimate)
+    seconds = time.perf_counter() - started
+    per_source, false = score_estimate(estimate, world, categories, separations)
+    return {
+        "sources": per_source,
+        "survey_points": survey_points,
+        "survey_cells": survey_cells,
+        "survey_sweep_s": survey_s,
+        "decision_fit_s": decided_s,
+        "false": false,
+        "survey_sources": survey_sources,
+        "followup_points": followup_points,
+        "followup_sim_s": spent,
+        "attenuation_true": world.room.attenuation_per_m,
+        "attenuation_fit": estimate.attenuation_per_m,
+        "fit_s": seconds,
+        "floors": {
+            "systematic_position_sigma": estimator_.config.systematic_position_sigma,
+            "systematic_strength_rel": estimator_.config.systematic_strength_rel,
+        },
+    }
+
+
+def score_estimate(
+    estimate: Estimate,
+    world: World,
+    categories: Sequence[set[str]] | None = None,
+    separations: Sequence[float] | None = None,
+) -> tuple[list[dict[str, Any]], int]:
+    """Per true source of ``world`` (the only place the truth is read): whether it was
+    found (one-to-one match within :data:`MATCH_RADIUS`), its errors, whether it lies
+    inside its 2σ regions, and the Fisher covariance a calibration needs; and the count
+    of false sources."""
     categories = list(categories) if categories is not None else [set() for _ in world.sources]
     separations = (
         list(separations) if separations is not None else [math.inf for _ in world.sources]
     )
-    seconds = time.perf_counter() - started
     truth = world.source_points()
     found = [s.position for s in estimate.sources]
     match = match_sources(found, truth, max_error=MATCH_RADIUS)
@@ -538,26 +589,16 @@ def run_world(
             )
             record["position_sigma_m"] = est.position_uncertainty
             record["strength_rel_sigma"] = est.strength_rel_sigma
+            # What a calibration needs to score any floor: the Fisher part alone.
+            record["position_covariance_fisher"] = est.statistical_position_covariance().tolist()
+            record["strength_rel_sigma_fisher"] = est.statistical_strength_rel_sigma
             record["estimate"] = {
                 "position": list(est.position),
                 "depth": est.depth,
                 "dose_rate_1m": est.dose_rate_1m,
             }
         per_source.append(record)
-    return {
-        "sources": per_source,
-        "survey_points": survey_points,
-        "survey_cells": survey_cells,
-        "survey_sweep_s": survey_s,
-        "decision_fit_s": decided_s,
-        "false": int(match["false_sources"]),
-        "survey_sources": survey_sources,
-        "followup_points": followup_points,
-        "followup_sim_s": spent,
-        "attenuation_true": world.room.attenuation_per_m,
-        "attenuation_fit": estimate.attenuation_per_m,
-        "fit_s": seconds,
-    }
+    return per_source, int(match["false_sources"])
 
 
 def _quantile(values: list[float], q: float) -> float | None:
@@ -594,8 +635,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="amber bench characterisation", description=__doc__.split("\n")[0]
     )
-    parser.add_argument("--n", type=int, default=200, help="scenarios")
-    parser.add_argument("--seed0", type=int, default=0, help="first scenario seed")
+    parser.add_argument("--n", type=int, default=None, help="scenarios (200; --calibrate 40)")
+    parser.add_argument(
+        "--seed0",
+        type=int,
+        default=None,
+        help=f"first scenario seed (0; --calibrate {CALIBRATION_SEED0}: scored seeds lie "
+        f"below {CALIBRATION_SEED0}, calibration seeds from it on)",
+    )
+    parser.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="run (or, with --from-runs, read) calibration scenarios and fit the "
+        "estimator's systematic floors to 2σ coverage --target on them",
+    )
+    parser.add_argument(
+        "--target", type=float, default=TARGET_COVERAGE, help="--calibrate's 2σ coverage"
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="with --runs-out: skip the seeds already in that file, report over all of them",
+    )
     parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--no-followup", action="store_true", help="survey only")
     parser.add_argument(
@@ -623,9 +684,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(list(argv) if argv is not None else None)
+    if args.n is None:
+        args.n = 40 if args.calibrate else 200
+    if args.seed0 is None:
+        args.seed0 = CALIBRATION_SEED0 if args.calibrate else 0
     if args.from_runs:
-        with open(args.from_runs, encoding="utf-8") as lines:
-            done = [json.loads(line) for line in lines if line.strip()]
+        done = _load_runs(args.from_runs)
+        _check_seeds(parser, [r["seed"] for r in done], args.calibrate)
         return _report(done, args, math.nan)
     if args.world:
         worlds = {}
@@ -645,6 +710,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(worlds, indent=None if args.json else 2))
         return 0
     seeds = list(range(args.seed0, args.seed0 + args.n))
+    _check_seeds(parser, seeds, args.calibrate)
+    runs: list[dict[str, Any]] = []
+    if args.resume:
+        if not args.runs_out:
+            parser.error("--resume needs --runs-out")
+        wanted = set(seeds)
+        runs = [r for r in _load_runs(args.runs_out) if r["seed"] in wanted]
+        have = {r["seed"] for r in runs}
+        seeds = [s for s in seeds if s not in have]
     started = time.perf_counter()
     kwargs = {
         "followup": not args.no_followup,
@@ -655,7 +729,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         "followup_overhead_s": args.followup_overhead_s,
     }
     jobs = [(seed, kwargs) for seed in seeds]
-    runs: list[dict[str, Any]] = []
     log = open(args.runs_out, "a", encoding="utf-8") if args.runs_out else None  # noqa: SIM115
     try:
         if args.jobs > 1:
@@ -675,6 +748,51 @@ def main(argv: Sequence[str] | None = None) -> int:
         if log:
             log.close()
     return _report(runs, args, time.perf_counter() - started)
+
+
+def _load_runs(path: str) -> list[dict[str, Any]]:
+    """The runs of a ``--runs-out`` file (a seed's last line if it ran twice)."""
+    by_seed: dict[int, dict[str, Any]] = {}
+    if os.path.exists(path):
+        with open(path, encoding="utf-8") as lines:
+            for line in lines:
+                if line.strip():
+                    run = json.loads(line)
+                    by_seed[int(run["seed"])] = run
+    return [by_seed[k] for k in sorted(by_seed)]
+
+
+def _check_seeds(parser: argparse.ArgumentParser, seeds: Sequence[int], calibrate: bool) -> None:
+    """Keep the calibration and scored sets apart."""
+    if calibrate and any(s < CALIBRATION_SEED0 for s in seeds):
+        parser.error(f"calibration seeds start at {CALIBRATION_SEED0} (the scored set's lie below)")
+    if not calibrate and any(s >= CALIBRATION_SEED0 for s in seeds):
+        parser.error(f"seeds from {CALIBRATION_SEED0} on are the calibration set: use --calibrate")
+
+
+def calibration(runs: Sequence[dict[str, Any]], target: float) -> dict[str, Any]:
+    """The floors fitted on every run's sources, and as a check, fitted on the first half
+    of the seeds and applied to the second."""
+    sources = [s for r in runs for s in r["sources"]]
+    fitted = fit_floors(sources, target)
+    ordered = sorted(runs, key=lambda r: r["seed"])
+    half = len(ordered) // 2
+    if half:
+        first = [s for r in ordered[:half] for s in r["sources"]]
+        second = [s for r in ordered[half:] for s in r["sources"]]
+        on_first = fit_floors(first, target)
+        fitted["split_check"] = {
+            "fit_seeds": [ordered[0]["seed"], ordered[half - 1]["seed"]],
+            "check_seeds": [ordered[half]["seed"], ordered[-1]["seed"]],
+            "systematic_position_sigma": on_first["systematic_position_sigma"],
+            "systematic_strength_rel": on_first["systematic_strength_rel"],
+            "check": coverage(
+                second,
+                on_first["systematic_position_sigma"],
+                on_first["systematic_strength_rel"],
+            ),
+        }
+    return fitted
 
 
 def _report(runs: list[dict[str, Any]], args: argparse.Namespace, total: float) -> int:
@@ -703,8 +821,14 @@ def _report(runs: list[dict[str, Any]], args: argparse.Namespace, total: float) 
         },
         "fit_s_median": statistics.median(r["fit_s"] for r in runs),
         "wall_s": total,
+        "floors": [
+            json.loads(f)
+            for f in sorted({json.dumps(r.get("floors"), sort_keys=True) for r in runs})
+        ],
         "runs": runs,
     }
+    if getattr(args, "calibrate", False):
+        result["calibration"] = calibration(runs, args.target)
     if args.json:
         print(json.dumps(result))
     else:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -132,3 +133,28 @@ def test_config_rejects_a_coarse_grid_or_one_standoff() -> None:
         FollowupConfig(spacing=0.08)
     with pytest.raises(ValueError):
         FollowupConfig(standoffs=(0.1,))
+
+
+def test_the_estimators_systematic_floor_does_not_ask_for_follow_ups() -> None:
+    # A follow-up shrinks the counts' (Fisher) part of σ, not the floor for the model's
+    # own error: a candidate whose Fisher σ meets the goals is done even when its
+    # reported σ (floor included) is above them, and one whose Fisher σ does not still
+    # needs one.
+    config = FollowupConfig()
+    floor, rel_floor = 0.007, 0.06  # per axis, m (radius 12 mm); relative strength, 1
+
+    def floored(fisher_axis: float, fisher_rel: float) -> EstimatedSource:
+        s = _source(1.0, 1.0, math.hypot(fisher_axis, floor), math.hypot(fisher_rel, rel_floor))
+        return dataclasses.replace(
+            s, systematic_position_sigma=floor, systematic_strength_rel=rel_floor
+        )
+
+    sure = floored(0.002, 0.02)
+    assert sure.position_uncertainty > config.position_sigma_goal
+    assert sure.strength_rel_sigma > config.strength_rel_goal
+    assert sure.statistical_position_uncertainty == pytest.approx(0.002 * math.sqrt(3))
+    assert sure.statistical_strength_rel_sigma == pytest.approx(0.02)
+    assert not needs_followup(sure, config)
+    assert needs_followup(floored(0.008, 0.02), config)
+    assert needs_followup(floored(0.002, 0.08), config)
+    assert not plan_followups([sure], [WALL], config, rounds_done=[config.min_rounds])

@@ -227,6 +227,10 @@ class EstimatedSource:
         position_sigma: 1σ of x, y, z, m.
         dose_rate_1m_sigma: 1σ of ``dose_rate_1m``, µSv/h.
         position_covariance: 3×3 covariance of (x, y, z), m² (row-major), floor included.
+        systematic_position_sigma: The position floor included in ``position_sigma`` and
+            ``position_covariance`` (added in quadrature to each axis), m.
+        systematic_strength_rel: The relative strength floor included in
+            ``dose_rate_1m_sigma`` (in quadrature), 1.
     """
 
     wall_id: int
@@ -239,16 +243,42 @@ class EstimatedSource:
     position_sigma: tuple[float, float, float]
     dose_rate_1m_sigma: float
     position_covariance: tuple[tuple[float, float, float], ...] = ()
+    systematic_position_sigma: float = 0.0
+    systematic_strength_rel: float = 0.0
 
     @property
     def position_uncertainty(self) -> float:
-        """Radius of the 1σ position error, sqrt(σx² + σy² + σz²), m."""
+        """Radius of the 1σ position error, sqrt(σx² + σy² + σz²), m (floor included)."""
         return math.sqrt(sum(s * s for s in self.position_sigma))
 
     @property
     def strength_rel_sigma(self) -> float:
-        """Relative 1σ of the strength, 1."""
+        """Relative 1σ of the strength, 1 (floor included)."""
         return self.dose_rate_1m_sigma / self.dose_rate_1m if self.dose_rate_1m > 0 else math.inf
+
+    @property
+    def statistical_position_uncertainty(self) -> float:
+        """:attr:`position_uncertainty` without the floor: the counts' (Fisher) part, the
+        one more readings shrink, m."""
+        floor = 3.0 * self.systematic_position_sigma**2
+        return math.sqrt(max(sum(s * s for s in self.position_sigma) - floor, 0.0))
+
+    @property
+    def statistical_strength_rel_sigma(self) -> float:
+        """:attr:`strength_rel_sigma` without the floor (the Fisher part), 1."""
+        total = self.strength_rel_sigma
+        if not math.isfinite(total):
+            return total
+        return math.sqrt(max(total * total - self.systematic_strength_rel**2, 0.0))
+
+    def statistical_position_covariance(self) -> FloatArray:
+        """:attr:`position_covariance` without the floor (3×3, m²)."""
+        cov = (
+            np.array(self.position_covariance, dtype=np.float64)
+            if self.position_covariance
+            else np.diag(np.square(self.position_sigma))
+        )
+        return np.asarray(cov - np.eye(3) * self.systematic_position_sigma**2, dtype=np.float64)
 
     def mahalanobis(self, point: Sequence[float]) -> float:
         """Mahalanobis distance of ``point`` (m, ``map``) from the position, 1."""
@@ -330,8 +360,12 @@ class EstimatorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             have a mean squared normalised residual above this, 1.
         merge_distance: Sources closer than this are tried merged, m.
         max_rounds: Rounds of (births, splits, merges, deaths).
-        systematic_position_sigma: Floor added in quadrature to each position axis, m.
-        systematic_strength_rel: Floor added in quadrature to the relative strength σ, 1.
+        systematic_position_sigma: Floor added in quadrature to each position axis, m
+            (the model's own error against richer physics, which the Fisher information
+            cannot see; fitted with ``amber bench characterisation --calibrate`` on its
+            calibration scenarios to 0.95 2σ coverage).
+        systematic_strength_rel: Floor added in quadrature to the relative strength σ, 1
+            (fitted as ``systematic_position_sigma``).
     """
 
     sensitivity: float = DETECTOR.sensitivity_cps_per_usv_h
@@ -363,8 +397,8 @@ class EstimatorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     split_chi2: float = 1.3
     merge_distance: float = 0.30
     max_rounds: int = 3
-    systematic_position_sigma: float = 0.0
-    systematic_strength_rel: float = 0.0
+    systematic_position_sigma: float = 0.0012
+    systematic_strength_rel: float = 0.015
 
 
 class SourceEstimator(Protocol):
@@ -1091,6 +1125,8 @@ class PoissonMLEstimator:
                     position_covariance=tuple(
                         (float(r[0]), float(r[1]), float(r[2])) for r in pos_cov
                     ),
+                    systematic_position_sigma=cfg.systematic_position_sigma,
+                    systematic_strength_rel=cfg.systematic_strength_rel,
                 )
             )
         background = math.exp(float(theta[-1]))

@@ -7,7 +7,7 @@ the ratio of the readings at two standoffs fixes the distance to the source, hen
 depth behind the face, which the strength trades against at one standoff. This module
 is the pure layout of those scans (no robot, no bus): which points, in which order, and
 whether a candidate still needs one. The mission runs them after the survey: every
-candidate gets ``min_rounds``, then more until its 1σ position radius ≤
+candidate gets ``min_rounds``, then more until its statistical 1σ position radius ≤
 ``position_sigma_goal`` and its relative strength σ ≤ ``strength_rel_goal``, or
 ``rounds`` or its time budget is spent.
 
@@ -43,8 +43,9 @@ class FollowupConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         standoffs: Detector-centre-to-face distances of the grid, m (≥ 2 values): near
             the face the reading falls off over a few cm (position); the ratio of near to
             far fixes the distance to the source, hence its depth against its strength.
-        position_sigma_goal: Done when the candidate's 1σ position radius is ≤ this, m.
-        strength_rel_goal: ...and its relative strength 1σ is ≤ this, 1.
+        position_sigma_goal: Done when the candidate's statistical 1σ position radius (the
+            reported one less the estimator's systematic floor) is ≤ this, m.
+        strength_rel_goal: ...and its statistical relative strength 1σ is ≤ this, 1.
         budget_s: Sim time a candidate's follow-ups may take in all, s.
         point_cost_s: Sim time one follow-up point is expected to cost (the planner cuts
             a grid to the budget left with it), s; the budget itself is charged with the
@@ -119,10 +120,16 @@ class Followup:
 
 
 def needs_followup(source: EstimatedSource, config: FollowupConfig) -> bool:
-    """Whether ``source``'s uncertainty is still above the goals."""
+    """Whether ``source``'s statistical uncertainty is still above the goals.
+
+    The statistical part (the Fisher information of the counts) is the one a follow-up's
+    readings shrink; the estimator's systematic floor (its model against the physics,
+    :class:`~amber.services.scan_mission.estimate.EstimatorConfig`) is not, so it is left
+    out: a floor above a goal would otherwise send every candidate to its last round.
+    """
     return (
-        source.position_uncertainty > config.position_sigma_goal
-        or source.strength_rel_sigma > config.strength_rel_goal
+        source.statistical_position_uncertainty > config.position_sigma_goal
+        or source.statistical_strength_rel_sigma > config.strength_rel_goal
     )
 
 
