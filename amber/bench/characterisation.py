@@ -827,6 +827,9 @@ def _report(runs: list[dict[str, Any]], args: argparse.Namespace, total: float) 
         ],
         "runs": runs,
     }
+    if all("position_covariance_fisher" in s for s in sources if s["found"]):
+        # The same sources scored by their Fisher covariance alone (no floors).
+        result["without_floors"] = coverage(sources, 0.0, 0.0)
     if getattr(args, "calibrate", False):
         result["calibration"] = calibration(runs, args.target)
     if args.json:

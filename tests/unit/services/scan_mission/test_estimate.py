@@ -218,6 +218,8 @@ def test_sources_stay_where_the_detector_looked() -> None:
 def test_covariance_is_calibrated_on_a_seeded_set() -> None:
     # 16 single sources at random places, depths and strengths; the squared Mahalanobis
     # distance of the true position averages 3 (three axes) if the covariance is right.
+    # This checks the Fisher part on a survey's layout; the systematic floors on top of it
+    # are fitted to the mission's layout by the characterisation bench (test_calibration).
     east = WALLS[1]
     rng = np.random.default_rng(30)
     d2, inside = [], 0
@@ -228,7 +230,11 @@ def test_covariance_is_calibrated_on_a_seeded_set() -> None:
         readings = _simulate([truth], [east], seed=100 + seed, standoff=0.12)
         estimate = PoissonMLEstimator().estimate(readings, WALLS)
         assert len(estimate.sources) == 1
-        m = estimate.sources[0].mahalanobis(truth.position)
+        found = estimate.sources[0]
+        delta = np.subtract(truth.position, found.position)
+        m = math.sqrt(
+            float(delta @ np.linalg.solve(found.statistical_position_covariance(), delta))
+        )
         d2.append(m * m)
         inside += m <= math.sqrt(8.02)  # the 2σ (95.45 %) region of a 3-D Gaussian
     assert 1.0 < float(np.mean(d2)) < 6.0
