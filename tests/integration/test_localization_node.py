@@ -116,12 +116,15 @@ def test_pose_follows_ground_truth_while_driving(stack) -> None:  # type: ignore
     stack.wait_alive("localization")
     assert _wait(lambda: len(estimate.stamps) > 5, 30.0), "no localization/pose"
 
-    # Drive a circle (r = 0.75 m) clear of the obstacles, commands at 10 Hz of sim time.
+    # Drive a circle (r = 0.5 m, centre (3, 3)) clear of the obstacles by at least 0.16 m
+    # whatever the heading (the chassis' circumscribed radius is 0.555 m); commands at 10 Hz
+    # of sim time. (The earlier r = 0.75 m circle came within the chassis' reach of the box:
+    # a contact there slipped the wheels.)
     command = TypedPublisher(stack.session, keys.sim_cmd_base_velocity, Twist)
     rate = Rate(clock, 10.0)
     start = clock.now()
     while clock.now() < start + DRIVE_S:
-        command.put(Twist(stamp=clock.now(), frame_id="base_link", linear_x=0.3, angular_z=0.4))
+        command.put(Twist(stamp=clock.now(), frame_id="base_link", linear_x=0.3, angular_z=0.6))
         rate.sleep(wall_timeout=10.0)
     end = clock.now()
     command.put(Twist(stamp=end, frame_id="base_link", linear_x=0.0, angular_z=0.0))
