@@ -104,10 +104,14 @@ def test_global_localisation_converges(grid) -> None:  # type: ignore[no-untyped
     assert len(amcl.particles) < AmclConfig().global_particles  # KLD shrank the cloud
 
 
-def test_kidnapped_robot_recovers(grid) -> None:  # type: ignore[no-untyped-def]
+#: Augmented MCL's recovery switched on with Probabilistic Robotics' rates (off by default).
+RECOVERY = AmclConfig(alpha_slow=0.001, alpha_fast=0.1)
+
+
+def test_kidnapped_robot_recovers_with_recovery_enabled(grid) -> None:  # type: ignore[no-untyped-def]
     rng = np.random.default_rng(15)
     start = SE2(1.0, 1.5, 0.0)
-    amcl = Amcl(grid, AmclConfig(), sensor_pose=SENSOR, range_max=RANGE_MAX, seed=5)
+    amcl = Amcl(grid, RECOVERY, sensor_pose=SENSOR, range_max=RANGE_MAX, seed=5)
     amcl.set_pose(start, np.diag([0.05**2, 0.05**2, 0.03**2]))
     for _ in _drive(amcl, start, 40, rng):
         pass
@@ -123,6 +127,37 @@ def test_kidnapped_robot_recovers(grid) -> None:  # type: ignore[no-untyped-def]
     assert errors[5] > 0.5  # it was really lost
     # Recovered within 150 scans (7.5 s at 20 Hz) and stays recovered.
     assert max(errors[-50:]) < 0.05
+
+
+def _occluded_station(config: AmclConfig, seed: int) -> float:
+    """Stand at a station for 20 s of 20 Hz scans while the arm passes through the scan
+    plane every other 5 s (a moving sector of ``0.3`` of the beams returns at 0.25-0.6 m).
+
+    Returns the worst position error, m."""
+    rng = np.random.default_rng(seed)
+    truth = SE2(2.0, 1.2, 0.4)
+    amcl = Amcl(rasterize(), config, sensor_pose=SENSOR, range_max=RANGE_MAX, seed=seed)
+    amcl.set_pose(truth, np.diag([0.02**2, 0.02**2, 0.01**2]))
+    odom = SE2(0.0, 0.0, 0.0)
+    width = int(0.3 * len(ANGLES))
+    worst = 0.0
+    for k in range(400):
+        ranges = raycast(truth, ANGLES, scene_segments(), RANGE_MAX, SENSOR, noise=0.01, rng=rng)
+        if (k // 100) % 2 == 1:
+            sector = (np.arange(width) + 7 * k) % len(ANGLES)
+            ranges[sector] = rng.uniform(0.25, 0.6, width)
+        estimate = amcl.update(odom, ScanData(ranges, ANGLES, 0.05, RANGE_MAX))
+        worst = max(worst, estimate.pose.distance(truth))
+    return worst
+
+
+def test_the_arm_in_the_scan_plane_does_not_make_the_pose_jump() -> None:
+    """l_room's station 19 was localised 4.95 m off: the arm occluding part of the scan
+    lowered every particle's likelihood, which augmented MCL takes for a lost filter.
+    With the defaults (no injection) the pose stays within millimetres; with recovery on,
+    the same scans throw it metres away (the check that this scenario is a real one)."""
+    assert _occluded_station(AmclConfig(), seed=0) < 0.02
+    assert _occluded_station(RECOVERY, seed=0) > 1.0
 
 
 def test_set_pose_rejects_bad_input(grid) -> None:  # type: ignore[no-untyped-def]

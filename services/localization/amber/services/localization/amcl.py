@@ -17,11 +17,18 @@ The filter (all numpy-vectorised over particles and beams):
   ``n ≥ (k−1)/(2ε) · (1 − 2/(9(k−1)) + √(2/(9(k−1))) z₁₋δ)³`` where k is the number of
   histogram bins occupied by the first n samples, bounded by ``min_particles`` and
   ``max_particles``.
-* **Recovery**: augmented MCL (Probabilistic Robotics table 8.3): short- and long-term
-  averages ``w_fast``, ``w_slow`` of the measurement likelihood; when resampling, each
-  sample is replaced by a pose drawn uniformly over free space with probability
-  ``max(0, 1 − w_fast/w_slow)``. The average likelihood is the per-beam geometric mean
-  ``exp(log p(z|x)/B)`` so it does not depend on the number of beams.
+* **Recovery** (off by default): augmented MCL (Probabilistic Robotics table 8.3): short-
+  and long-term averages ``w_fast``, ``w_slow`` of the measurement likelihood; when
+  resampling, each sample is replaced by a pose drawn uniformly over free space with
+  probability ``max(0, 1 − w_fast/w_slow)``. The average likelihood is the per-beam
+  geometric mean ``exp(log p(z|x)/B)`` so it does not depend on the number of beams.
+  It is off (``alpha_slow = alpha_fast = 0``, as in ROS and Nav2 AMCL) because it cannot
+  tell a lost filter from a scan that is partly occluded: the arm reaching through the
+  scan plane at a station lowers the likelihood of every particle alike, injection
+  spreads the cloud, and a uniform particle refined into a look-alike place wins (a
+  4.95 m, 145° jump at one l_room station; multi-metre jumps in 6 of 8 seeds with 20–60 %
+  of the beams occluded in the unit test, none with it off). A lost robot is re-localised
+  by a global-localisation request (``localization/srv/set_pose`` with ``global``).
 * **Global localisation / recovery**: while the cloud is spread out (position std dev >
   ``anneal_spread``), the ``mode_seeking`` most likely particles are moved to their local
   optimum by batched Gauss–Newton on the distance field (:meth:`Amcl._seek_modes`) and the
@@ -70,7 +77,9 @@ class AmclConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         beams: Lidar beams per update (evenly subsampled).
         resample_ess_fraction: Resample when ESS < this × N.
         alpha_slow, alpha_fast: Averaging rates (per update) of augmented MCL's likelihood
-            (0 < slow ≪ fast; random particles are injected when fast falls below slow).
+            (0 < slow ≪ fast; random particles are injected when fast falls below slow);
+            0 and 0 disable the injection (the default: see the module docstring; 0.001
+            and 0.1 are Probabilistic Robotics' and ROS AMCL's suggested values).
         anneal_spread: Cloud spread (m) above which the likelihood is tempered
             (see :meth:`Amcl._temperature`).
         mode_seeking: Particles moved to their local optimum per update while the
@@ -96,8 +105,8 @@ class AmclConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     bin_yaw: float = math.radians(10.0)
     beams: int = 60
     resample_ess_fraction: float = 0.5
-    alpha_slow: float = 0.001
-    alpha_fast: float = 0.1
+    alpha_slow: float = 0.0
+    alpha_fast: float = 0.0
     anneal_spread: float = 0.25
     mode_seeking: int = 200
     anneal_ess_fraction: float = 0.3
