@@ -23,9 +23,10 @@ import logging
 import threading
 import time
 import uuid
+import weakref
 from collections import OrderedDict
 from collections.abc import Callable
-from typing import Any, Generic, Literal, TypeVar
+from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 import msgspec
 import zenoh
@@ -207,7 +208,16 @@ class QueryServer:
     The handler takes the decoded request and returns a reply message or raises
     :class:`AmberError` (its ``code`` goes on the wire). Any other exception becomes
     ``internal_error``; the server keeps serving either way.
+
+    The worker blocks in Zenoh's ``recv`` with the GIL released; closing the session
+    ends it. A node joins its servers' workers (:meth:`join_all`) after closing the
+    session and before the interpreter finalises: a worker that returns from ``recv``
+    while Python is finalising is ended by ``pthread_exit`` inside PyO3's frames, and
+    the forced unwind caught there aborts the process ("FATAL: exception not
+    rethrown", exit -6 on one SIGTERM of the clean-stop test in CI).
     """
+
+    _live: ClassVar[weakref.WeakSet[QueryServer]] = weakref.WeakSet()
 
     def __init__(
         self,
@@ -226,6 +236,16 @@ class QueryServer:
         self._queryable = session.declare_queryable(key)
         self._thread = threading.Thread(target=self._run, name=name or f"query:{key}", daemon=True)
         self._thread.start()
+        QueryServer._live.add(self)
+
+    @classmethod
+    def join_all(cls, timeout: float) -> list[str]:
+        """Wait up to ``timeout`` wall s in all for every server's worker to end (after
+        the session was closed). Returns the keys of workers still running."""
+        deadline = time.monotonic() + timeout
+        for server in list(cls._live):
+            server._thread.join(max(0.0, deadline - time.monotonic()))
+        return [server.key for server in list(cls._live) if server._thread.is_alive()]
 
     def _run(self) -> None:
         while True:

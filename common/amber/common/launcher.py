@@ -9,8 +9,11 @@ the repository root) and is handed to :func:`amber.cli.main` when it is installe
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.util
+import logging
+import os
 import pkgutil
 import sys
 from collections.abc import Sequence
@@ -48,7 +51,28 @@ def run_service(argv: Sequence[str]) -> int:
             )
             return 2
         raise
-    return int(module.main(rest))
+    code = int(module.main(rest))
+    _exit_without_finalising(code)
+    return code  # not reached
+
+
+def _exit_without_finalising(code: int) -> None:
+    """End a service process once its node has stopped, without interpreter finalisation.
+
+    The node has closed its Zenoh session and joined its own workers by now, and every
+    store commits as it goes (nothing waits for exit to be written). What finalisation
+    would still do is end daemon threads, and Zenoh's runtime threads may call into Python
+    (PyO3) as the session winds down: a thread that takes the GIL while Python finalises
+    is ended by ``pthread_exit`` inside PyO3's frames, where the forced unwind is caught
+    and the process aborts ("FATAL: exception not rethrown", exit -6), in 2 of 40 clean
+    stops of a bare node. Flush the logs and the standard streams, then leave.
+    """
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        # A closed stream or a broken pipe: nothing left to flush.
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(code)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

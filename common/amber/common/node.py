@@ -19,6 +19,7 @@ from typing import Any
 
 import zenoh
 
+from amber.common.bus import QueryServer
 from amber.common.errors import AmberError
 from amber.common.health import Health
 from amber.common.keys import Keys
@@ -44,6 +45,10 @@ class NodeContext:
 STOP_POLL_S = 0.5
 """Wall seconds between checks of a stop event the main thread waits on (see
 :func:`wait_for_stop`)."""
+
+SERVER_JOIN_TIMEOUT_S = 5.0
+"""Wall seconds a stopping node waits in all for its query workers to end once its
+session is closed (they end within milliseconds; the bound keeps a stop bounded)."""
 
 
 def wait_for_stop(stop: threading.Event, poll_s: float = STOP_POLL_S) -> None:
@@ -115,5 +120,11 @@ def run_node(
     except Exception:
         log.exception("%s crashed", service)
         return 1
+    finally:
+        # The session is closed here: its query workers end, and must end before the
+        # interpreter finalises (see QueryServer).
+        still_running = QueryServer.join_all(SERVER_JOIN_TIMEOUT_S)
+        if still_running:
+            log.warning("query workers still running at exit: %s", ", ".join(still_running))
     log.info("%s stopped", service)
     return 0
