@@ -34,6 +34,8 @@ class FakeRobot:
         sources: Radiation sources.
         pose: True base pose.
         localisation_error: Constant offset of the localised pose from the truth.
+        localisation_jumps: Number of upcoming localised poses that are 4 m and 143° off
+            (a filter that jumped to a wrong place).
         tool: Detector pose in base_link (4×4).
         now: Sim time, s.
         arm_refuses: Rule (detector position in map) → True if no arm move gets there.
@@ -56,6 +58,7 @@ class FakeRobot:
     background: float = 0.1
     pose: SE2 = field(default_factory=lambda: SE2(1.0, 1.0, 0.0))
     localisation_error: SE2 = field(default_factory=lambda: SE2(0.0, 0.0, 0.0))
+    localisation_jumps: int = 0
     tool: np.ndarray = field(default_factory=lambda: np.eye(4))
     now: float = 0.0
     arm_refuses: Callable[[np.ndarray], bool] = lambda _p: False
@@ -225,6 +228,9 @@ class FakeSensors:
 
     def pose_at(self, stamp: float) -> SE2:
         self._check()
+        if self.robot.localisation_jumps > 0:
+            self.robot.localisation_jumps -= 1
+            return self.robot.pose * SE2(4.0, 0.0, 2.5)
         return self.robot.pose * self.robot.localisation_error
 
     def joint_states(self) -> JointState:

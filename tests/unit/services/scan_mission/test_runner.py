@@ -432,6 +432,29 @@ def test_stale_localisation_for_too_long_fails_resumably_without_unreachable_row
     assert store.counts(mid).measured == store.counts(mid).planned
 
 
+def test_a_localised_pose_that_jumped_at_a_station_is_waited_out_not_used(
+    tmp_path: Path,
+) -> None:
+    """l_room station 19 was localised 4.95 m off on arrival and its targets were placed
+    from that pose. A pose far from the goal the base planner has just reached pauses the
+    mission until the localisation agrees again."""
+    store, mid = _mission(tmp_path)
+    plan = store.plan(mid)
+    robot = _robot(localisation_jumps=3)
+    progress: list[MissionProgress] = []
+    config = RunnerConfig(pause_poll_s=0.0)
+    runner = MissionRunner(store, mid, **fakes(robot), config=config, on_progress=progress.append)  # type: ignore[arg-type]
+    assert runner.run() == "completed"
+    paused = [p for p in progress if p.state == "paused"]
+    assert paused and "localisation not trusted" in paused[0].detail
+    assert robot.localisation_jumps == 0
+    counts = store.counts(mid)
+    assert counts.measured == counts.planned
+    for row in store.rows(mid):
+        planned = plan.points[row["point_id"]].position
+        assert np.linalg.norm(np.subtract((row["x"], row["y"], row["z"]), planned)) < 0.01
+
+
 def test_genuine_base_failure_still_tries_alternatives(tmp_path: Path) -> None:
     store, mid = _mission(tmp_path)
     plan = store.plan(mid)

@@ -292,6 +292,13 @@ class RunnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         drive_look_rad: Drive mode: the base first stops at a section's start turned
             this far towards the wall, so the depth cameras see the space beside it, rad.
         followup: Follow-up scans at the estimator's candidates after the survey.
+        pose_agreement_m, pose_agreement_rad: On arriving at a station the localised pose
+            must lie within this of the goal the base planner just reported reached
+            (within its few-cm tolerance), m and rad. Farther, the localisation jumped and
+            is not trusted: the mission pauses ("waiting for a dependency") and checks
+            again every ``pause_poll_s`` until it agrees or ``pause_timeout_s`` fails the
+            mission resumably, instead of placing the station's targets from a wrong pose
+            (one l_room station was localised 4.95 m off and its 12 targets lost).
         reseed_after_ik_failure: Try the re-seeded attempts (``ik_seed`` > 0: the k-th IK
             branch, by the arm planner's IK query) even after an RRT-Connect attempt found no
             collision-free IK solution for the pose at all. Off: that pose has no branch to
@@ -321,6 +328,8 @@ class RunnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     drive_look_rad: float = 0.6
     followup: FollowupConfig = msgspec.field(default_factory=FollowupConfig)
     reseed_after_ik_failure: bool = False
+    pose_agreement_m: float = 0.25
+    pose_agreement_rad: float = 0.25
 
 
 #: Point ids of the published follow-up readings start here (never a plan's point id):
@@ -564,8 +573,7 @@ class MissionRunner:
         began = self._spend("base_motion", began)
         if reached is None:
             return "base could not reach the station or its alternatives: " + "; ".join(reasons)
-        arrived = self._call(self.clock.now)
-        localised = self._call(partial(self.sensors.pose_at, arrived))
+        arrived, localised = self._call(partial(self._pose_agreeing_with, reached))
         fitted = self._fitted_walls(localised) if self.config.use_lidar else []
         offset = wall_gap_error(self._walls[wall_id], reached, fitted, localised)
         if abs(offset) > self.config.repark_threshold and not self.canceled:
@@ -577,8 +585,7 @@ class MissionRunner:
             self._progress(f"{label}: re-parking {offset * 100:+.1f} cm from the wall")
             try:
                 self._navigate(goal)
-                arrived = self._call(self.clock.now)
-                localised = self._call(partial(self.sensors.pose_at, arrived))
+                arrived, localised = self._call(partial(self._pose_agreeing_with, goal))
                 fitted = self._fitted_walls(localised)
             except MoveFailed as exc:
                 log.warning("%s: re-parking failed (%s); scanning from here", label, exc.message)
@@ -604,6 +611,28 @@ class MissionRunner:
         )
         self._spend("repark_settle", began)
         return localised, fitted
+
+    def _pose_agreeing_with(self, reached: SE2) -> tuple[float, SE2]:
+        """The sim time now and the localised pose then, if it agrees with ``reached``
+        (the goal the base planner has just reported reached) within
+        ``pose_agreement_m`` / ``pose_agreement_rad``.
+
+        Raises:
+            DependencyUnavailable: it does not: the localisation jumped since the base
+                planner's last pose (the caller pauses and asks again).
+        """
+        now = self.clock.now()
+        pose = self.sensors.pose_at(now)
+        gap = math.hypot(pose.x - reached.x, pose.y - reached.y)
+        turn = abs(math.remainder(pose.yaw - reached.yaw, math.tau))
+        if gap > self.config.pose_agreement_m or turn > self.config.pose_agreement_rad:
+            raise DependencyUnavailable(
+                f"localisation not trusted: its pose ({pose.x:.2f}, {pose.y:.2f}, "
+                f"{pose.yaw:.2f} rad) is {gap:.2f} m and {math.degrees(turn):.0f} deg from "
+                f"the station the base planner reached ({reached.x:.2f}, {reached.y:.2f}, "
+                f"{reached.yaw:.2f} rad)"
+            )
+        return now, pose
 
     def _stop_station(
         self, pending: list[int], targets: dict[int, FloatArray]
