@@ -159,3 +159,21 @@ def test_wall_correction_recovers_a_pose_error_at_a_corner() -> None:
     assert math.isclose(
         math.remainder(wrong.yaw + d_theta - robot.yaw, 2 * math.pi), 0.0, abs_tol=1e-9
     )
+
+
+def test_wall_correction_ignores_a_short_step_wall_of_the_map() -> None:
+    """A 0.15 m step wall in the map (a door jamb the extractor could not fit, its
+    direction only as good as its neighbours' ends: here 10° off) must not rotate the
+    correction of a pose that is right."""
+    from amber.services.scan_mission.scan_points import wall_correction
+
+    face = Wall(0, (0.0, 0.0), (0.0, 1.4))
+    jamb = Wall(1, (0.0, 1.4), (-0.148, 1.426))  # 0.15 m, 10° off the true jamb (y = 1.4)
+    seen = [Wall(-1, (0.0, 0.1), (0.0, 1.3)), Wall(-1, (-0.01, 1.4), (-0.14, 1.4))]
+    found = wall_correction([face, jamb], seen, np.array([-1.0, 1.0]))
+    assert found is not None
+    d_theta, shift, matched = found
+    assert matched == 1
+    assert abs(d_theta) < 1e-9 and float(np.linalg.norm(shift)) < 1e-9
+    with_jamb = wall_correction([face, jamb], seen, np.array([-1.0, 1.0]), min_wall_length=0.0)
+    assert with_jamb is not None and abs(with_jamb[0]) > math.radians(0.5)

@@ -58,6 +58,31 @@ def test_walls_from_a_rasterised_map(outline: list[tuple[float, float]]) -> None
     _match(walls, outline, tol=0.03)
 
 
+#: Two 4 x 3 m rooms joined by a 1.2 m door in a 0.15 m partition (x = 4.0-4.15 m).
+TWO_ROOMS = [
+    (0.0, 0.0), (4.0, 0.0), (4.0, 0.9), (4.15, 0.9), (4.15, 0.0), (8.15, 0.0),
+    (8.15, 3.0), (4.15, 3.0), (4.15, 2.1), (4.0, 2.1), (4.0, 3.0), (0.0, 3.0),
+]  # fmt: skip
+
+
+def test_a_partition_s_faces_stay_straight_beside_a_door_jamb_too_short_to_extract() -> None:
+    """The 0.15 m jamb faces are below the extractor's minimum length; joining the
+    partition's two faces at a midpoint instead tilted both by 3.3° (two_rooms)."""
+    grid = rasterise(TWO_ROOMS, resolution=0.05)
+    walls = extract_walls(grid, (1.0, 1.5))
+    partition = [w for w in walls if 3.9 < (w.start[0] + w.end[0]) / 2 < 4.25 and w.length > 0.5]
+    assert len(partition) == 4
+    for wall in partition:
+        direction = np.subtract(wall.end, wall.start) / wall.length
+        assert math.degrees(math.asin(min(1.0, abs(float(direction[0]))))) < 1.0, wall
+        # On the true face (x = 4.0 west of the partition, 4.15 east of it).
+        face = 4.0 if min(wall.start[0], wall.end[0]) < 4.075 else 4.15
+        assert abs(wall.start[0] - face) < 0.03 and abs(wall.end[0] - face) < 0.03, wall
+    # Each jamb became a short wall of its own between the faces.
+    jambs = [w for w in walls if 3.9 < (w.start[0] + w.end[0]) / 2 < 4.25 and w.length < 0.3]
+    assert len(jambs) == 2
+
+
 def test_walls_of_a_rotated_room_off_the_grid_axes() -> None:
     outline = _rotate(L_SHAPE, 0.4, (2.0, -1.0))
     grid = rasterise(outline, resolution=0.05)

@@ -356,9 +356,15 @@ def wall_correction(
     *,
     max_rotation: float = math.radians(5.0),
     max_shift: float = 0.15,
+    min_wall_length: float = 0.30,
 ) -> tuple[float, FloatArray, int] | None:
     """Rigid correction that moves the lidar lines (placed in ``map`` by the localised
     pose) onto the map's walls: rotation ``dθ`` about ``robot_xy`` then translation ``t``.
+
+    Map walls shorter than ``min_wall_length`` (m) take no part: they are the steps the
+    wall extraction could not fit (a door jamb, :func:`.stations.walls_from_boundary`),
+    whose direction comes from their neighbours' ends, not from a face (two_rooms' 0.15 m
+    jambs were 10° off and rotated the stations beside the door by 0.4°).
 
     One matched wall fixes the rotation and the offset along its normal; two non-parallel
     walls (a corner) fix the translation fully; the along-wall component stays as
@@ -368,7 +374,7 @@ def wall_correction(
     from a scan paired with a pose of another instant (the base still turning) and
     would corrupt every measurement of the station.
     """
-    pairs = match_lines(walls, fitted)
+    pairs = match_lines([w for w in walls if w.length >= min_wall_length], fitted)
     if not pairs:
         return None
     weights = np.array([line.length for _, line in pairs])

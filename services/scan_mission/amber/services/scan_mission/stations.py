@@ -167,12 +167,18 @@ def walls_from_boundary(
     *,
     extractor: SplitAndMerge | None = None,
     face_offset: float = 0.0,
+    step_wall_min: float = 0.06,
 ) -> list[Wall]:
     """Walls (CCW, room on the left) from a closed CCW boundary loop, m.
 
     Segments come from split-and-merge; each line is moved ``face_offset`` m out of the
-    room (see :func:`extract_walls`); each corner is the intersection of consecutive lines
-    (nearly parallel neighbours — a small step — meet at their midpoint).
+    room (see :func:`extract_walls`); each corner is the intersection of consecutive lines.
+    Nearly parallel neighbours whose ends are less than ``step_wall_min`` m apart (a face
+    a cell off) meet at their midpoint. Farther apart, the step between them is a wall of
+    its own, from one's end to the other's start: it is a face too short for the
+    extractor (a 0.15 m door jamb, a pier), and joining the neighbours at a midpoint
+    would tilt both (two_rooms' partition faces came out 3.3° off, and the station pose
+    correction, fitting the real faces onto them, put the stations 4–9 cm off).
     """
     sam = extractor or SplitAndMerge(
         split_threshold=0.06, merge_threshold=0.08, min_points=6, min_length=0.30, max_gap=0.5
@@ -189,14 +195,17 @@ def walls_from_boundary(
     ]
     if len(segments) < 3:
         raise PlanningError(f"the map's room boundary gave {len(segments)} wall segments; need ≥ 3")
-    n = len(segments)
     corners: list[FloatArray] = []
-    for i in range(n):
+    for i in range(len(segments)):
         a, b = segments[i - 1], segments[i]
         hit = intersect_lines(a, b)
-        if hit is None or np.linalg.norm(hit - b.start) > 1.0:
-            hit = 0.5 * (a.end + b.start)
-        corners.append(hit)
+        if hit is not None and np.linalg.norm(hit - b.start) <= 1.0:
+            corners.append(hit)
+        elif np.linalg.norm(b.start - a.end) < step_wall_min:
+            corners.append(0.5 * (a.end + b.start))
+        else:
+            corners.extend([a.end, b.start])
+    n = len(corners)
     walls: list[Wall] = []
     for i in range(n):
         p, q = corners[i], corners[(i + 1) % n]
