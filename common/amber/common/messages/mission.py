@@ -30,6 +30,9 @@ MissionId = Annotated[str, Meta(max_length=64, pattern=r"^[A-Za-z0-9_.\-]*$")]
 """A mission id: letters, digits, ``_ . -`` (it names a results directory); "" = current."""
 
 MissionState = Literal["planning", "running", "paused", "canceled", "completed", "failed"]
+
+#: The states a mission ends in (a resume may start it again from canceled or failed).
+END_STATES: tuple[MissionState, ...] = ("completed", "canceled", "failed")
 """``planning``: map → stations; ``running``; ``paused``: a dependency is unavailable and
 the runner waits for it; ``canceled`` (resumable); ``completed``; ``failed`` (resumable)."""
 

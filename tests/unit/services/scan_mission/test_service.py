@@ -325,3 +325,46 @@ def test_status_says_reporting_while_the_report_is_drawn_after_the_end_state(
     finally:
         release.set()
         service.shutdown()
+
+
+def test_status_says_reporting_from_the_moment_the_end_state_is_published(
+    tmp_path: Path,
+) -> None:
+    """The runner publishes its end state a moment before its thread marks the mission
+    ended; a follower that asked then was told "not reporting", wrote its scored report
+    and had it overwritten by the service's (a corridor run lost its source scores)."""
+    robot = FakeRobot(
+        outline=ROOM, sources=[PointSource((3.03, 1.2, 0.9), 5.0)], pose=SE2(1.5, 1.2, 0.0)
+    )
+    published, release = threading.Event(), threading.Event()
+    holder: list[MissionService] = []
+
+    class SlowToReturn(MissionRunner):
+        def run(self) -> str:
+            state = super().run()
+            published.set()  # the end state is out; the thread has not returned yet
+            assert release.wait(60)
+            return state
+
+    def make_runner(store: ResultsStore, mission_id: str) -> MissionRunner:
+        return SlowToReturn(store, mission_id, **fakes(robot), on_progress=holder[0].note_progress)  # type: ignore[arg-type]
+
+    grid = rasterise(ROOM)
+    service = MissionService(
+        ServiceConfig(results_dir=tmp_path),
+        get_map=lambda: grid,  # type: ignore[arg-type]
+        get_pose=lambda: robot.pose,
+        make_runner=make_runner,
+    )
+    holder.append(service)
+    try:
+        service.start(StartRequest(spec=SPEC, mission_id="r"))
+        assert published.wait(60)
+        status = service.status(MissionRef(mission_id="r"))
+        assert status.state == "completed" and status.reporting
+        release.set()
+        assert service.wait(60)
+        assert not service.status(MissionRef(mission_id="r")).reporting
+    finally:
+        release.set()
+        service.shutdown()

@@ -21,6 +21,7 @@ from typing import Any
 
 from amber.common.errors import AmberError
 from amber.common.messages.mission import (
+    END_STATES,
     ListRequest,
     MissionListing,
     MissionProgress,
@@ -31,7 +32,6 @@ from amber.common.messages.mission import (
 from amber.common.session import SessionOptions, add_session_args
 from amber.services.scan_mission.spec import load_spec, spec_from_mapping
 
-END_STATES = ("completed", "canceled", "failed")
 REPORT_POLL_S = 1.0
 """Wall s between status queries while the service draws a report."""
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from amber.common.geometry import SE2
 from amber.common.messages.mission import (
+    END_STATES,
     ListRequest,
     MissionListing,
     MissionProgress,
@@ -280,8 +281,12 @@ class MissionService:
             return unplanned
         latest = self._latest.get(mission_id)
         running = mission_id == self._current and self._alive()
-        if running and self._reporting.is_set():
-            # The runner has ended; its thread now fits the sources and writes the report.
+        ended = self._reporting.is_set() or (latest is not None and latest.state in END_STATES)
+        if running and ended:
+            # The runner has ended (its end state may be published a moment before its
+            # thread marks it so); the thread now fits the sources and writes the report.
+            # A follower that read "not reporting" here wrote its scored report first and
+            # had it overwritten by the service's (corridor: no source scores).
             return msgspec.structs.replace(
                 latest or self.store.progress(mission_id), reporting=True
             )
