@@ -170,10 +170,28 @@ def test_wall_correction_ignores_a_short_step_wall_of_the_map() -> None:
     face = Wall(0, (0.0, 0.0), (0.0, 1.4))
     jamb = Wall(1, (0.0, 1.4), (-0.148, 1.426))  # 0.15 m, 10° off the true jamb (y = 1.4)
     seen = [Wall(-1, (0.0, 0.1), (0.0, 1.3)), Wall(-1, (-0.01, 1.4), (-0.14, 1.4))]
-    found = wall_correction([face, jamb], seen, np.array([-1.0, 1.0]))
+    robot = np.array([-1.0, 1.0])
+    # Short lidar lines admitted, so that only the map wall's length decides.
+    found = wall_correction([face, jamb], seen, robot, min_line_length=0.1)
     assert found is not None
     d_theta, shift, matched = found
     assert matched == 1
     assert abs(d_theta) < 1e-9 and float(np.linalg.norm(shift)) < 1e-9
-    with_jamb = wall_correction([face, jamb], seen, np.array([-1.0, 1.0]), min_wall_length=0.0)
+    with_jamb = wall_correction([face, jamb], seen, robot, min_wall_length=0.0, min_line_length=0.1)
     assert with_jamb is not None and abs(with_jamb[0]) > math.radians(0.5)
+
+
+def test_wall_correction_ignores_a_short_lidar_line() -> None:
+    """A 0.48 m fit of a wall at the edge of the lidar radius, 11 mm off, must not set the
+    along-wall correction on its own (the localisation holds a few mm there)."""
+    from amber.services.scan_mission.scan_points import wall_correction
+
+    side = Wall(0, (0.0, 2.6), (12.0, 2.6))
+    end = Wall(1, (12.0, 0.0), (12.0, 2.6))
+    seen = [Wall(-1, (7.1, 2.6), (11.9, 2.6)), Wall(-1, (11.989, 1.75), (11.989, 2.23))]
+    found = wall_correction([side, end], seen, np.array([9.5, 1.74]))
+    assert found is not None
+    _, shift, matched = found
+    assert matched == 1 and float(np.linalg.norm(shift)) < 1e-9
+    longer = wall_correction([side, end], seen, np.array([9.5, 1.74]), min_line_length=0.3)
+    assert longer is not None and abs(float(longer[1][0]) - 0.011) < 1e-6

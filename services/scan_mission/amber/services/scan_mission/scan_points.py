@@ -357,6 +357,7 @@ def wall_correction(
     max_rotation: float = math.radians(5.0),
     max_shift: float = 0.15,
     min_wall_length: float = 0.30,
+    min_line_length: float = 0.50,
 ) -> tuple[float, FloatArray, int] | None:
     """Rigid correction that moves the lidar lines (placed in ``map`` by the localised
     pose) onto the map's walls: rotation ``dθ`` about ``robot_xy`` then translation ``t``.
@@ -364,7 +365,12 @@ def wall_correction(
     Map walls shorter than ``min_wall_length`` (m) take no part: they are the steps the
     wall extraction could not fit (a door jamb, :func:`.stations.walls_from_boundary`),
     whose direction comes from their neighbours' ends, not from a face (two_rooms' 0.15 m
-    jambs were 10° off and rotated the stations beside the door by 0.4°).
+    jambs were 10° off and rotated the stations beside the door by 0.4°). Lidar lines
+    shorter than ``min_line_length`` (m) take no part either: a wall at the edge of the
+    lidar radius gives a short, grazing fit (20 points, 0.48 m, tilted 0.8°) that alone
+    set the along-corridor correction 11.5 mm off, where the localisation itself holds a
+    few mm. Each line enters the translation by its midpoint (the least-squares line's
+    best-determined point), not by its start.
 
     One matched wall fixes the rotation and the offset along its normal; two non-parallel
     walls (a corner) fix the translation fully; the along-wall component stays as
@@ -374,7 +380,10 @@ def wall_correction(
     from a scan paired with a pose of another instant (the base still turning) and
     would corrupt every measurement of the station.
     """
-    pairs = match_lines([w for w in walls if w.length >= min_wall_length], fitted)
+    pairs = match_lines(
+        [w for w in walls if w.length >= min_wall_length],
+        [line for line in fitted if line.length >= min_line_length],
+    )
     if not pairs:
         return None
     weights = np.array([line.length for _, line in pairs])
@@ -393,7 +402,8 @@ def wall_correction(
     rot = np.array([[c, -s], [s, c]])
     rows, rhs = [], []
     for (wall, line), weight in zip(pairs, weights, strict=True):
-        q = rot @ (np.asarray(line.start) - robot_xy) + robot_xy
+        mid = (np.asarray(line.start) + np.asarray(line.end)) / 2
+        q = rot @ (mid - robot_xy) + robot_xy
         rows.append(np.sqrt(weight) * wall.normal)
         rhs.append(np.sqrt(weight) * float(wall.normal @ (np.asarray(wall.start) - q)))
     shift = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]
