@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import msgspec
 import numpy as np
 
 from amber.common.geometry import SE2
+from amber.common.messages.core import LaserScan
 from amber.common.messages.mission import MissionProgress, MissionSpec
 from amber.services.scan_mission.runner import MissionRunner, RunnerConfig
 from amber.services.scan_mission.stations import footprint_free, plan_room
 from amber.services.scan_mission.store import ResultsStore
 from amber.services.sim.radiation import PointSource
 
-from .fakes import FakeRobot, FakeSafety, fakes
+from .fakes import FakeRobot, FakeSafety, FakeSensors, fakes
 from .synthetic import rasterise
 
 ROOM = [(0.0, 0.0), (3.0, 0.0), (3.0, 2.4), (0.0, 2.4)]
@@ -450,6 +452,56 @@ def test_a_localised_pose_that_jumped_at_a_station_is_waited_out_not_used(
     assert robot.localisation_jumps == 0
     counts = store.counts(mid)
     assert counts.measured == counts.planned
+    for row in store.rows(mid):
+        planned = plan.points[row["point_id"]].position
+        assert np.linalg.norm(np.subtract((row["x"], row["y"], row["z"]), planned)) < 0.01
+
+
+class LaggingScans(FakeSensors):
+    """The newest scan is 0.05 s older than the arrival, taken while the base still
+    turned (0.03 rad short of its final heading); the pose history has that pose too."""
+
+    TURN = SE2(0.0, 0.0, 0.03)
+
+    def __init__(self, robot: FakeRobot) -> None:
+        super().__init__(robot)
+        self.scan_stamps: set[float] = set()
+
+    def latest_scan(self) -> LaserScan | None:
+        final = self.robot.pose
+        self.robot.pose = final * self.TURN
+        try:
+            scan = super().latest_scan()
+        finally:
+            self.robot.pose = final
+        assert scan is not None
+        self.scan_stamps.add(self.robot.now - 0.05)
+        return msgspec.structs.replace(scan, stamp=self.robot.now - 0.05)
+
+    def pose_at(self, stamp: float) -> SE2:
+        if stamp in self.scan_stamps:
+            return self.robot.pose * self.TURN * self.robot.localisation_error
+        return super().pose_at(stamp)
+
+
+def test_a_scan_older_than_the_arrival_is_placed_by_the_pose_at_its_own_stamp(
+    tmp_path: Path,
+) -> None:
+    """Placed by the arrival pose, a scan from the last moment of the turn gave rotated
+    lines, and the station correction followed them (a two_rooms station 15 cm off)."""
+    store, mid = _mission(tmp_path)
+    plan = store.plan(mid)
+    robot = _robot()
+    parts = fakes(robot)
+    parts["sensors"] = LaggingScans(robot)
+    assert MissionRunner(store, mid, **parts).run() == "completed"  # type: ignore[arg-type]
+    # The fake base stops exactly at its goal and localises exactly there.
+    for stored in store.base_poses(mid):
+        goal = min(
+            robot.navigations, key=lambda g: math.hypot(g.x - stored["x"], g.y - stored["y"])
+        )
+        assert math.hypot(goal.x - stored["x"], goal.y - stored["y"]) < 0.005, stored
+        assert abs(math.remainder(goal.yaw - stored["yaw"], math.tau)) < 0.003, stored
     for row in store.rows(mid):
         planned = plan.points[row["point_id"]].position
         assert np.linalg.norm(np.subtract((row["x"], row["y"], row["z"]), planned)) < 0.01

@@ -1512,7 +1512,12 @@ class MissionRunner:
         points = scan_to_points(
             scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max
         )
-        lidar = pose * SE2(MOUNTS.lidar_xyz[0], MOUNTS.lidar_xyz[1], MOUNTS.lidar_yaw)
+        # The scan is placed by the localised pose at its own stamp: the newest scan may be
+        # from a moment before ``pose``'s, with the base still turning, and placed by
+        # ``pose`` its lines were rotated and shifted (1.4° is 6 cm at 2.5 m) and the
+        # correction followed them (a two_rooms station 15 cm off).
+        at_scan = self._call(partial(self.sensors.pose_at, scan.stamp))
+        lidar = at_scan * SE2(MOUNTS.lidar_xyz[0], MOUNTS.lidar_xyz[1], MOUNTS.lidar_yaw)
         in_map = lidar.apply(points)
         shoulder = pose.apply(ReachModel.shoulder_in_base()[:2].reshape(1, 2))[0]
         near = within_reach(in_map, shoulder, self.config.lidar_radius)
