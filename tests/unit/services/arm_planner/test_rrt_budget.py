@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -82,3 +83,44 @@ def test_a_solve_stops_when_its_checks_are_spent() -> None:
     # One RRT-Connect iteration checks at most a few extension steps (each a motion
     # check at 0.02 rad over ≤ 0.8 rad): the overshoot is bounded by one iteration.
     assert 30 <= spent <= 30 + 2 * int(0.8 / 0.02 + 2)
+
+
+def test_a_goal_beyond_the_joint_limits_is_refused_not_waited_for() -> None:
+    """OMPL skips a goal outside its bounds and then waits for a valid one without a
+    single check, so the check budget never ran out (a mission's move hung 900 s)."""
+    planner = ArmPlanner(seed=5)
+    rrt = planner.planners["rrt_connect"]
+    start = planner.arm.home.copy()
+    beyond = planner.arm.home.copy()
+    beyond[0] = planner.arm.upper[0] + 0.05
+    began = time.monotonic()
+    with pytest.raises(PlanFailed, match="outside the joint limits"):
+        rrt._solve(start, [beyond], 4000)
+    assert time.monotonic() - began < 5.0
+    # A goal off by rounding is clamped onto the limit and planned to.
+    near = planner.arm.home.copy()
+    near[0] = planner.arm.upper[0] + 1e-9
+    path = rrt._solve(start, [near], 4000)
+    assert path[-1][0] == planner.arm.upper[0]
+
+
+def test_a_solve_that_counts_no_checks_still_ends_at_its_wall_limit() -> None:
+    """The backstop: a solve whose checks are not counted (as while OMPL waits for a
+    valid goal) ends after ``wall_limit_s``, not never."""
+    planner = ArmPlanner(seed=5)
+    rrt = planner.planners["rrt_connect"]
+    rrt.wall_limit_s = 0.5
+    start = planner.arm.home.copy()
+    goal = planner.arm.home.copy()
+    goal[1] += 0.5
+    ends = (tuple(start), tuple(goal))
+
+    def only_the_ends(state: object) -> bool:  # uncounted; nothing between them is free
+        q = tuple(float(state[i]) for i in range(6))  # type: ignore[index]
+        return q in ends
+
+    rrt._valid = only_the_ends  # type: ignore[method-assign]
+    began = time.monotonic()
+    with pytest.raises(PlanFailed):
+        rrt._solve(start, [goal], 10)
+    assert time.monotonic() - began < 10.0

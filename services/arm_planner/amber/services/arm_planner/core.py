@@ -81,6 +81,7 @@ PATH_PLANNERS.register(
         core.ik,
         check_budget=core.config.rrt_check_budget,
         seed=core.seed + 1,
+        wall_limit_s=core.config.rrt_wall_limit_s,
     ),
 )
 PATH_PLANNERS.register(
@@ -131,6 +132,9 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             (its first two tries get half each). Counted, not timed, so a plan does not
             depend on machine load or the sim's real-time factor; ≈ 0.8 CPU s on one core
             of the project's machine (≈ 26 000 checks per CPU s against a wall cloud).
+        rrt_wall_limit_s: Wall seconds one RRT-Connect solve may take in any case (a
+            backstop for waits in which no check is counted, e.g. OMPL waiting for a valid
+            goal state; far above any real solve's ≈ 1 s).
         rrt_attempts: RRT-Connect solves tried before ``plan_failed``.
         cartesian_max_distance: ``auto`` tries a Cartesian line for tool goals this close, m.
         time_parameterization: Time parameterisation plugin (``TIME_PARAMETERIZATIONS``):
@@ -167,6 +171,7 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     robot_filter_margin: float = 0.05
     validation_resolution: float = 0.01
     rrt_check_budget: int = 20000
+    rrt_wall_limit_s: float = 30.0
     rrt_attempts: int = 3
     cartesian_max_distance: float = 0.25
     time_parameterization: str = "topp"
@@ -194,6 +199,7 @@ class ArmPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             require(getattr(self, name) > 0, name, "must be > 0")
         require(self.rrt_attempts >= 1, "rrt_attempts", "must be >= 1")
         require(self.rrt_check_budget >= 2, "rrt_check_budget", "must be >= 2")
+        require(self.rrt_wall_limit_s > 0, "rrt_wall_limit_s", "must be > 0")
         require(
             self.time_parameterization in TIME_PARAMETERIZATIONS.names(),
             "time_parameterization",

@@ -281,6 +281,11 @@ def tool_path_length(a: FloatArray, b: FloatArray) -> float:
     return math.hypot(dp, TOOL_TURN_RADIUS * math.acos(cos))
 
 
+JOINT_LIMIT_TOLERANCE = 1e-6
+"""A goal configuration this far beyond a joint limit (rad) is rounding, and is clamped
+onto the limit; farther, it is outside the limits and refused."""
+
+
 class RrtConnectPlanner:
     """OMPL RRT-Connect in joint space with shortcutting.
 
@@ -297,6 +302,11 @@ class RrtConnectPlanner:
             UR5 joints turn ±2π; a useful path never winds more than half a turn beyond its
             endpoints, and a smaller box makes RRT-Connect's samples far more relevant.
         seed: OMPL and shortcut random seed.
+        wall_limit_s: Wall seconds one solve may take whatever the checks say. Only a
+            backstop: with no valid goal state OMPL waits for one without checking
+            anything, so a budget in checks never ran out (a whole-room mission's move
+            hung for 900 s on a goal "outside the bounds"; such goals are now refused
+            before the solve, and this bound keeps any other such wait finite).
     """
 
     name = "rrt_connect"
@@ -313,6 +323,7 @@ class RrtConnectPlanner:
         shortcut_iterations: int = 30,
         sampling_margin: float = math.pi,
         seed: int = 1,
+        wall_limit_s: float = 30.0,
     ) -> None:
         from ompl import base as ob
         from ompl import geometric as og
@@ -329,6 +340,7 @@ class RrtConnectPlanner:
         self.check_resolution = check_resolution
         self.shortcut_iterations = shortcut_iterations
         self.sampling_margin = sampling_margin
+        self.wall_limit_s = wall_limit_s
         self.rng = np.random.default_rng(seed)
         self.checks = 0
 
@@ -435,6 +447,19 @@ class RrtConnectPlanner:
 
     def _solve(self, start: FloatArray, goals: list[FloatArray], max_checks: int) -> FloatArray:
         ob, og = self._ob, self._og
+        # OMPL skips a goal outside its bounds and then waits for a valid one (see
+        # ``wall_limit_s``): goals within rounding of the limits are clamped onto them,
+        # goals beyond are refused here.
+        lower, upper = self.arm.lower, self.arm.upper
+        goals = [
+            np.clip(g, lower, upper)
+            for g in goals
+            if bool(
+                np.all((g >= lower - JOINT_LIMIT_TOLERANCE) & (g <= upper + JOINT_LIMIT_TOLERANCE))
+            )
+        ]
+        if not goals:
+            raise PlanFailed("every goal configuration lies outside the joint limits")
         space = ob.RealVectorStateSpace(6)
         bounds = ob.RealVectorBounds(6)
         stacked = np.vstack([start, *goals])
@@ -466,9 +491,12 @@ class RrtConnectPlanner:
         # polls the condition every iteration); solve(seconds) would wait in its timer
         # thread (docs/ARCHITECTURE.md, Library facts).
         limit = self.checks + max_checks
+        deadline = time.monotonic() + self.wall_limit_s
         condition = ob.plannerOrTerminationCondition(
             ob.exactSolnPlannerTerminationCondition(setup.getProblemDefinition()),
-            ob.PlannerTerminationCondition(lambda: self.checks >= limit),
+            ob.PlannerTerminationCondition(
+                lambda: self.checks >= limit or time.monotonic() > deadline
+            ),
         )
         status = setup.solve(condition)
         if status.getStatus() != ob.PlannerStatus.EXACT_SOLUTION:
