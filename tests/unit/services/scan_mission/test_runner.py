@@ -507,6 +507,44 @@ def test_a_scan_older_than_the_arrival_is_placed_by_the_pose_at_its_own_stamp(
         assert np.linalg.norm(np.subtract((row["x"], row["y"], row["z"]), planned)) < 0.01
 
 
+class TurningOnAfterArrival(FakeSensors):
+    """After each goal the base turns on by 3 steps of 0.03 rad (its stop command late):
+    each look at the current pose finds it one step further; an earlier stamp reads the
+    pose before that step."""
+
+    def __init__(self, robot: FakeRobot) -> None:
+        super().__init__(robot)
+        self.steps_left = 0
+        self.before = robot.pose
+        self.goals_seen = 0
+
+    def pose_at(self, stamp: float) -> SE2:
+        if len(self.robot.navigations) != self.goals_seen:
+            self.goals_seen = len(self.robot.navigations)
+            self.steps_left = 3
+        if stamp < self.robot.now - 1e-9:
+            return self.before * self.robot.localisation_error
+        self.before = self.robot.pose
+        if self.steps_left > 0:
+            self.steps_left -= 1
+            self.robot.pose = self.robot.pose * SE2(0.0, 0.0, 0.03)
+        return super().pose_at(stamp)
+
+
+def test_the_station_pose_is_taken_once_the_base_is_still(tmp_path: Path) -> None:
+    store, mid = _mission(tmp_path)
+    plan = store.plan(mid)
+    robot = _robot()
+    parts = fakes(robot)
+    parts["sensors"] = TurningOnAfterArrival(robot)
+    # A short window: the fake clock stands still while the runner waits (wall-bounded).
+    config = RunnerConfig(use_lidar=False, settle_window_s=0.01)
+    assert MissionRunner(store, mid, **parts, config=config).run() == "completed"  # type: ignore[arg-type]
+    for row in store.rows(mid):
+        planned = plan.points[row["point_id"]].position
+        assert np.linalg.norm(np.subtract((row["x"], row["y"], row["z"]), planned)) < 0.01
+
+
 def test_genuine_base_failure_still_tries_alternatives(tmp_path: Path) -> None:
     store, mid = _mission(tmp_path)
     plan = store.plan(mid)

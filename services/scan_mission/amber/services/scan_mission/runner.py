@@ -299,6 +299,13 @@ class RunnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             again every ``pause_poll_s`` until it agrees or ``pause_timeout_s`` fails the
             mission resumably, instead of placing the station's targets from a wrong pose
             (one l_room station was localised 4.95 m off and its 12 targets lost).
+        settle_window_s, settle_xy_m, settle_yaw_rad, settle_timeout_s: The station pose
+            is taken once the base is still: its localised pose moved less than
+            ``settle_xy_m`` (m) and ``settle_yaw_rad`` (rad) over the last
+            ``settle_window_s`` sim s, waiting at most ``settle_timeout_s`` sim s. Under
+            load the zero velocity command can reach the sim late and the base goes on
+            turning after the planner reported the goal reached (a CI run's first station
+            taken 0.18 rad from where the base stopped).
         reseed_after_ik_failure: Try the re-seeded attempts (``ik_seed`` > 0: the k-th IK
             branch, by the arm planner's IK query) even after an RRT-Connect attempt found no
             collision-free IK solution for the pose at all. Off: that pose has no branch to
@@ -330,6 +337,10 @@ class RunnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     reseed_after_ik_failure: bool = False
     pose_agreement_m: float = 0.25
     pose_agreement_rad: float = 0.25
+    settle_window_s: float = 0.2
+    settle_xy_m: float = 0.003
+    settle_yaw_rad: float = 0.005
+    settle_timeout_s: float = 3.0
 
 
 #: Point ids of the published follow-up readings start here (never a plan's point id):
@@ -573,7 +584,7 @@ class MissionRunner:
         began = self._spend("base_motion", began)
         if reached is None:
             return "base could not reach the station or its alternatives: " + "; ".join(reasons)
-        arrived, localised = self._call(partial(self._pose_agreeing_with, reached))
+        arrived, localised = self._settled_pose(reached)
         fitted = self._fitted_walls(localised) if self.config.use_lidar else []
         offset = wall_gap_error(self._walls[wall_id], reached, fitted, localised)
         if abs(offset) > self.config.repark_threshold and not self.canceled:
@@ -585,7 +596,7 @@ class MissionRunner:
             self._progress(f"{label}: re-parking {offset * 100:+.1f} cm from the wall")
             try:
                 self._navigate(goal)
-                arrived, localised = self._call(partial(self._pose_agreeing_with, goal))
+                arrived, localised = self._settled_pose(goal)
                 fitted = self._fitted_walls(localised)
             except MoveFailed as exc:
                 log.warning("%s: re-parking failed (%s); scanning from here", label, exc.message)
@@ -611,6 +622,38 @@ class MissionRunner:
         )
         self._spend("repark_settle", began)
         return localised, fitted
+
+    def _settled_pose(self, reached: SE2) -> tuple[float, SE2]:
+        """The sim time and localised pose once the base is still (``settle_*``), agreeing
+        with ``reached`` (:meth:`_pose_agreeing_with`)."""
+        cfg = self.config
+        began_sim, began_wall = self._now(), time.monotonic()
+        while True:
+            now, pose = self._call(partial(self._pose_agreeing_with, reached))
+            earlier = self._call(partial(self.sensors.pose_at, now - cfg.settle_window_s))
+            moved = math.hypot(pose.x - earlier.x, pose.y - earlier.y)
+            turned = abs(math.remainder(pose.yaw - earlier.yaw, math.tau))
+            if moved <= cfg.settle_xy_m and turned <= cfg.settle_yaw_rad:
+                return now, pose
+            if self._now() - began_sim >= cfg.settle_timeout_s or (
+                time.monotonic() - began_wall > 5 * cfg.settle_timeout_s
+            ):
+                log.warning(
+                    "the base was still moving %.3f sim s after arriving (%.1f mm, %.2f deg "
+                    "in %.2f s); taking the pose as is",
+                    self._now() - began_sim,
+                    moved * 1000,
+                    math.degrees(turned),
+                    cfg.settle_window_s,
+                )
+                return now, pose
+            # Sim time, bounded in wall time so a stalled clock cannot hold the station.
+            start_sim, start_wall = self._now(), time.monotonic()
+            while self._now() - start_sim < cfg.settle_window_s / 2:
+                if time.monotonic() - start_wall > 5 * cfg.settle_window_s:
+                    break
+                if self._cancel.wait(0.01):
+                    return now, pose
 
     def _pose_agreeing_with(self, reached: SE2) -> tuple[float, SE2]:
         """The sim time now and the localised pose then, if it agrees with ``reached``
