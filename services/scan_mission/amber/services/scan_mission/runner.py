@@ -647,13 +647,8 @@ class MissionRunner:
                     cfg.settle_window_s,
                 )
                 return now, pose
-            # Sim time, bounded in wall time so a stalled clock cannot hold the station.
-            start_sim, start_wall = self._now(), time.monotonic()
-            while self._now() - start_sim < cfg.settle_window_s / 2:
-                if time.monotonic() - start_wall > 5 * cfg.settle_window_s:
-                    break
-                if self._cancel.wait(0.01):
-                    return now, pose
+            if self._wait_sim(cfg.settle_window_s / 2, 5 * cfg.settle_window_s, 0.01):
+                return now, pose
 
     def _pose_agreeing_with(self, reached: SE2) -> tuple[float, SE2]:
         """The sim time now and the localised pose then, if it agrees with ``reached``
@@ -1640,15 +1635,10 @@ class MissionRunner:
         """Wait ``pause_poll_s`` sim seconds (and for ``ready``); raise once timed out."""
         while True:
             self._check_pause_timeout(paused_sim, paused_wall, cause, code)
-            start_sim, start_wall = self._now(), time.monotonic()
             # Sim time: the dependency catches up with the sim, not with the wall clock.
             # Bounded in wall time per poll so a stalled clock still reaches the timeout.
-            while self._now() - start_sim < self.config.pause_poll_s:
-                if time.monotonic() - start_wall > max(1.0, 5 * self.config.pause_poll_s):
-                    break
-                if self._cancel.wait(0.05):
-                    raise MissionError("canceled while paused", code="canceled") from cause
-            if self._cancel.is_set():
+            poll = self.config.pause_poll_s
+            if self._wait_sim(poll, max(1.0, 5 * poll), 0.05) or self._cancel.is_set():
                 raise MissionError("canceled while paused", code="canceled") from cause
             if ready is None:
                 return
@@ -1657,6 +1647,17 @@ class MissionRunner:
                 return
             except DependencyUnavailable as exc:
                 cause = exc
+
+    def _wait_sim(self, duration_s: float, wall_limit_s: float, poll_wall_s: float) -> bool:
+        """Wait ``duration_s`` sim seconds, or ``wall_limit_s`` wall seconds if the sim
+        clock stalls, polling every ``poll_wall_s`` wall seconds; True if canceled."""
+        start_sim, start_wall = self._now(), time.monotonic()
+        while self._now() - start_sim < duration_s:
+            if time.monotonic() - start_wall > wall_limit_s:
+                return False
+            if self._cancel.wait(poll_wall_s):
+                return True
+        return False
 
     def _check_pause_timeout(
         self, paused_sim: float, paused_wall: float, cause: MissionError, code: str
