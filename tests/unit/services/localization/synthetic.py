@@ -26,6 +26,14 @@ def polygon_segments(polygon: list[tuple[float, float]]) -> FloatArray:
     return np.hstack([pts, np.roll(pts, -1, axis=0)])
 
 
+#: Two 3 × 3 m rooms joined by a 1 m door in a 0.15 m partition (x = 3.0–3.15 m), whose
+#: two faces a pose one wall thickness off along x confuses.
+TWO_ROOMS = [
+    (0.0, 0.0), (3.0, 0.0), (3.0, 1.0), (3.15, 1.0), (3.15, 0.0), (6.15, 0.0),
+    (6.15, 3.0), (3.15, 3.0), (3.15, 2.0), (3.0, 2.0), (3.0, 3.0), (0.0, 3.0),
+]  # fmt: skip
+
+
 def scene_segments() -> FloatArray:
     """Every segment of the room and the box."""
     return np.vstack([polygon_segments(ROOM), polygon_segments(BOX)])
@@ -60,11 +68,17 @@ def raycast(
     return ranges
 
 
-def rasterize(resolution: float = 0.05, margin: float = 0.5) -> OccupancyMap:
-    """Occupancy grid of :func:`scene_segments`: occupied where a segment passes, free
-    inside the room, unknown outside. Cell centres are aligned with the room's vertices."""
-    xs = [p[0] for p in ROOM]
-    ys = [p[1] for p in ROOM]
+def rasterize(
+    resolution: float = 0.05,
+    margin: float = 0.5,
+    room: list[tuple[float, float]] = ROOM,
+    boxes: tuple[list[tuple[float, float]], ...] = (BOX,),
+) -> OccupancyMap:
+    """Occupancy grid of ``room`` and ``boxes`` (default :func:`scene_segments`): occupied
+    where a segment passes, free inside the room, unknown outside. Cell centres are
+    aligned with the room's vertices."""
+    xs = [p[0] for p in room]
+    ys = [p[1] for p in room]
     origin = SE2(min(xs) - margin - resolution / 2, min(ys) - margin - resolution / 2)
     width = math.ceil((max(xs) - min(xs) + 2 * margin) / resolution) + 1
     height = math.ceil((max(ys) - min(ys) + 2 * margin) / resolution) + 1
@@ -73,10 +87,14 @@ def rasterize(resolution: float = 0.05, margin: float = 0.5) -> OccupancyMap:
         [(cols.ravel() + 0.5) * resolution + origin.x, (rows.ravel() + 0.5) * resolution + origin.y]
     )
     inside = np.array(
-        [point_in_polygon((x, y), ROOM) and not point_in_polygon((x, y), BOX) for x, y in centers]
+        [
+            point_in_polygon((x, y), room) and not any(point_in_polygon((x, y), b) for b in boxes)
+            for x, y in centers
+        ]
     )
     data = np.where(inside, FREE, UNKNOWN).astype(np.int8).reshape(height, width)
-    for x1, y1, x2, y2 in scene_segments():
+    segments = np.vstack([polygon_segments(room), *(polygon_segments(b) for b in boxes)])
+    for x1, y1, x2, y2 in segments:
         length = math.hypot(x2 - x1, y2 - y1)
         for s in np.linspace(0.0, 1.0, int(length / (resolution / 4)) + 2):
             px, py = x1 + s * (x2 - x1), y1 + s * (y2 - y1)

@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 import pytest
 
 from amber.common.geometry import SE2, wrap_angle
 from amber.services.localization.amcl import Amcl, AmclConfig, ScanData, kld_sample_count
 from amber.services.localization.errors import InvalidPoseError, NotLocalizedError
+from amber.services.localization.likelihood import LikelihoodParams
 
-from .synthetic import rasterize, raycast, scene_segments
+from .synthetic import TWO_ROOMS, polygon_segments, rasterize, raycast, scene_segments
 
 SENSOR = (0.4, 0.0, 0.0)
 RANGE_MAX = 10.0
@@ -124,7 +126,7 @@ def test_kidnapped_robot_recovers_with_recovery_enabled(grid) -> None:  # type: 
         truth = kidnapped * SE2(0.0, 0.0, 0.3 * 0.05 * k)  # turn in place, scanning
         odom = odom * SE2(0.0, 0.0, 0.3 * 0.05)
         errors.append(amcl.update(odom, _scan(truth, rng)).pose.distance(truth))
-    assert errors[5] > 0.5  # it was really lost
+    assert min(errors[:3]) > 0.5  # it was really lost
     # Recovered within 150 scans (7.5 s at 20 Hz) and stays recovered.
     assert max(errors[-50:]) < 0.05
 
@@ -158,6 +160,36 @@ def test_the_arm_in_the_scan_plane_does_not_make_the_pose_jump() -> None:
     the same scans throw it metres away (the check that this scenario is a real one)."""
     assert _occluded_station(AmclConfig(), seed=0) < 0.02
     assert _occluded_station(RECOVERY, seed=0) > 1.0
+
+
+def _settle_beside_the_partition(direction_bins: int) -> float:
+    """x error (m) after 3 s of scans standing 1 m from two_rooms-like partition's face,
+    the filter started confident (1 cm) one wall thickness too near it: the hits on the
+    near face then land on the far one. The 270° lidar faces the partition, so the wall
+    behind the robot is out of view and only the partition fixes x."""
+    truth = SE2(4.35, 0.5, math.pi)
+    segments = polygon_segments(TWO_ROOMS)
+    angles = np.linspace(-0.75 * math.pi, 0.75 * math.pi, 271)
+    config = msgspec.structs.replace(
+        AmclConfig(), likelihood=LikelihoodParams(direction_bins=direction_bins)
+    )
+    grid = rasterize(room=TWO_ROOMS, boxes=())
+    amcl = Amcl(grid, config, sensor_pose=SENSOR, range_max=RANGE_MAX, seed=3)
+    amcl.set_pose(SE2(truth.x - 0.15, truth.y, truth.yaw), np.diag([0.01**2, 0.01**2, 0.005**2]))
+    rng = np.random.default_rng(21)
+    odom = SE2(0.0, 0.0, 0.0)
+    for _ in range(60):
+        ranges = raycast(truth, angles, segments, RANGE_MAX, SENSOR, noise=0.01, rng=rng)
+        estimate = amcl.update(odom, ScanData(ranges, angles, 0.05, RANGE_MAX))
+    return estimate.pose.x - truth.x
+
+
+def test_the_far_face_of_a_thin_wall_does_not_hold_the_pose() -> None:
+    """two_rooms' station facing the partition was 148 mm off in two runs of two: the
+    end-point model scored hits on the near face placed on the far one as well as the
+    truth (the plain model here stays there; the direction-aware one does not)."""
+    assert abs(_settle_beside_the_partition(direction_bins=1)) > 0.10
+    assert abs(_settle_beside_the_partition(direction_bins=16)) < 0.01
 
 
 def test_set_pose_rejects_bad_input(grid) -> None:  # type: ignore[no-untyped-def]

@@ -8,8 +8,13 @@ import numpy as np
 import pytest
 
 from amber.common.geometry import SE2
-from amber.common.occupancy import FREE, OCCUPIED, OccupancyMap
-from amber.services.localization.likelihood import DistanceField, LikelihoodField, LikelihoodParams
+from amber.common.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+from amber.services.localization.likelihood import (
+    DistanceField,
+    LikelihoodField,
+    LikelihoodParams,
+    surface_normals,
+)
 
 
 @pytest.mark.parametrize("yaw", [0.0, 0.7, -2.0])
@@ -62,3 +67,51 @@ def test_thick_walls_put_the_surface_on_the_face_layer() -> None:
     face = 30.5 * 0.05
     d, _ = field.interpolate(np.array([[face - 0.01, 0.5], [face + 0.01, 0.5]]))
     np.testing.assert_allclose(d, [0.01, 0.01], atol=1e-12)
+
+
+def _partition_grid() -> OccupancyMap:
+    """Free space on both sides of a 3-cell (0.15 m) partition whose faces the map saw
+    (columns 40 and 42) and whose inside it did not (column 41 unknown); beyond column 70
+    nothing is mapped (the room's far walls out of the lidar's reach)."""
+    data = np.full((60, 80), FREE, dtype=np.int8)
+    data[:, 40] = data[:, 42] = OCCUPIED
+    data[:, 41] = UNKNOWN
+    data[:, 70:] = UNKNOWN
+    return OccupancyMap(data, 0.05, SE2(0.0, 0.0, 0.0))
+
+
+def test_a_beam_cannot_end_on_a_face_it_would_have_passed_through() -> None:
+    """Hits on the near face of a thin wall, scored from a pose one wall thickness too far
+    from it, land on the far face: the plain end-point model scores that as well as the
+    truth; the direction-aware one does not."""
+    grid = _partition_grid()
+    near_face = 42.5 * 0.05  # centre of the right face's cells, m
+    truth = np.array([[near_face + 1.0, 1.5, math.pi]])  # facing the partition (−x)
+    shifted = truth - np.array([[0.10, 0.0, 0.0]])  # hits land on the far face's cells
+    angles = np.linspace(-0.5, 0.5, 21)
+    ranges = 1.0 / np.cos(angles)
+    plain = LikelihoodField(grid, LikelihoodParams(direction_bins=1), range_max=10.0)
+    aware = LikelihoodField(grid, LikelihoodParams(), range_max=10.0)
+    sensor = (0.0, 0.0, 0.0)
+    both = np.vstack([truth, shifted])
+    ll_plain = plain.log_likelihood(both, sensor, ranges, angles)
+    ll_aware = aware.log_likelihood(both, sensor, ranges, angles)
+    assert ll_plain[1] == pytest.approx(ll_plain[0], abs=1.0)  # the ambiguity
+    assert ll_aware[0] == pytest.approx(ll_plain[0], abs=1e-9)  # the truth scores alike
+    assert ll_aware[1] < ll_aware[0] - 10.0
+
+
+def test_surface_normals_point_to_free_space() -> None:
+    grid = _partition_grid()
+    nx, ny, has_normal = surface_normals(grid, 2)
+    rows = slice(5, 55)
+    assert has_normal[rows, 40].all() and has_normal[rows, 42].all()
+    np.testing.assert_allclose(nx[rows, 40], -1.0, atol=1e-9)  # left face looks to −x
+    np.testing.assert_allclose(nx[rows, 42], 1.0, atol=1e-9)
+    np.testing.assert_allclose(ny[rows, 40], 0.0, atol=1e-9)
+    assert not has_normal[:, 41].any()  # unknown cells have none
+    # A one-cell post in free space has no defined normal.
+    data = np.full((11, 11), FREE, dtype=np.int8)
+    data[5, 5] = OCCUPIED
+    post = OccupancyMap(data, 0.05, SE2(0.0, 0.0, 0.0))
+    assert not surface_normals(post, 2)[2].any()

@@ -11,6 +11,18 @@ centres, m; inside walls and behind them, the depth from the face: see
 
 The same distance field, bilinearly interpolated with its gradient, is the cost that the
 scan-to-map refinement (:mod:`.refine`) minimises.
+
+**Faces seen from behind.** The end-point model scores where a beam ends, not the path it
+took, so both faces of a thin wall score a hit alike: on two_rooms' 0.15 m partition a pose
+one wall thickness off along the wall's normal put the hits on the right face onto the
+left face and scored as well as the truth, and the filter settled there (a station 148 mm
+off, twice in two runs). A beam can only end on a face whose free side it comes from, so
+the particle filter scores with one table per beam direction (``direction_bins`` of them):
+each keeps only the surface cells whose normal (towards free space) does not point along
+that direction by more than ``backface_cos``; a beam ending on a face it would have had to
+pass through first is scored by its distance to the nearest face it could have hit. The
+beam model (ray casting, Thrun et al. §6.3) has this property built in but costs a ray
+per beam and particle; these tables cost one more index per lookup.
 """
 
 from __future__ import annotations
@@ -36,18 +48,34 @@ class LikelihoodParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         z_hit: Weight of the Gaussian term.
         z_rand: Weight of the uniform term (spread over ``range_max``).
         max_distance: Distances are clipped here (and unknown/off-map points get it), m.
+        direction_bins: Beam directions the particle filter keeps a table for (module
+            docstring: faces seen from behind); 1 scores every face for every beam (the
+            plain end-point model).
+        backface_cos: A surface cell is left out of a direction's table when the cosine
+            between the beam direction and the cell's normal exceeds this (the beam would
+            have come through the wall): 0.5 leaves out faces seen from behind at more than
+            30° from grazing, wide enough for a bin's half width (180° / bins) plus the
+            normal's error on a 5 cm grid.
+        normal_radius_cells: Half side of the window whose free cells give a surface cell's
+            normal, cells.
     """
 
     sigma_hit: float = 0.08
     z_hit: float = 0.9
     z_rand: float = 0.1
     max_distance: float = 1.0
+    direction_bins: int = 16
+    backface_cos: float = 0.5
+    normal_radius_cells: int = 2
 
     def __post_init__(self) -> None:
         require(self.sigma_hit > 0, "sigma_hit", "must be > 0")
         require(self.z_hit >= 0 and self.z_rand >= 0, "z_hit", "and z_rand must be >= 0")
         require(self.z_hit + self.z_rand > 0, "z_hit", "+ z_rand must be > 0")
         require(self.max_distance > 0, "max_distance", "must be > 0")
+        require(self.direction_bins >= 1, "direction_bins", "must be >= 1")
+        require(-1.0 <= self.backface_cos <= 1.0, "backface_cos", "must be in [-1, 1]")
+        require(self.normal_radius_cells >= 1, "normal_radius_cells", "must be >= 1")
 
 
 class DistanceField:
@@ -71,11 +99,19 @@ class DistanceField:
     ``max_distance``.
     """
 
-    def __init__(self, grid: OccupancyMap, max_distance: float = 1.0) -> None:
+    def __init__(
+        self,
+        grid: OccupancyMap,
+        max_distance: float = 1.0,
+        occupied: NDArray[np.bool_] | None = None,
+    ) -> None:
+        """``occupied``: the surface cells to measure to, if not every occupied cell of
+        ``grid`` (an occupied cell left out counts as unknown)."""
         self.grid = grid
         self.max_distance = float(max_distance)
         res = grid.resolution
-        occupied = grid.occupied()
+        if occupied is None:
+            occupied = grid.occupied()
         free = grid.free()
         unknown = ~(occupied | free)
         if occupied.any():
@@ -147,20 +183,37 @@ class LikelihoodField:
         self.grid = grid
         self.params = params
         self.field = DistanceField(grid, params.max_distance)
+        bins = params.direction_bins
+        if bins == 1:
+            self.directional: list[DistanceField] = [self.field]
+        else:
+            nx, ny, has_normal = surface_normals(grid, params.normal_radius_cells)
+            occupied = grid.occupied()
+            self.directional = []
+            for k in range(bins):
+                theta = 2.0 * math.pi * k / bins
+                along = nx * math.cos(theta) + ny * math.sin(theta)
+                seen = occupied & (~has_normal | (along <= params.backface_cos))
+                self.directional.append(DistanceField(grid, params.max_distance, seen))
         self.range_max = float(range_max)
         self._table = np.zeros(0)
+        self._stride = 0
         self._off_map = 0.0
         self.set_range_max(range_max)
         c, s = math.cos(grid.origin.yaw), math.sin(grid.origin.yaw)
         self._origin_rot_inv = np.array([[c, s], [-s, c]])
 
     def set_range_max(self, range_max: float) -> None:
-        """Rebuild the table for a sensor range limit (m) (the uniform term depends on it)."""
+        """Rebuild the tables for a sensor range limit (m) (the uniform term depends on it)."""
         self.range_max = float(range_max)
         self._off_map = float(self._log_pz(np.array([self.params.max_distance]))[0])
-        padded = np.full((self.grid.height + 2, self.grid.width + 2), self._off_map)
-        padded[1:-1, 1:-1] = self._log_pz(self.field.distance)
-        self._table = padded.ravel()
+        tables = []
+        for field in self.directional:
+            padded = np.full((self.grid.height + 2, self.grid.width + 2), self._off_map)
+            padded[1:-1, 1:-1] = self._log_pz(field.distance)
+            tables.append(padded.ravel())
+        self._stride = len(tables[0])
+        self._table = np.concatenate(tables)
 
     def _log_pz(self, distance: FloatArray) -> FloatArray:
         p = self.params
@@ -210,5 +263,49 @@ class LikelihoodField:
         flat = gy.astype(np.int64)
         flat *= w + 2
         flat += gx.astype(np.int64)
+        bins = len(self.directional)
+        if bins > 1:
+            # The beam's direction in the grid frame, rounded to the nearest table's.
+            heading = yaw[:, None] + (angles + syaw)[None, :]
+            k = np.rint(heading * (bins / (2.0 * math.pi))).astype(np.int64) % bins
+            flat += k * self._stride
         logp = self._table[flat]
         return np.asarray(logp.sum(axis=1), dtype=np.float64)
+
+
+def surface_normals(
+    grid: OccupancyMap, radius: int
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Unit normal (towards free space, grid frame: x along columns, y along rows) of each
+    occupied cell that has free cells within ``radius`` cells, from the mean direction to
+    those free cells; ``has_normal`` False where there is none or the free cells lie all
+    around (a one-cell post, the normal undefined).
+
+    Returns:
+        ``(nx, ny, has_normal)``, each shaped like the grid.
+    """
+    free = grid.free().astype(np.float64)
+    h, w = free.shape
+    padded = np.pad(free, radius)
+    sx = np.zeros((h, w))
+    sy = np.zeros((h, w))
+    count = np.zeros((h, w))
+    for dr in range(-radius, radius + 1):
+        for dc in range(-radius, radius + 1):
+            if dr == 0 and dc == 0:
+                continue
+            window = padded[radius + dr : radius + dr + h, radius + dc : radius + dc + w]
+            norm = math.hypot(dr, dc)
+            sx += window * (dc / norm)
+            sy += window * (dr / norm)
+            count += window
+    length = np.hypot(sx, sy)
+    # A face's free half-window sums to about a third of its cells' unit vectors; an
+    # isolated cell's vectors cancel.
+    has_normal = grid.occupied() & (count > 0) & (length > 0.25 * np.maximum(count, 1.0))
+    safe = np.where(length > 0, length, 1.0)
+    return (
+        np.where(has_normal, sx / safe, 0.0),
+        np.where(has_normal, sy / safe, 0.0),
+        has_normal,
+    )
