@@ -128,3 +128,17 @@ def test_a_base_turning_in_place_beside_a_wall_keeps_the_stowed_arm_clear() -> N
     assert status.arm_contacts == 0 and not status.protective_stop
     # The stowed arm lies 8 cm inside the outline: its clearance is the chassis' and more.
     assert status.min_arm_clearance_m > gap + 0.05
+
+
+def test_a_near_miss_is_logged_with_its_time_and_bodies(caplog: pytest.LogCaptureFixture) -> None:
+    """A clearance under ``near_miss_m`` is placed in the log before any contact (the
+    evaluation's smallest clearance alone cannot say where a run came close)."""
+    sim = facing_east_wall(5.0)
+    with caplog.at_level("INFO", logger="amber.sim.safety"):
+        sim.execute_trajectory(minimum_jerk(sim.arm_positions(), REACH_FORWARD, 0.5))
+        run_until(sim, 10.0)
+    near = [r.getMessage() for r in caplog.records if "closest arm approach" in r.getMessage()]
+    assert near, "no near miss logged"
+    assert all("wall" in line for line in near)
+    millimetres = [float(line.rsplit(", ", 1)[1].removesuffix(" mm")) for line in near]
+    assert millimetres == sorted(millimetres, reverse=True) and max(millimetres) < 20.0

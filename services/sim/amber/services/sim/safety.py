@@ -67,6 +67,9 @@ class SafetyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         rearm_depth_m: After an unlock, a pair in contact that gets this much deeper stops
             the arm again, m.
         stop_enabled: Whether an arm contact triggers the protective stop (off: only count).
+        near_miss_m: A new smallest arm clearance under this (and 1 mm under the previous
+            one logged) is logged with its time and bodies, m: the planners keep 2 cm from
+            what the cameras saw, so less is a near miss worth placing.
     """
 
     contact_distance_m: float = 0.0
@@ -76,6 +79,7 @@ class SafetyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     idle_period_s: float = 0.5
     rearm_depth_m: float = 0.005
     stop_enabled: bool = True
+    near_miss_m: float = 0.02
 
 
 @dataclass
@@ -241,6 +245,14 @@ class SafetyMonitor:
                     self.geom_name(int(group.second[best])),
                     clearance * 1000,
                     state.protective_stop,
+                )
+            elif 0.0 <= clearance < min(cfg.near_miss_m, state.min_arm_clearance_m - 0.001):
+                log.info(
+                    "closest arm approach so far at t=%.3f s: %s / %s, %.1f mm",
+                    now,
+                    self.geom_name(int(group.first[best])),
+                    self.geom_name(int(group.second[best])),
+                    clearance * 1000,
                 )
             state.min_arm_clearance_m = min(state.min_arm_clearance_m, clearance)
             state.window_min_arm_clearance_m = min(state.window_min_arm_clearance_m, clearance)
