@@ -273,6 +273,13 @@ class LikelihoodField:
         return np.asarray(logp.sum(axis=1), dtype=np.float64)
 
 
+#: Smallest length of a surface cell's summed unit vectors to its free neighbours, per
+#: neighbour, for its normal to count (1: all on one ray). A straight face's free half
+#: window gives about 0.75; a one-cell post's vectors cancel to 0; a two-cell-thick wall
+#: seen from both sides within the window gives about 0.2, too mixed to orient.
+NORMAL_MIN_COHERENCE = 0.25
+
+
 def surface_normals(
     grid: OccupancyMap, radius: int
 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
@@ -300,9 +307,8 @@ def surface_normals(
             sy += window * (dr / norm)
             count += window
     length = np.hypot(sx, sy)
-    # A face's free half-window sums to about a third of its cells' unit vectors; an
-    # isolated cell's vectors cancel.
-    has_normal = grid.occupied() & (count > 0) & (length > 0.25 * np.maximum(count, 1.0))
+    coherent = length > NORMAL_MIN_COHERENCE * np.maximum(count, 1.0)
+    has_normal = grid.occupied() & (count > 0) & coherent
     safe = np.where(length > 0, length, 1.0)
     return (
         np.where(has_normal, sx / safe, 0.0),
