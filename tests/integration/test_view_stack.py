@@ -17,7 +17,7 @@ import sys
 import time
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
@@ -157,24 +157,33 @@ def test_view_streams_the_robot_and_its_data(stack: Stack, tmp_path: Path) -> No
             wait_until_subscribed(state)
             wait_until_subscribed(rows)
             now = clock.wait(timeout=10).stamp
-            state.put(MissionProgress(mission_id="m1", state="running", stamp=now))
-            rows.put(
-                MeasurementRecord(
-                    mission_id="m1",
-                    point_id=3,
-                    seq=1,
-                    wall_id=1,
-                    x=5.8,
-                    y=2.0,
-                    z=0.9,
-                    u=2.0,
-                    v=0.9,
-                    dose_rate_usv_h=4.2,
-                    counts=120,
-                    dwell_s=1.0,
-                    stamp=now,
-                )
+            row = MeasurementRecord(
+                mission_id="m1",
+                point_id=3,
+                seq=1,
+                wall_id=1,
+                x=5.8,
+                y=2.0,
+                z=0.9,
+                u=2.0,
+                v=0.9,
+                dose_rate_usv_h=4.2,
+                counts=120,
+                dwell_s=1.0,
+                stamp=now,
             )
+            # The server drops a slow client's oldest messages beyond its backlog (as
+            # Foxglove's does): on a loaded machine a single progress message was lost (a
+            # CI run at load 21). The stand-in re-sends until the client has both, as the
+            # real mission publishes its progress again at every change.
+            deadline = time.monotonic() + 60.0
+            mission_topics = [wanted["state"], wanted["measurements"]]
+            while not all(client.messages.get(t) for t in mission_topics):
+                assert time.monotonic() < deadline, f"no messages on {mission_topics}"
+                state.put(MissionProgress(mission_id="m1", state="running", stamp=now))
+                rows.put(row)
+                with suppress(AssertionError):
+                    client.wait_for_messages(mission_topics, timeout=2.0)
             client.wait_for_messages(list(wanted.values()), timeout=60.0)
             client.wait_for_messages([wanted["scan"], wanted["joint_states"]], 30.0, count=10)
 
