@@ -236,13 +236,15 @@ class SafetyMonitor:
         best = int(np.argmin(distances)) if len(distances) else -1
         if best >= 0:
             clearance = float(distances[best])
+            arm_part = self.geom_name(int(group.first[best]))
+            world_part = self.geom_name(int(group.second[best]))
             state.arm_clearance_m = clearance
             if clearance < min(0.0, state.min_arm_clearance_m - 0.005):
                 log.warning(
                     "deepest arm contact so far at t=%.3f s: %s / %s, %.1f mm (stop latched: %s)",
                     now,
-                    self.geom_name(int(group.first[best])),
-                    self.geom_name(int(group.second[best])),
+                    arm_part,
+                    world_part,
                     clearance * 1000,
                     state.protective_stop,
                 )
@@ -250,13 +252,13 @@ class SafetyMonitor:
                 log.info(
                     "closest arm approach so far at t=%.3f s: %s / %s, %.1f mm",
                     now,
-                    self.geom_name(int(group.first[best])),
-                    self.geom_name(int(group.second[best])),
+                    arm_part,
+                    world_part,
                     clearance * 1000,
                 )
             state.min_arm_clearance_m = min(state.min_arm_clearance_m, clearance)
             state.window_min_arm_clearance_m = min(state.window_min_arm_clearance_m, clearance)
-            state.closest = f"{self.geom_name(int(group.first[best]))}/{self.geom_name(int(group.second[best]))}"
+            state.closest = f"{arm_part}/{world_part}"
         if not contact.any():
             state.tolerated = {}
             return None
