@@ -1607,6 +1607,23 @@ RESTART_TRACK_S = 15.0
 RESTART_POSE_ERROR_M = 0.15
 
 
+def restart_jump_bound_m() -> float:
+    """The largest true-pose jump (m) a sim restart may show.
+
+    The restarted sim continues from its last stored state, so the motion since that store
+    is lost: at most one save period (:data:`SAVE_PERIOD_S`) plus one ground-truth period
+    (the last truth sample seen before the kill may be that much newer), at the base's
+    top speed (the DWA's ``max_speed``). With the shipped 0.1 s, 50 Hz and 0.6 m/s:
+    0.072 m. A robot standing still shows ~0.
+    """
+    from amber.services.base_planner.dwa import DwaConfig
+    from amber.services.sim.core import SimConfig
+    from amber.services.sim.state_file import SAVE_PERIOD_S
+
+    truth_period_s = 1.0 / SimConfig().ground_truth_hz
+    return DwaConfig().max_speed * (SAVE_PERIOD_S + truth_period_s)
+
+
 def sim_restart(
     log_dir: Path,
     seed: int,
@@ -1624,7 +1641,7 @@ def sim_restart(
     from its last pose on the new epoch (its log) and afterwards tracks the robot
     (``sim_restart_pose_error_max_m``: localised vs true pose at the same stamps over
     :data:`RESTART_TRACK_S`); the robot did not jump (``sim_restart_jump_m``, true pose
-    before the kill vs after the restart); the mission completes with every point stored
+    before the kill vs after the restart, within :func:`restart_jump_bound_m`); the mission completes with every point stored
     once. ``sim_restart_recovered`` is all of these.
     """
     from amber.processes import launch_pose_file, launch_sim_state_file
@@ -1730,7 +1747,7 @@ def sim_restart(
         and out["sim_restart_localization_reinitialised"]
         and restarts.get("sim") == 1
         and all(v == 0 for n, v in restarts.items() if n != "sim")
-        and out.get("sim_restart_jump_m", math.inf) <= 0.05
+        and out.get("sim_restart_jump_m", math.inf) <= restart_jump_bound_m()
         and errors
         and max(errors) <= RESTART_POSE_ERROR_M
         and out["sim_restart_paused"]

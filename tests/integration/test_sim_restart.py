@@ -14,7 +14,12 @@ from pathlib import Path
 
 import pytest
 
-from amber.bench.reliability import KILL_SPEC, RESTART_POSE_ERROR_M, sim_restart
+from amber.bench.reliability import (
+    KILL_SPEC,
+    RESTART_POSE_ERROR_M,
+    restart_jump_bound_m,
+    sim_restart,
+)
 from amber.common.messages.mission import MissionSpec
 
 #: A few points and no follow-ups (they would triple the mission): the test stays short.
@@ -32,7 +37,8 @@ def test_a_sim_restart_pauses_the_mission_and_localisation_reinitialises(tmp_pat
     assert report["sim_restart_service_restarts"]["sim"] == 1, report
     assert sum(report["sim_restart_service_restarts"].values()) == 1, report
     assert report["sim_restart_clock_after_s"] >= report["sim_restart_clock_before_s"], report
-    assert report["sim_restart_jump_m"] <= 0.05, report
+    # at most the motion of the last save period is lost (the sim resumes from its store)
+    assert report["sim_restart_jump_m"] <= restart_jump_bound_m(), report
     assert report["sim_restart_localization_reinitialised"], report
     assert report["sim_restart_pose_samples"] > 10, report
     assert report["sim_restart_pose_error_max_m"] <= RESTART_POSE_ERROR_M, report
