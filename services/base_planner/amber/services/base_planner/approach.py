@@ -46,8 +46,10 @@ class ApproachConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     max_speed: float = 0.20
     """Linear speed limit of the approach, m/s."""
-    linear_gain: float = 1.2
-    """Speed per metre left (``k`` of ``min(v_max, k·s, √(2·a·s))``), 1/s."""
+    linear_gain: float = 3.0
+    """Speed per metre left (``k`` of ``min(v_max, k·s, √(2·a·s))``), 1/s. Below
+    ``2·a/k²`` (8 cm) the linear term rules: an exponential stop with time constant
+    ``1/k``; 1.2 spent ~2.6 s per stop in its tail."""
     linear_decel: float = 0.35
     """Deceleration of the speed profile (``a``), m/s²."""
     min_speed: float = 0.01
@@ -63,11 +65,11 @@ class ApproachConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Bearing above which the near turn-in-place starts, rad."""
     near_turn_release: float = 0.05
     """Bearing below which the near turn-in-place ends (hysteresis), rad."""
-    max_yaw_rate: float = 0.6
+    max_yaw_rate: float = 1.0
     """Yaw-rate limit of every phase, rad/s."""
-    yaw_gain: float = 2.0
+    yaw_gain: float = 4.0
     """Yaw rate per rad of heading error in turns in place (``k``), 1/s."""
-    yaw_decel: float = 1.0
+    yaw_decel: float = 1.5
     """Yaw deceleration of the rotation profile (``α``), rad/s²."""
     min_yaw_rate: float = 0.02
     """Lowest yaw rate of a turn in place, rad/s."""
