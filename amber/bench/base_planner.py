@@ -1,7 +1,8 @@
 """Benchmark of the base planner: A* speed and optimality, DWA step time, and closed-loop
 navigation with the sim and localisation cores in-process (no Zenoh).
 
-``amber bench base_planner [--json] [--goals N] [--skip-closed-loop]``
+``amber bench base_planner [--json] [--goals N] [--skip-closed-loop]``;
+``amber bench base_planner --tour ROOM [--set KEY=VALUE ...] [--json]``
 
 * A* on ``maps/default_room.yaml`` (random reachable start/goal pairs, seeded), on a
   synthetic 40 × 40 m warehouse at 5 cm (:func:`warehouse_40m`) and on
@@ -17,6 +18,9 @@ navigation with the sim and localisation cores in-process (no Zenoh).
   are against the sim's ground truth, split into the controller's part (localised pose
   vs goal) and the localisation's part (localised pose vs truth). ``time_ratio``: sim
   time to the goal over ``max(straight distance / v_max, |Δyaw| / ω_max)``.
+* ``--tour ROOM``: the whole-room mission's stations of ROOM in order, closed loop
+  (:func:`station_tour`), with the shipped params and, given ``--set``, a variant beside
+  them in the same run: where the mission's base motion goes.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from amber.common.geometry import SE2, wrap_angle
+from amber.common.params import parse_sets
 from amber.common.robot import BASE
 from amber.services.base_planner.astar import SQRT2, AStarPlanner, edge_multiplier
 from amber.services.base_planner.costmap import Costmap, InflationConfig, build_global_costmap
@@ -296,6 +301,130 @@ def closed_loop(room: str, goals: int, seed: int, max_goal_time: float = 120.0) 
     }
 
 
+def station_tour(
+    room: str,
+    overrides: dict[str, Any] | None = None,
+    seed: int = 1,
+    tolerance_xy_m: float = 0.05,
+    tolerance_yaw_rad: float = 0.05,
+    max_goal_time: float = 120.0,
+    max_stations: int | None = None,
+) -> dict[str, Any]:
+    """Drive the whole-room mission's stations of ``room`` in order, as its runner does
+    (each station's pose, else its alternatives), with the sim and localisation cores.
+
+    ``overrides``: dotted keys of ``config/base_planner.toml`` (``navigator.…``) on top of
+    the shipped file. The default tolerances are the mission's (``[runner.tolerances]``).
+    Reports ``tour_s`` (sim s from the first station to the last: the mission's base
+    motion without the re-parks), ``bound_s`` (the same legs at the drive limits,
+    ``max(distance / v_max, |Δyaw| / ω_max)``, as ``motion_lower_bound_s`` counts them),
+    time per navigator state, and each reached station's true error against its goal.
+    ``max_stations``: only the first that many stations (a short check).
+    """
+    from amber.common.messages.localization import SetPoseRequest
+    from amber.common.messages.mission import MissionSpec
+    from amber.common.occupancy import load_map
+    from amber.common.params import load_params
+    from amber.common.world import load_world
+    from amber.services.base_planner.navigator import Navigator
+    from amber.services.base_planner.params import BasePlannerParams
+    from amber.services.localization.service import LocalizationCore
+    from amber.services.scan_mission.stations import GridMap as MissionGrid
+    from amber.services.scan_mission.stations import plan_room
+    from amber.services.sim.core import SimConfig, Simulation
+
+    params = load_params(ROOT / "config" / "base_planner.toml", BasePlannerParams, overrides)
+    world = load_world(ROOT / "worlds" / f"{room}.toml")
+    map_path = ROOT / "maps" / f"{room}.yaml"
+    grid = load_map_yaml(map_path)
+    sim = Simulation(world, SimConfig(seed=seed))
+    loc = LocalizationCore(load_map(map_path), seed=seed)
+    start = SE2(*world.start)
+    loc.set_pose(SetPoseRequest(pose=start.to_pose()))
+    nav = Navigator(grid, params.navigator)
+    plan = plan_room(
+        MissionGrid(
+            np.asarray(grid.data, dtype=np.int8),
+            grid.resolution,
+            SE2(grid.origin_x, grid.origin_y, 0.0),
+        ),
+        MissionSpec(walls="all"),
+        start,
+    )
+    control_dt = 1.0 / params.rate
+    estimate: list[Any] = []
+
+    def tick() -> None:
+        for _ in range(5):  # odometry at 5x the control rate for the filter's buffer
+            sim.advance(control_dt / 5)
+            loc.on_odometry(sim.odometry())
+        scan = sim.scan()
+        pose = loc.process_scan(scan)
+        if pose is not None:
+            estimate[:] = [pose]
+            nav.update_scan(scan, SE2.from_pose(pose.pose.pose).as_tuple())
+
+    for _ in range(20):  # let the filter settle at the start pose
+        tick()
+    by_state: dict[str, float] = {}
+    errors: list[float] = []
+    unreached: list[int] = []
+    tour_s = bound_s = 0.0
+    previous: tuple[float, float, float] | None = None
+    wall0 = time.perf_counter()
+    for station in plan.stations[:max_stations]:
+        began = sim.time
+        reached: tuple[float, float, float] | None = None
+        for candidate in [station.pose, *station.alternatives]:
+            goal = (candidate.x, candidate.y, candidate.yaw)
+            here = SE2.from_pose(estimate[0].pose.pose).as_tuple()
+            try:
+                nav.start(goal, tolerance_xy_m, tolerance_yaw_rad, here, sim.time)
+            except BasePlannerError:
+                continue
+            state = "follow"
+            t_goal = sim.time
+            while state not in ("succeeded", "aborted") and sim.time - t_goal < max_goal_time:
+                out = nav.step(
+                    sim.time, SE2.from_pose(estimate[0].pose.pose).as_tuple(), estimate[0].stamp
+                )
+                state = out.state
+                phase = nav.approach.phase if state == "approach" and nav.approach else ""
+                key = f"{state}/{phase}" if phase else state
+                by_state[key] = by_state.get(key, 0.0) + control_dt
+                sim.set_base_velocity(out.linear, out.angular)
+                tick()
+            sim.set_base_velocity(0.0, 0.0)
+            if state == "succeeded":
+                reached = goal
+                break
+        for _ in range(10):  # come to rest before measuring
+            tick()
+        if reached is None:
+            unreached.append(station.index)
+            continue
+        truth = SE2.from_pose(sim.ground_truth().pose.pose)
+        errors.append(math.hypot(truth.x - reached[0], truth.y - reached[1]))
+        if previous is not None:
+            distance = math.hypot(reached[0] - previous[0], reached[1] - previous[1])
+            turn = abs(wrap_angle(reached[2] - previous[2]))
+            bound_s += max(distance / BASE.max_linear_speed, turn / BASE.max_angular_speed)
+            tour_s += sim.time - began
+        previous = reached
+    return {
+        "stations": len(plan.stations),
+        "unreached": unreached,
+        "tour_s": round(tour_s, 1),
+        "bound_s": round(bound_s, 1),
+        "tour_over_bound": round(tour_s / bound_s, 2) if bound_s > 0 else None,
+        "by_state_s": {k: round(v, 1) for k, v in sorted(by_state.items(), key=lambda kv: -kv[1])},
+        "worst_xy_m": round(max(errors), 4) if errors else None,
+        "median_xy_m": round(statistics.median(errors), 4) if errors else None,
+        "overrides": overrides or {},
+        "wall_s": round(time.perf_counter() - wall0, 1),
+    }
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the benchmark; prints one JSON object with ``--json``."""
     parser = argparse.ArgumentParser(prog="amber bench base_planner")
@@ -306,8 +435,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--queries", type=int, default=20, help="A* queries per map")
     parser.add_argument("--skip-closed-loop", action="store_true")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--tour",
+        metavar="ROOM",
+        help="only the station tour of ROOM (the mission's stations in order, closed loop)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="with --tour: also tour with this base_planner.toml key changed, side by side "
+        "(repeatable, e.g. navigator.approach.linear_gain=1.2)",
+    )
     args = parser.parse_args(list(argv) if argv is not None else None)
     results: dict[str, Any] = {"machine_note": "2 shared cores; medians"}
+    if args.tour:
+        results["tour"] = station_tour(args.tour, None, args.seed)
+        if args.set:
+            results["tour_variant"] = station_tour(args.tour, parse_sets(args.set), args.seed)
+        print(json.dumps(results) if args.json else results)
+        return 0
     default = astar_stats(
         "default",
         load_map_yaml(ROOT / "maps" / "default_room.yaml"),
