@@ -809,7 +809,8 @@ class PoissonMLEstimator:
                 gains = self._atom_gains(ctx, wall, atoms, mu, residual, weights, near)
                 j = int(np.argmax(gains[:, 0]))
                 if best is None or gains[j, 0] > best[0]:
-                    best = (float(gains[j, 0]), wall_id, *atoms[j], float(gains[j, 1]))
+                    u_j, z_j, depth_j = (float(v) for v in atoms[j])
+                    best = (float(gains[j, 0]), wall_id, u_j, z_j, depth_j, float(gains[j, 1]))
         if best is None or best[0] <= 0.0:
             return None
         _, wall_id, u, z, depth, amplitude = best
