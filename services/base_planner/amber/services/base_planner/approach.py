@@ -65,11 +65,11 @@ class ApproachConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Bearing above which the near turn-in-place starts, rad."""
     near_turn_release: float = 0.05
     """Bearing below which the near turn-in-place ends (hysteresis), rad."""
-    max_yaw_rate: float = 1.0
+    max_yaw_rate: float = 0.6
     """Yaw-rate limit of every phase, rad/s."""
     yaw_gain: float = 4.0
     """Yaw rate per rad of heading error in turns in place (``k``), 1/s."""
-    yaw_decel: float = 1.5
+    yaw_decel: float = 1.0
     """Yaw deceleration of the rotation profile (``α``), rad/s²."""
     min_yaw_rate: float = 0.02
     """Lowest yaw rate of a turn in place, rad/s."""
