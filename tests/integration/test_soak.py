@@ -26,7 +26,9 @@ SPEC = MissionSpec(walls=KILL_SPEC.walls, spacing=0.6, heights=[1.0], followups=
 def test_three_missions_back_to_back_leak_nothing(tmp_path: Path) -> None:
     report = soak(tmp_path, missions=3, spec=SPEC, timeout_s=600.0)
     assert "soak_error" not in report, report
-    assert report["soak_missions"] == 3 and report["soak_reports"] == 3, report
+    # the ends first: pytest cuts a long report's repr before them
+    ends = report["soak_mission_ends"]
+    assert report["soak_missions"] == 3 and report["soak_reports"] == 3, (ends, report)
     assert set(report["soak_restarts"].values()) == {0}, report
     assert report["soak_lost_measurements"] == report["soak_duplicated_measurements"] == 0
     second, third = report["soak_samples"][1], report["soak_samples"][2]

@@ -64,12 +64,14 @@ def test_map_queries_see_the_odom_octree_where_map_from_odom_puts_it(
     world.add_cloud(wall(1.5), ORIGIN, SE2(*pose), 0.0)
     res = world.config.resolution
     # Voxel centres in odom around the wall's middle (not on voxel faces), and the same
-    # points in map for this correction.
+    # points in map for this correction. Whole-voxel steps from the hit's voxel: adding
+    # metric offsets before flooring skips a voxel when the hit lies on a face (x = 1.4
+    # at 0.04 m voxels rounds to 35.0, 1.36 to 33.99…).
     hit = SE2(*pose).apply(np.array([[1.5, 0.0]]))[0]
-    offsets = np.stack(
-        np.meshgrid(*(np.arange(-6, 7) * res,) * 2, [0.0], indexing="ij"), axis=-1
-    ).reshape(-1, 3)
-    odom = (np.floor((np.array([hit[0], hit[1], 1.0]) + offsets) / res) + 0.5) * res
+    steps = np.stack(np.meshgrid(*(np.arange(-6, 7),) * 2, [0], indexing="ij"), axis=-1).reshape(
+        -1, 3
+    )
+    odom = (np.floor(np.array([hit[0], hit[1], 1.0]) / res) + steps + 0.5) * res
     map_from_odom = SE2(*correction)
     world.set_map_from_odom(map_from_odom)
     in_map = np.column_stack([map_from_odom.apply(odom[:, :2]), odom[:, 2]])
