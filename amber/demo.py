@@ -67,6 +67,14 @@ def build_parser() -> argparse.ArgumentParser:
         "every service keeps up; see docs/ARCHITECTURE.md, Time) (default: %(default)s)",
     )
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--pace-hold",
+        choices=("on", "off"),
+        default="on",
+        help="the sim paces at real time while a planner or the estimator works for the "
+        "waiting robot (off: those waits cost rtf times their wall time; for comparison; "
+        "docs/ARCHITECTURE.md, Pace holds) (default: %(default)s)",
+    )
     parser.add_argument("--log-dir", type=Path, default=Path("logs"))
     parser.add_argument(
         "--observe-s", type=float, default=10.0, help="sim seconds to observe without a mission"
@@ -278,7 +286,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         map_path=map_path,
         real_time_factor=args.rtf,
         seed=args.seed,
-        extra={"results_dir": str(args.out), "pose_file": launch_pose_file(args.log_dir)},
+        extra={
+            "results_dir": str(args.out),
+            "pose_file": launch_pose_file(args.log_dir),
+            "pace_hold": args.pace_hold,
+        },
     )
     child = SessionOptions(robot=args.robot, connect=[endpoint])
     with open_session(

@@ -68,7 +68,8 @@ class ProcessSpec:
 
 
 def sim_args(ctx: LaunchContext) -> list[str]:
-    """Arguments of the sim: the world, the real-time factor, the seed (and the state file)."""
+    """Arguments of the sim: the world, the real-time factor, the seed (and the state file;
+    ``extra["pace_hold"] == "off"`` turns the pace holds off, for a side-by-side)."""
     args = [
         "--world",
         str(ctx.world_path),
@@ -79,6 +80,8 @@ def sim_args(ctx: LaunchContext) -> list[str]:
     ]
     if "sim_state_file" in ctx.extra:
         args += ["--state-file", ctx.extra["sim_state_file"]]
+    if ctx.extra.get("pace_hold") == "off":
+        args += ["--set", "pace_hold.enabled=false"]
     return args
 
 

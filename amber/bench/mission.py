@@ -214,6 +214,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--band", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"))
     parser.add_argument("--sweep-speed", type=float, default=None, help="m/s")
     parser.add_argument(
+        "--pace-hold",
+        choices=("on", "off"),
+        default="on",
+        help="amber demo's --pace-hold (off: planner waits cost rtf times their wall time)",
+    )
+    parser.add_argument(
         "--out", type=Path, default=None, help="results/log directory (default: a temp dir)"
     )
     maps = parser.add_mutually_exclusive_group()
@@ -258,6 +264,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     str(log_dir),
                     *_scan_flags(args),
                     *([] if map_path is None else ["--map", str(map_path)]),
+                    "--pace-hold",
+                    args.pace_hold,
                 ]
             )
         bench_wall = time.monotonic() - started
@@ -275,6 +283,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "map": "oracle" if args.oracle_map else str(map_path or "default"),
             "spacing": args.spacing,
             "rtf": demo.DEFAULT_RTF if args.rtf is None else format_real_time_factor(args.rtf),
+            "pace_hold": args.pace_hold,
             **figures(results_dir, mission_id),
             "bench_wall_s": bench_wall,
             "demo_exit_code": code,

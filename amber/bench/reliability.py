@@ -110,7 +110,7 @@ def request_types(keys: Keys) -> dict[str, type[msgspec.Struct] | None]:
     return types
 
 
-PUT_ONLY_KEYS = ("sim/cmd/base_velocity",)
+PUT_ONLY_KEYS = ("sim/cmd/base_velocity", "sim/cmd/pace")
 """Command keys that are subscribers only (no queryable): fuzzed with puts."""
 
 

@@ -14,7 +14,8 @@ from typing import Any
 import pytest
 
 from amber.common.bus import publisher_for, subscribe
-from amber.common.messages.core import Clock, PoseWithCovariance
+from amber.common.messages.core import Clock, PaceHold, PoseWithCovariance
+from amber.common.pace import PaceHolder
 from amber.common.topics import topic
 from amber.services.sim.adapt import AdaptiveRateConfig
 
@@ -108,6 +109,40 @@ def test_the_sim_slows_down_for_a_lagging_consumer_and_speeds_up_again(stack: An
         # Quiet (e.g. the consumer stopped): after stale_wall_s it no longer holds the sim.
         consumer.answering = False
         assert consumer.wait_factor(lambda f: f >= CEILING, timeout=30) == CEILING
+    finally:
+        consumer.stop.set()
+        consumer.thread.join(timeout=5)
+
+
+def test_a_pace_hold_paces_the_sim_at_real_time_until_released_or_lapsed(stack: Any) -> None:
+    stack.start("sim", "--rtf", "8", "--seed", "3")
+    stack.wait_alive("sim", timeout=60)
+    consumer = Consumer(stack)
+    consumer.answering = False
+    pace_pub = publisher_for(stack.session, stack.keys.robot, topic("sim/cmd/pace"))
+    holder = PaceHolder(pace_pub.put, "itest", lambda: 0.0, lease_s=0.5)
+    try:
+        assert consumer.wait_factor(lambda f: f == 8.0, timeout=20) == 8.0
+        with holder.hold():
+            assert consumer.wait_factor(lambda f: f == 1.0, timeout=10) == 1.0
+            # held past several leases (renewed), the sim keeps real time: one sim s
+            # takes about one wall s (at rtf 8 it would take 0.125)
+            with consumer.cond:
+                consumer.cond.wait_for(lambda: consumer.clock is not None, timeout=5)
+                assert consumer.clock is not None
+                sim0, wall0 = consumer.clock.stamp, time.monotonic()
+                assert consumer.cond.wait_for(
+                    lambda: consumer.clock is not None and consumer.clock.stamp >= sim0 + 1.5,
+                    timeout=10,
+                )
+                rate = (consumer.clock.stamp - sim0) / (time.monotonic() - wall0)
+            assert 0.5 <= rate <= 1.5, rate
+            assert consumer.factor() == 1.0
+        assert consumer.wait_factor(lambda f: f == 8.0, timeout=10) == 8.0
+        # a holder that dies (never releases) holds no longer than its lease
+        pace_pub.put(PaceHold(stamp=0.0, source="dead", lease_s=0.5))
+        assert consumer.wait_factor(lambda f: f == 1.0, timeout=10) == 1.0
+        assert consumer.wait_factor(lambda f: f == 8.0, timeout=10) == 8.0
     finally:
         consumer.stop.set()
         consumer.thread.join(timeout=5)

@@ -75,6 +75,8 @@ class Keys:
         self.sim_safety = f"{r}/sim/safety"
         self.sim_cmd_base_velocity = f"{r}/sim/cmd/base_velocity"
         self.sim_cmd_arm_trajectory = f"{r}/sim/cmd/arm_trajectory"
+        # A planner or the estimator at work while the robot waits: pace at real time.
+        self.sim_cmd_pace = f"{r}/sim/cmd/pace"
         self.sim_srv_control = f"{r}/sim/srv/control"
         # The UR dashboard's "unlock protective stop": its own key so an ACL can give it
         # to the mission without the rest of sim control.
@@ -154,6 +156,7 @@ class Keys:
         keys = [
             self.sim_cmd_base_velocity,
             self.sim_cmd_arm_trajectory,
+            self.sim_cmd_pace,
             self.sim_srv_control,
             self.sim_srv_unlock_protective_stop,
             self.localization_srv_set_pose,

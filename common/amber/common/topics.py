@@ -154,6 +154,14 @@ TOPICS: tuple[Topic, ...] = (
         ("arm_planner",),
         doc="arm trajectory to execute",
     ),
+    Topic(
+        "sim/cmd/pace",
+        core.PaceHold,
+        None,
+        None,
+        ("arm_planner", "scan_mission"),
+        doc="hold the sim at real time while the robot waits on a computation",
+    ),
     # localization: one pose per processed scan, particles at 1 Hz
     Topic(
         "localization/pose",

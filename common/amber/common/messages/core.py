@@ -221,6 +221,26 @@ class Twist(Stamped, kw_only=True):
     angular_z: Finite = 0.0
 
 
+class PaceHold(Stamped, kw_only=True):
+    """``<robot>/sim/cmd/pace``: a service computes what the robot stands waiting for.
+
+    While a hold is in force the sim paces at no more than its hold factor (real time by
+    default): a planner's or estimator's wall seconds then cost the sim seconds they would
+    cost a real robot on the same computer, not ``rtf`` times as many. ``stamp`` is the
+    holder's sim time.
+
+    Attributes:
+        source: Who holds (one hold per source; a newer message replaces the older).
+        holding: True to hold or renew, False to release.
+        lease_s: The hold lapses this many wall seconds after the message unless renewed
+            or released, so a holder that dies cannot keep the sim slow, wall s.
+    """
+
+    source: Name
+    holding: bool = True
+    lease_s: Positive = 2.0
+
+
 class RadiationReading(Stamped, kw_only=True):
     """One detector integration.
 
@@ -433,6 +453,7 @@ __all__ = [
     "MapMetaData",
     "OccupancyGrid",
     "Odometry",
+    "PaceHold",
     "Path",
     "PointCloud",
     "PointField",

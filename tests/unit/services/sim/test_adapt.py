@@ -8,7 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from amber.common.errors import ConfigError
-from amber.services.sim.adapt import AdaptiveRate, AdaptiveRateConfig
+from amber.services.sim.adapt import AdaptiveRate, AdaptiveRateConfig, PaceHoldConfig, PaceHolds
 
 CFG = AdaptiveRateConfig(enabled=True, min_factor=1.0, max_factor=32.0, period_s=0.25)
 
@@ -125,3 +125,69 @@ def test_rtf_max_turns_adaptation_on_from_the_ceiling_and_a_number_leaves_it_off
     assert not fixed.adaptive.enabled and fixed.real_time_factor == 8.0
     with pytest.raises(SystemExit):
         parser.parse_args(["--rtf", "-1"])
+
+
+HOLDS = PaceHoldConfig(factor=1.0, max_lease_s=5.0, max_hold_wall_s=100.0)
+
+
+def test_a_hold_caps_the_pace_until_it_is_released() -> None:
+    holds = PaceHolds(HOLDS)
+    assert holds.cap(16.0, wall=0.0) == 16.0
+    holds.hold("arm_planner", True, 2.0, wall=0.0)
+    assert holds.cap(16.0, wall=1.0) == 1.0
+    # a factor already under the cap is left alone; "as fast as possible" is capped
+    assert holds.cap(0.5, wall=1.0) == 0.5
+    assert holds.cap(0.0, wall=1.0) == 1.0
+    holds.hold("arm_planner", False, 2.0, wall=1.5)
+    assert holds.cap(16.0, wall=1.6) == 16.0
+
+
+def test_a_hold_lapses_after_its_lease_unless_renewed() -> None:
+    holds = PaceHolds(HOLDS)
+    holds.hold("arm_planner", True, 2.0, wall=0.0)
+    holds.hold("arm_planner", True, 2.0, wall=1.5)  # renewed
+    assert holds.active(wall=3.0) == ["arm_planner"]
+    assert holds.active(wall=3.6) == []  # 2 s after the last renewal
+
+
+def test_a_lease_is_cut_to_the_longest_allowed() -> None:
+    holds = PaceHolds(HOLDS)
+    holds.hold("scan_mission", True, 1e6, wall=0.0)
+    assert holds.active(wall=HOLDS.max_lease_s - 0.1) == ["scan_mission"]
+    assert holds.active(wall=HOLDS.max_lease_s + 0.1) == []
+
+
+def test_the_pace_stays_held_while_any_source_holds() -> None:
+    holds = PaceHolds(HOLDS)
+    holds.hold("arm_planner", True, 2.0, wall=0.0)
+    holds.hold("scan_mission", True, 2.0, wall=0.5)
+    holds.hold("arm_planner", False, 2.0, wall=1.0)
+    assert holds.cap(8.0, wall=1.1) == 1.0
+    holds.hold("scan_mission", False, 2.0, wall=1.2)
+    assert holds.cap(8.0, wall=1.3) == 8.0
+
+
+def test_a_source_that_renews_for_ever_is_ignored_until_it_releases() -> None:
+    holds = PaceHolds(HOLDS)
+    wall = 0.0
+    while wall <= HOLDS.max_hold_wall_s + 2.0:
+        holds.hold("stuck", True, 2.0, wall=wall)
+        wall += 1.0
+    assert holds.cap(8.0, wall=wall) == 8.0
+    assert holds.overlong == 1
+    holds.hold("stuck", False, 2.0, wall=wall)
+    holds.hold("stuck", True, 2.0, wall=wall + 1.0)  # a new hold counts again
+    assert holds.cap(8.0, wall=wall + 1.5) == 1.0
+
+
+def test_disabled_holds_are_ignored() -> None:
+    holds = PaceHolds(PaceHoldConfig(enabled=False))
+    holds.hold("arm_planner", True, 2.0, wall=0.0)
+    assert holds.cap(16.0, wall=0.5) == 16.0
+
+
+def test_bad_hold_parameters_are_refused() -> None:
+    with pytest.raises(ConfigError, match="factor"):
+        PaceHoldConfig(factor=0.0)
+    with pytest.raises(ConfigError, match="max_lease_s"):
+        PaceHoldConfig(max_lease_s=-1.0)

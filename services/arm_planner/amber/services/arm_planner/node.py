@@ -62,6 +62,7 @@ from amber.common.messages.core import (
     PoseWithCovariance,
 )
 from amber.common.node import NodeContext, run_node
+from amber.common.pace import PaceHolder
 from amber.common.params import add_params_args, params_from_args
 from amber.common.robot import ARM_JOINTS, DEPTH_SENSORS, depth_sensor_transform
 from amber.common.topics import topic
@@ -106,6 +107,12 @@ def trajectory_message(trajectory: TimedTrajectory, stamp: float = 0.0) -> Joint
     return JointTrajectory(
         stamp=stamp, frame_id="base_link", joint_names=list(ARM_JOINTS), points=points
     )
+
+
+def arm_positions(message: JointState) -> np.ndarray:
+    """The UR5's six joint positions of ``message`` in :data:`ARM_JOINTS` order, rad."""
+    index = {name: i for i, name in enumerate(message.name)}
+    return np.array([message.position[index[joint]] for joint in ARM_JOINTS])
 
 
 def _pose_goal(frame_id: str, pose: Pose | None) -> np.ndarray | None:
@@ -176,6 +183,7 @@ class ArmPlannerNode:
         self.trajectory_pub = publisher_for(
             ctx.session, ctx.keys.robot, topic("sim/cmd/arm_trajectory")
         )
+        self.pace_pub = publisher_for(ctx.session, ctx.keys.robot, topic("sim/cmd/pace"))
         # Look-ahead (:mod:`.lookahead`): the executing move's job, the move counter that
         # supersedes it, the world refreshed for the next request (base odom pose, sim s).
         self.cache = PlanCache(planner.config.lookahead)
@@ -186,6 +194,7 @@ class ArmPlannerNode:
         self._pending_key = b""  # the plan-shaping fields of the move waiting to be planned
         self._work_wall_s = 0.0  # wall s of the last refresh + plan (the look-ahead's lead)
         self.clock, self._clock_sub = SimClock.attach(ctx.session, ctx.keys)
+        self.pace = PaceHolder(self.pace_pub.put, "arm_planner", self.clock.now)
         self._subs = [
             subscribe(ctx.session, ctx.keys.sim_joint_states, JointState, self._on_joints),
             subscribe(ctx.session, ctx.keys.sim_odom, Odometry, self._on_odom),
@@ -201,11 +210,8 @@ class ArmPlannerNode:
     def _on_joints(self, message: JointState) -> None:
         self.ctx.health.meter("joint_states").tick()
         self.planner.update_joints(list(message.name), list(message.position), message.stamp)
-        index = {n: i for i, n in enumerate(message.name)}
-        if all(j in index for j in ARM_JOINTS):
-            self.history.add(
-                message.stamp, np.array([message.position[index[j]] for j in ARM_JOINTS])
-            )
+        if set(ARM_JOINTS) <= set(message.name):
+            self.history.add(message.stamp, arm_positions(message))
         self.joint_states(message)
 
     def _on_points(self, message: PointCloud) -> None:
@@ -515,63 +521,10 @@ class ArmPlannerNode:
             generation = self._generation
             self._pending_key = goal_key(goal)
             self._job_cond.notify_all()
-        try:
-            self.joint_states.wait(timeout=10.0)
-        except ServiceUnavailable as exc:
-            raise ExecutionFailed("no joint states from the sim") from exc
-        latest = self.joint_states.get()
-        assert latest is not None
-        index = {n: i for i, n in enumerate(latest.name)}
-        start = np.array([latest.position[index[j]] for j in ARM_JOINTS])
-        result: PlanResult | None = None
-        lookahead = ""
-        if goal.planner == "retreat":
-            trajectory = self._retreat(start)
-            planner_name = "retreat"
-        else:
-            began = time.perf_counter()
-            refreshed = 0.0
-            with self.planner.lock:  # after a look-ahead still at work (it may be this plan)
-                fresh = self._prefetch_fresh()
-                result = self._prepared_plan(goal, start, fresh)
-                self.cache.clear()
-                if result is None:
-                    lookahead = f" (not planned ahead: {self.cache.last_miss})"
-                    self.refresh_environment(reuse=True)
-                    refreshed = time.perf_counter() - began
-                    result = self._plan(goal, start, refresh=False)
-                    self._work_wall_s = time.perf_counter() - began
-                else:
-                    rechecked = result.timings.get("rechecked")
-                    lookahead = " planned ahead" + (", re-checked" if rechecked else "")
-            result.timings["refresh_s"] = refreshed
-            trajectory = result.trajectory
-            planner_name = result.path.planner
+        # The mission stands waiting for this plan: hold the sim's pace while it is made.
+        with self.pace.hold():
+            trajectory, result, planner_name, lookahead = self._plan_and_send(handle, feedback)
         target = trajectory.positions[-1]
-        feedback(
-            Progress(
-                goal_id=handle.goal_id,
-                stamp=max(0.0, self.clock.now()),
-                fraction=0.0,
-                detail=f"planned ({planner_name})",
-            )
-        )
-        try:
-            ack = call(
-                self.ctx.session,
-                self.ctx.keys.sim_cmd_arm_trajectory,
-                trajectory_message(trajectory),
-                Ack,
-                timeout=5.0,
-            )
-        except RemoteError as exc:
-            raise ExecutionFailed(
-                f"sim rejected the trajectory: {exc.code}: {exc.message}"
-            ) from exc
-        except ServiceUnavailable as exc:
-            raise ExecutionFailed("sim did not answer the trajectory command") from exc
-        if not ack.ok:
-            raise ExecutionFailed(f"sim refused the trajectory: {ack.detail}")
         self._prefetched = None  # the arm moves: the next request sees what it uncovers
         if result is not None:
             self._last_sent = trajectory
@@ -603,7 +556,7 @@ class ArmPlannerNode:
             message = self.joint_states.get()
             if message is None or message.stamp < sent_at + duration:
                 return False
-            q = np.array([message.position[index[j]] for j in ARM_JOINTS])
+            q = arm_positions(message)
             state["error"] = float(np.max(np.abs(q - target)))
             state["stamp"] = message.stamp
             return state["error"] <= goal.position_tolerance
@@ -624,7 +577,7 @@ class ArmPlannerNode:
             raise AmberError("move canceled", code="canceled")
         message = self.joint_states.get()
         assert message is not None
-        q = np.array([message.position[index[j]] for j in ARM_JOINTS])
+        q = arm_positions(message)
         feedback(
             Progress(
                 goal_id=handle.goal_id,
@@ -651,6 +604,69 @@ class ArmPlannerNode:
         )
 
     # -- servo ------------------------------------------------------------------------
+
+    def _plan_and_send(
+        self, handle: GoalHandle, feedback: Callable[[msgspec.Struct], None]
+    ) -> tuple[TimedTrajectory, PlanResult | None, str, str]:
+        """Plan ``handle``'s move from the measured joints and hand it to the sim: the
+        trajectory, the plan (None for a retreat), the planner's name, the look-ahead note."""
+        goal: MoveGoal = handle.goal
+        try:
+            self.joint_states.wait(timeout=10.0)
+        except ServiceUnavailable as exc:
+            raise ExecutionFailed("no joint states from the sim") from exc
+        latest = self.joint_states.get()
+        assert latest is not None
+        start = arm_positions(latest)
+        result: PlanResult | None = None
+        lookahead = ""
+        if goal.planner == "retreat":
+            trajectory = self._retreat(start)
+            planner_name = "retreat"
+        else:
+            began = time.perf_counter()
+            refreshed = 0.0
+            with self.planner.lock:  # after a look-ahead still at work (it may be this plan)
+                fresh = self._prefetch_fresh()
+                result = self._prepared_plan(goal, start, fresh)
+                self.cache.clear()
+                if result is None:
+                    lookahead = f" (not planned ahead: {self.cache.last_miss})"
+                    self.refresh_environment(reuse=True)
+                    refreshed = time.perf_counter() - began
+                    result = self._plan(goal, start, refresh=False)
+                    self._work_wall_s = time.perf_counter() - began
+                else:
+                    rechecked = result.timings.get("rechecked")
+                    lookahead = " planned ahead" + (", re-checked" if rechecked else "")
+            result.timings["refresh_s"] = refreshed
+            trajectory = result.trajectory
+            planner_name = result.path.planner
+        feedback(
+            Progress(
+                goal_id=handle.goal_id,
+                stamp=max(0.0, self.clock.now()),
+                fraction=0.0,
+                detail=f"planned ({planner_name})",
+            )
+        )
+        try:
+            ack = call(
+                self.ctx.session,
+                self.ctx.keys.sim_cmd_arm_trajectory,
+                trajectory_message(trajectory),
+                Ack,
+                timeout=5.0,
+            )
+        except RemoteError as exc:
+            raise ExecutionFailed(
+                f"sim rejected the trajectory: {exc.code}: {exc.message}"
+            ) from exc
+        except ServiceUnavailable as exc:
+            raise ExecutionFailed("sim did not answer the trajectory command") from exc
+        if not ack.ok:
+            raise ExecutionFailed(f"sim refused the trajectory: {ack.detail}")
+        return trajectory, result, planner_name, lookahead
 
     def validate_servo(self, goal: ServoGoal) -> None:
         """Reject a servo goal at once if it cannot run."""
@@ -695,8 +711,7 @@ class ArmPlannerNode:
                     break
                 message = self.joint_states.get()
                 assert message is not None
-                index = {n: i for i, n in enumerate(message.name)}
-                q = np.array([message.position[index[j]] for j in ARM_JOINTS])
+                q = arm_positions(message)
                 target_pose, target_velocity = path.at(now - started)
                 pose_stamp = now
                 if goal.frame_id == "map":
@@ -845,12 +860,11 @@ class ArmPlannerNode:
         message = self.joint_states.get()
         if message is None:
             return
-        index = {n: i for i, n in enumerate(message.name)}
         hold = JointTrajectory(
             joint_names=list(ARM_JOINTS),
             points=[
                 JointTrajectoryPoint(
-                    positions=[float(message.position[index[j]]) for j in ARM_JOINTS],
+                    positions=[float(p) for p in arm_positions(message)],
                     time_from_start=0.0,
                 )
             ],

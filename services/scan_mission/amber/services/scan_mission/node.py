@@ -79,14 +79,21 @@ from amber.common.messages.mission import (
     StartRequest,
 )
 from amber.common.node import NodeContext, run_node
+from amber.common.pace import PaceHolder
 from amber.common.params import add_params_args, params_from_args
 from amber.common.robot import ARM_HOME, ARM_JOINTS
 from amber.common.topics import topic
 from amber.services.scan_mission.errors import DependencyUnavailable, MissionError, MoveFailed
-from amber.services.scan_mission.estimate import SOURCE_ESTIMATORS
+from amber.services.scan_mission.estimate import (
+    SOURCE_ESTIMATORS,
+    Estimate,
+    Readings,
+    SourceEstimator,
+)
 from amber.services.scan_mission.kinematics import DetectorKinematics
 from amber.services.scan_mission.params import ScanMissionParams
 from amber.services.scan_mission.runner import MissionRunner, MoveTiming, NextMove, Tolerances
+from amber.services.scan_mission.scan_points import Wall
 from amber.services.scan_mission.service import MissionService, ServiceConfig
 from amber.services.scan_mission.stations import GridMap
 from amber.services.scan_mission.store import ResultsStore
@@ -877,6 +884,23 @@ class BusSafety:
             self._handled = status.protective_stops
 
 
+class PacedEstimator:
+    """A :class:`SourceEstimator` that holds the sim's pace while it fits: the robot
+    stands waiting for the estimate (the follow-up scans are planned from it), and on
+    a robot that wait is the fit's wall time, not ``rtf`` times as much."""
+
+    def __init__(self, inner: SourceEstimator, pace: PaceHolder) -> None:
+        self.inner = inner
+        self.pace = pace
+
+    def estimate(
+        self, readings: Readings, walls: Sequence[Wall], start: Estimate | None = None
+    ) -> Estimate:
+        """The inner estimator's fit, under a pace hold."""
+        with self.pace.hold():
+            return self.inner.estimate(readings, walls, start)
+
+
 def add_args(parser: argparse.ArgumentParser) -> None:
     """The node's own flags."""
     add_params_args(parser, SERVICE)
@@ -941,7 +965,11 @@ def body(ctx: NodeContext) -> None:
     state_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/state"))
     measurement_pub = publisher_for(ctx.session, ctx.keys.robot, topic("scan_mission/measurements"))
     runner_config = params.runner
-    estimator = SOURCE_ESTIMATORS.create(params.source_estimator, params.estimator)
+    pace_pub = publisher_for(ctx.session, ctx.keys.robot, topic("sim/cmd/pace"))
+    estimator = PacedEstimator(
+        SOURCE_ESTIMATORS.create(params.source_estimator, params.estimator),
+        PaceHolder(pace_pub.put, "scan_mission", clock.now),
+    )
 
     def get_map() -> GridMap:
         try:

@@ -143,3 +143,102 @@ class AdaptiveRate:
         with self._lock:
             self._sources.clear()
         self._next_update = -math.inf
+
+
+class PaceHoldConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Pace holds: while a service computes what the robot stands waiting for (an arm
+    plan, a source estimate), the sim paces at no more than ``factor``.
+
+    At ``rtf`` N a planner's W wall seconds cost N·W sim seconds of a robot standing still,
+    so the mission's sim time grows with the machine's load and the chosen rtf. A real
+    robot on the same computer waits W seconds: holding the sim at real time while the
+    work runs makes those waits what they would be on the robot, whatever the rtf.
+
+    Attributes:
+        enabled: Honour holds on ``sim/cmd/pace``; off, they are ignored.
+        factor: Highest real-time factor while any hold is in force, sim s per wall s
+            (1: the waits cost what they would on a robot with this computer).
+        max_lease_s: Longest lease a hold may ask for, wall s (a longer one is cut to
+            this, so a stuck holder's hold lapses soon after it stops renewing).
+        max_hold_wall_s: A source holding without a break for longer than this is ignored
+            until it releases, wall s (a holder stuck in a loop that keeps renewing
+            cannot keep the sim slow for ever; the arm planner's worst plan is ~30 s).
+        poll_wall_s: How often the sim loop looks at the holds, wall s (a hold takes
+            effect, and a lapsed one ends, within this).
+    """
+
+    enabled: bool = True
+    factor: float = 1.0
+    max_lease_s: float = 10.0
+    max_hold_wall_s: float = 300.0
+    poll_wall_s: float = 0.005
+
+    def __post_init__(self) -> None:
+        require(self.factor > 0.0 and math.isfinite(self.factor), "factor", "must be > 0")
+        require(self.max_lease_s > 0.0, "max_lease_s", "must be > 0")
+        require(self.max_hold_wall_s > 0.0, "max_hold_wall_s", "must be > 0")
+        require(self.poll_wall_s > 0.0, "poll_wall_s", "must be > 0")
+
+
+@dataclass
+class _Hold:
+    since_wall: float
+    expires_wall: float
+
+
+class PaceHolds:
+    """The holds in force, by source (callers pass wall times; thread-safe).
+
+    Args:
+        config: The holds' parameters.
+    """
+
+    def __init__(self, config: PaceHoldConfig) -> None:
+        self.config = config
+        self._holds: dict[str, _Hold] = {}
+        self._lock = threading.Lock()  # hold() runs on bus callbacks, active() on the sim
+        self.holds_received = 0
+        self.overlong = 0
+
+    def hold(self, source: str, holding: bool, lease_s: float, wall: float) -> None:
+        """``source`` holds (or renews) for ``lease_s`` wall s from ``wall``, or releases."""
+        if not self.config.enabled:
+            return
+        with self._lock:
+            self.holds_received += 1
+            if not holding:
+                self._holds.pop(source, None)
+                return
+            lease = min(max(lease_s, 0.0), self.config.max_lease_s)
+            previous = self._holds.get(source)
+            since = previous.since_wall if previous is not None else wall
+            self._holds[source] = _Hold(since, wall + lease)
+
+    def active(self, wall: float) -> list[str]:
+        """The sources whose holds are in force at ``wall`` (lapsed ones are dropped;
+        one held for longer than ``max_hold_wall_s`` is kept but not counted)."""
+        with self._lock:
+            for source in [s for s, h in self._holds.items() if h.expires_wall <= wall]:
+                del self._holds[source]
+            live = []
+            for source, hold in self._holds.items():
+                if wall - hold.since_wall <= self.config.max_hold_wall_s:
+                    live.append(source)
+                elif hold.since_wall != -math.inf:
+                    self.overlong += 1
+                    hold.since_wall = -math.inf  # counted once; ignored until released
+            return live
+
+    def cap(self, factor: float, wall: float) -> float:
+        """The factor to pace at given the configured ``factor``, sim s per wall s (0, as
+        fast as possible, counts as unbounded)."""
+        if not self.active(wall):
+            return factor
+        if factor <= 0.0:
+            return self.config.factor
+        return min(factor, self.config.factor)
+
+    def reset(self) -> None:
+        """Forget every hold."""
+        with self._lock:
+            self._holds.clear()

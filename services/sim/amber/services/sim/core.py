@@ -54,7 +54,7 @@ from amber.common.robot import (
     DepthMount,
 )
 from amber.common.world import World
-from amber.services.sim.adapt import AdaptiveRateConfig
+from amber.services.sim.adapt import AdaptiveRateConfig, PaceHoldConfig
 from amber.services.sim.errors import SimConfigError, TrajectoryError
 from amber.services.sim.model import FLOOR_GROUP, WHEEL_JOINTS, WORLD_GROUP, build_model
 from amber.services.sim.odometry import OdometryNoise, WheelOdometry
@@ -112,6 +112,8 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         safety: The safety controller (true-geometry clearance, protective stop).
         adaptive: The adaptive real-time factor: the node slows down when a consumer's
             stamps lag behind sim time (:mod:`~amber.services.sim.adapt`).
+        pace_hold: Pace holds: while a service computes what the robot waits for, the
+            node paces at no more than real time (:class:`~.adapt.PaceHoldConfig`).
     """
 
     timestep: float = 0.005
@@ -146,6 +148,7 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     safety_hz: float = 10.0
     safety: SafetyConfig = msgspec.field(default_factory=SafetyConfig)
     adaptive: AdaptiveRateConfig = msgspec.field(default_factory=AdaptiveRateConfig)
+    pace_hold: PaceHoldConfig = msgspec.field(default_factory=PaceHoldConfig)
 
     def __post_init__(self) -> None:
         self.validate()

@@ -36,6 +36,7 @@ from amber.common.messages.core import (
     ControlReply,
     ControlRequest,
     JointTrajectory,
+    PaceHold,
     PoseWithCovariance,
     Twist,
 )
@@ -43,7 +44,7 @@ from amber.common.node import NodeContext, run_node
 from amber.common.params import add_params_args, params_from_args
 from amber.common.topics import published_by
 from amber.common.world import load_world
-from amber.services.sim.adapt import AdaptiveRate
+from amber.services.sim.adapt import AdaptiveRate, PaceHolds
 from amber.services.sim.core import MAX_LIDAR_HZ, SimConfig, Simulation
 from amber.services.sim.errors import SimError
 from amber.services.sim.runner import CommandInbox, Pacer, SimRunner
@@ -150,8 +151,11 @@ class SimNode:
         if self.adapt is not None:
             self.runner.real_time_factor = self.adapt.factor
             self.pacer.set_rate(self.adapt.factor, sim.time)
+        self.holds = PaceHolds(sim.config.pace_hold)
+        self._next_hold_poll = -math.inf
         self._subscribers = [
             subscribe(session, keys.sim_cmd_base_velocity, Twist, self.on_twist),
+            subscribe(session, keys.sim_cmd_pace, PaceHold, self.on_pace),
             subscribe(
                 session, keys.sim_cmd_arm_trajectory, JointTrajectory, self.inbox.post_trajectory
             ),
@@ -190,6 +194,10 @@ class SimNode:
         if self.adapt is not None:
             moving = twist.linear_x != 0.0 or twist.angular_z != 0.0
             self.adapt.observe("base_command", twist.stamp, time.monotonic(), active=moving)
+
+    def on_pace(self, hold: PaceHold) -> None:
+        """Bus callback: a service holds the sim at its hold factor, renews, or releases."""
+        self.holds.hold(hold.source, hold.holding, hold.lease_s, time.monotonic())
 
     def on_pose(self, pose: PoseWithCovariance) -> None:
         """Bus callback: localisation's lag behind the scans."""
@@ -327,9 +335,24 @@ class SimNode:
                 stop.wait(0.005)
                 continue
             runner.step()
-            if self.adapt is not None:
+            now = time.monotonic()
+            if now >= self._next_hold_poll:
+                self._next_hold_poll = now + self.holds.config.poll_wall_s
+                self._apply_holds(now)
+            # A hold's pace says nothing about the consumers' lag at the factor it caps.
+            if self.adapt is not None and runner.held_factor is None:
                 self._adapt()
             self.pacer.wait(self.sim.time, stop)
+
+    def _apply_holds(self, wall: float) -> None:
+        base = self.runner.real_time_factor
+        paced = self.holds.cap(base, wall)
+        held = None if paced == base else paced
+        if held != self.runner.held_factor:
+            log.debug("pace %s: %g sim s per wall s", "held" if held else "released", paced)
+        self.runner.held_factor = held
+        if paced != self.pacer.real_time_factor:
+            self.pacer.set_rate(paced, self.sim.time)
 
     def _adapt(self) -> None:
         assert self.adapt is not None

@@ -75,6 +75,8 @@ class SimRunner:
         self.real_time_factor = (
             sim.config.real_time_factor if real_time_factor is None else real_time_factor
         )
+        # The factor the node actually paces at while a pace hold caps it (None: none).
+        self.held_factor: float | None = None
         self.paused = False
         cfg = sim.config
         dwell = 1.0 / cfg.radiation_hz
@@ -95,10 +97,9 @@ class SimRunner:
         self._reschedule()
 
     def clock_message(self) -> Clock:
-        """The current ``Clock``."""
-        return Clock(
-            stamp=self.sim.time, real_time_factor=self.real_time_factor, paused=self.paused
-        )
+        """The current ``Clock`` (its factor is the one paced at, a hold's cap included)."""
+        factor = self.real_time_factor if self.held_factor is None else self.held_factor
+        return Clock(stamp=self.sim.time, real_time_factor=factor, paused=self.paused)
 
     def _reschedule(self) -> None:
         now = self.sim.time
