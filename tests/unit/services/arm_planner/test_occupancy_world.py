@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -135,3 +136,37 @@ def test_a_wall_lands_where_the_base_pose_puts_it(x: float, y: float, yaw: float
     near = pose.apply(np.array([[0.8, 0.0]]))[0]
     labels = world.labels(np.array([[hit[0], hit[1], 1.0], [near[0], near[1], 1.0]]))
     assert labels.tolist() == [1, 0]
+
+
+@pytest.mark.parametrize("drift", [-0.062, 0.062])
+def test_a_wall_seen_before_the_odometry_drifted_stays_where_the_localisation_puts_it(
+    drift: float,
+) -> None:
+    """A station revisited after a drive whose odometry drifted by ``drift`` along the wall
+    normal (the soak's third mission): the first visit's keyframes move to where their
+    ``map`` poses now lie in ``odom``. Left at their old ``odom`` poses, their wall lay
+    behind the true face (its rays had cleared the face to the free clamp, and the one cloud
+    of the arrival does not re-occupy it: the probe was planned into the wall) or in front
+    of it (a phantom that refused every goal at the standoff)."""
+    world = OccupancyWorld()
+    world.set_map_from_odom(SE2(0.0, 0.0, 0.0))  # odom = map at the first visit
+    for k in range(world.settle_clouds):  # the view settles while the arm works there
+        world.add_cloud(wall(1.51), ORIGIN, SE2(0.0, 0.0, 0.0), float(k))
+    # Within the tolerance (localisation noise at a standstill): nothing is re-inserted.
+    world.set_map_from_odom(SE2(0.004, -0.003, 0.002))
+    assert world.stats.rebuilds == 0
+    # Back at the same place in map; odometry says the base is `drift` further along x
+    # than it is, and the localisation's map → odom says so.
+    world.set_map_from_odom(SE2(-drift, 0.0, 0.0))
+    odom_pose = SE2(drift, 0.0, 0.0)
+    world.add_cloud(wall(1.51), ORIGIN, odom_pose, 100.0)  # the first cloud on arrival
+    res = world.config.resolution
+    face = int(np.floor((drift + 1.51) / res))  # the true face's voxel (odom x)
+    xs = (np.arange(int(np.floor((drift + 0.5) / res)), face + 1) + 0.5) * res
+    cells = np.column_stack([xs, np.full(len(xs), 0.5 * res), np.full(len(xs), 1.0 + 0.5 * res)])
+    labels = world.labels_odom(cells)
+    assert labels[-1] == 1  # the true face is a wall
+    assert np.all(labels[:-1] == 0)  # and the space in front of it is free
+    assert world.stats.reanchored_keyframes == 1
+    # In map the wall stayed where it was seen.
+    assert world.labels(np.array([[1.51, 0.5 * res, 1.0 + 0.5 * res]])).tolist() == [1]

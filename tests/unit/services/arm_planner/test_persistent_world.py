@@ -264,3 +264,41 @@ def test_the_stow_is_never_blocked_by_the_unseen_space_it_hides() -> None:
         assert planner.collision.is_valid(planner.arm.home) == stowed_arm_is_robot
         if out is not None:
             assert not planner.collision.is_valid(out)  # the unseen space ahead is refused
+
+
+def test_a_station_revisited_after_the_odometry_drifted_keeps_its_wall() -> None:
+    """The soak's third mission: back at a station after two tours, the odometry 10 cm
+    behind the truth (two tours of wall 1 drift 4-10 cm in the sim's odometry model). The
+    first visit's keyframes, left at their old ``odom`` poses, put the wall 10 cm behind its
+    face, their rays had cleared the face, and the one cloud of the arrival did not
+    re-occupy it: a goal 1 cm into the wall was accepted (and in CI a transit drove the
+    probe into it). Placed at their ``map`` poses (the localisation's ``map → odom``
+    measures the drift), the face is a wall again."""
+    sim = room([])
+    planner = ArmPlanner(seed=6)
+    station = SE2(6.0 - 0.82, 2.5, 0.0)  # true pose; odom = map at the first visit
+    home = planner.arm.home
+
+    def look_from(odom_pose: SE2, times: int) -> None:
+        sim.teleport_base(station.x, station.y, station.yaw)
+        sim.set_arm_configuration(home)
+        for _ in range(times):
+            sim.advance(0.5)
+            for mount in DEPTH_SENSORS:
+                cloud = sim.points(mount)
+                xyz = np.frombuffer(cloud.data, dtype="<f4").reshape(-1, 3).astype(np.float64)
+                planner.add_cloud(xyz, mount.transform(), odom_pose, sim.time, home)
+
+    planner.set_map_from_odom(SE2(0.0, 0.0, 0.0))
+    look_from(station, planner.world.settle_clouds)
+    drifted = station * SE2(-0.10, 0.0, 0.0)  # the base's odom pose on its return
+    planner.set_map_from_odom(station * drifted.inverse())  # what the localisation says
+    look_from(drifted, 1)
+    planner.refresh_world(drifted, home)
+    tip = 0.035  # the probe reaches this far beyond the detector frame
+    with pytest.raises(ArmPlannerError):  # the probe 1 cm into the true wall
+        planner.plan(goal_pose=facing_wall(0.82 - tip + 0.01, 1.0), start=home)
+    result = planner.plan(goal_pose=facing_wall(0.82 - 0.12, 1.0), start=home)  # standoff
+    sim.safety.reset()
+    replay(sim, planner, result.trajectory)
+    assert not sim.protective_stop and sim.safety_status().min_arm_clearance_m >= 0.02

@@ -349,8 +349,10 @@ class ArmPlanner:
         return len(kept)
 
     def set_map_from_odom(self, map_from_odom: SE2) -> None:
-        """The localisation's ``map → odom`` (re-anchors the ``odom``-frame octree in ``map``;
-        planning, which works relative to the base, does not depend on it)."""
+        """The localisation's ``map → odom``: re-anchors the ``odom``-frame octree in ``map``
+        and moves the keyframes taken before the odometry drifted (beyond the occupancy
+        config's ``reanchor_*`` tolerance) back to their ``map`` poses, so what was seen
+        stays where it is relative to the base (:meth:`OccupancyWorld.set_map_from_odom`)."""
         with self.lock:
             self.world.set_map_from_odom(map_from_odom)
 

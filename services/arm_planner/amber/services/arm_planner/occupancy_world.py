@@ -7,13 +7,27 @@ so a cell that was seen occupied can be freed again when later rays pass through
 
 Frames: the octree is in ``odom``. A cloud is kept as a **keyframe**: its points in
 ``base_link`` (after the self-filter and floor/range cuts), the sensor origin in
-``base_link`` and the base pose in ``odom`` when it was taken, and is inserted at that
-``odom`` pose. Planning needs the cells relative to the base, and the base's ``odom`` pose
-places them: :meth:`OccupancyWorld.collision_cells` returns them in ``odom`` with the base's
-``odom`` pose. The octree's ``map`` pose is the localisation's current ``map_from_odom``
+``base_link``, the base pose in ``odom`` when it was taken and the localisation's
+``map_from_odom`` then (its **anchor**), and is inserted at that ``odom`` pose. Planning
+needs the cells relative to the base, and the base's ``odom`` pose places them:
+:meth:`OccupancyWorld.collision_cells` returns them in ``odom`` with the base's ``odom``
+pose. The octree's ``map`` pose is the localisation's current ``map_from_odom``
 (:meth:`OccupancyWorld.set_map_from_odom`), applied to ``map``-frame queries
-(:meth:`OccupancyWorld.labels`): a localisation correction **re-anchors** the whole octree
-at once, so walls seen before it stay where the robot now believes them, at no cost.
+(:meth:`OccupancyWorld.labels`).
+
+Odometry drifts (wheel slip, radius errors: several cm and tens of mrad over a few metres
+and turns), so the ``odom`` pose of a keyframe taken before a long drive no longer places
+it relative to where the base now is: a station revisited after a tour saw its wall
+misplaced by the drift, in front of the true wall (a phantom: every IK goal at the
+standoff "in collision") or behind it (the old rays had cleared the true face and one new
+cloud cannot re-occupy a voxel at the free clamp: the plan drove the probe into the wall).
+The localisation measures that drift (``map_from_odom`` changes by it), so when the
+current ``map_from_odom`` differs from a keyframe's anchor by more than
+``reanchor_distance_m`` / ``reanchor_angle_rad`` at the keyframe, the keyframe is moved to
+the ``odom`` pose its ``map`` pose has now (``map_from_odom⁻¹ ∘ anchor ∘ odom pose``) and
+the octree is rebuilt: what was seen stays where it is in ``map``. A correction within the
+tolerance only re-anchors the octree for ``map`` queries (no re-insertion). Keyframes taken
+before the first ``map_from_odom`` adopt it.
 
 Before, the octree was kept in ``map`` and rebuilt from every keyframe on each correction
 above 1 cm / 0.005 rad, each keyframe at ``map_from_odom ∘ odom pose`` with the *current*
@@ -81,6 +95,10 @@ class OccupancyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             as a change.
         same_view_period_s: A same-view cloud is integrated anyway when the sensor's
             keyframe is this old (changes beyond ``change_range_m`` reach the octree), s.
+        reanchor_distance_m, reanchor_angle_rad: A keyframe whose anchor (the
+            ``map_from_odom`` when it was taken) and the current ``map_from_odom`` place its
+            base pose farther apart than this (the odometry drifted since) is moved to its
+            ``map`` pose in the current ``odom`` and the octree rebuilt, m, rad.
 
     A same-view cloud of an unchanged scene is skipped only once that view has been
     integrated :attr:`OccupancyWorld.settle_clouds` times (so an object that left is
@@ -104,6 +122,8 @@ class OccupancyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     change_range_m: float = 2.0
     change_min_voxels: int = 4
     same_view_period_s: float = 10.0
+    reanchor_distance_m: float = 0.01
+    reanchor_angle_rad: float = 0.005
 
 
 @dataclass
@@ -116,6 +136,8 @@ class Keyframe:
     stamp: float
     integrations: int = 1
     """Clouds of this view integrated since the scene last changed (this one included)."""
+    anchor: SE2 | None = None
+    """The ``map_from_odom`` that placed ``odom_pose`` in ``map`` (None: not localised yet)."""
 
 
 @dataclass
@@ -129,6 +151,7 @@ class OccupancyStats:
     octree_nodes: int = 0
     unchanged_clouds: int = 0
     relabels: int = 0
+    reanchored_keyframes: int = 0
     last_cells_occupied: int = 0
     last_cells_unknown: int = 0
     last_cells_free: int = 0
@@ -204,6 +227,7 @@ class OccupancyWorld:
         self.config = config or OccupancyConfig()
         self.keyframes: list[Keyframe] = []
         self.map_from_odom = SE2(0.0, 0.0, 0.0)
+        self._anchored = False  # whether map_from_odom came from the localisation
         self.stats = OccupancyStats()
         self.version = 0
         self.obstacle_version = 0
@@ -229,9 +253,34 @@ class OccupancyWorld:
 
     def set_map_from_odom(self, map_from_odom: SE2) -> None:
         """The localisation's ``map → odom``: where ``map``-frame queries find the octree.
-        Nothing is re-inserted (the octree is in ``odom``), so the octree version, and with
-        it the planning region's cached labels, stays."""
+
+        Within ``reanchor_distance_m`` / ``reanchor_angle_rad`` of every keyframe's anchor
+        nothing is re-inserted, so the octree version, and with it the planning region's
+        cached labels, stays. A keyframe beyond it (the odometry drifted since it was
+        taken) is moved to where its ``map`` pose now lies in ``odom``, and the octree is
+        rebuilt (module docstring)."""
+        c = self.config
         self.map_from_odom = map_from_odom
+        first = not self._anchored
+        self._anchored = True
+        moved = 0
+        for keyframe in self.keyframes:
+            if first or keyframe.anchor is None:
+                keyframe.anchor = map_from_odom  # taken before any localisation: adopt
+                continue
+            # The keyframe's odom pose now: same map pose under the current correction.
+            placed = map_from_odom.inverse() * keyframe.anchor * keyframe.odom_pose
+            shift = keyframe.odom_pose.inverse() * placed
+            if (
+                math.hypot(shift.x, shift.y) > c.reanchor_distance_m
+                or _angle(shift.yaw) > c.reanchor_angle_rad
+            ):
+                keyframe.odom_pose = placed
+                keyframe.anchor = map_from_odom
+                moved += 1
+        if moved:
+            self.stats.reanchored_keyframes += moved
+            self._rebuild()
 
     def add_cloud(
         self, points_base: FloatArray, origin_base: FloatArray, odom_pose: SE2, stamp: float
@@ -239,7 +288,13 @@ class OccupancyWorld:
         """Integrate a filtered cloud ((N, 3) in ``base_link``) seen from ``origin_base``."""
         c = self.config
         points = np.ascontiguousarray(points_base, dtype=np.float64).reshape(-1, 3)
-        keyframe = Keyframe(points, np.asarray(origin_base, dtype=np.float64), odom_pose, stamp)
+        keyframe = Keyframe(
+            points,
+            np.asarray(origin_base, dtype=np.float64),
+            odom_pose,
+            stamp,
+            anchor=self.map_from_odom if self._anchored else None,
+        )
         self.stats.clouds += 1
         # The newest keyframe of the same sensor (several cameras take turns).
         index = next(
@@ -339,8 +394,10 @@ class OccupancyWorld:
         return len(unknown)
 
     def clear(self) -> None:
-        """Forget everything (e.g. the odom frame restarted)."""
+        """Forget everything (e.g. the odom frame restarted: the next ``map_from_odom`` is
+        the new frame's, and the keyframes taken before it adopt it)."""
         self.keyframes.clear()
+        self._anchored = False
         self.tree = self._new_tree()
         self._dropped_since_rebuild = 0
         self.version += 1
