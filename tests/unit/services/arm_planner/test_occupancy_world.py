@@ -170,3 +170,19 @@ def test_a_wall_seen_before_the_odometry_drifted_stays_where_the_localisation_pu
     assert world.stats.reanchored_keyframes == 1
     # In map the wall stayed where it was seen.
     assert world.labels(np.array([[1.51, 0.5 * res, 1.0 + 0.5 * res]])).tolist() == [1]
+
+
+def test_a_localisation_yaw_jitter_about_the_robot_rebuilds_nothing() -> None:
+    """At a standstill the localisation's yaw jitters by a few mrad about the robot: a
+    keyframe taken 7 m away moves by a centimetre at its own pose but not at all where the
+    arm plans, so measured at the base nothing is re-inserted (every plan of a station's
+    follow-ups rebuilt the octree when it was measured at the keyframes)."""
+    world = OccupancyWorld()
+    world.set_map_from_odom(SE2(0.0, 0.0, 0.0))
+    world.add_cloud(wall(1.5), ORIGIN, SE2(7.0, 0.0, 0.0), 0.0)  # seen from 7 m away
+    base = SE2(0.0, 0.0, 0.0)  # the robot, where the correction turns
+    world.set_map_from_odom(SE2(0.0, 0.0, 0.002), base)
+    assert world.stats.rebuilds == 0 and world.stats.reanchored_keyframes == 0
+    # The same jitter measured at the keyframe's own pose (7 m × 2 mrad = 14 mm) moves it.
+    world.set_map_from_odom(SE2(0.0, 0.0, 0.002))
+    assert world.stats.reanchored_keyframes == 1

@@ -348,13 +348,13 @@ class ArmPlanner:
             self.environment_stamp = max(self.environment_stamp, stamp)
         return len(kept)
 
-    def set_map_from_odom(self, map_from_odom: SE2) -> None:
+    def set_map_from_odom(self, map_from_odom: SE2, base_odom: SE2 | None = None) -> None:
         """The localisation's ``map → odom``: re-anchors the ``odom``-frame octree in ``map``
         and moves the keyframes taken before the odometry drifted (beyond the occupancy
         config's ``reanchor_*`` tolerance) back to their ``map`` poses, so what was seen
         stays where it is relative to the base (:meth:`OccupancyWorld.set_map_from_odom`)."""
         with self.lock:
-            self.world.set_map_from_odom(map_from_odom)
+            self.world.set_map_from_odom(map_from_odom, base_odom)
 
     def refresh_world(
         self, odom_pose: SE2, q: FloatArray | None = None, *, clear_body: bool = True

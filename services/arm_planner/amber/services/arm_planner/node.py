@@ -286,7 +286,8 @@ class ArmPlannerNode:
             with self._map_lock:
                 correction = self._map_from_odom
             if correction is not None:
-                self.planner.set_map_from_odom(correction)
+                base = self.odom.newest()
+                self.planner.set_map_from_odom(correction, None if base is None else base[1])
             for frame, latest in self.clouds.items():
                 count = latest.count
                 cloud = latest.get()

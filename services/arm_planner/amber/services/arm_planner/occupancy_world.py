@@ -251,31 +251,40 @@ class OccupancyWorld:
 
     # -- inputs -----------------------------------------------------------------------
 
-    def set_map_from_odom(self, map_from_odom: SE2) -> None:
+    def set_map_from_odom(self, map_from_odom: SE2, base_odom: SE2 | None = None) -> None:
         """The localisation's ``map → odom``: where ``map``-frame queries find the octree.
 
-        Within ``reanchor_distance_m`` / ``reanchor_angle_rad`` of every keyframe's anchor
-        nothing is re-inserted, so the octree version, and with it the planning region's
-        cached labels, stays. A keyframe beyond it (the odometry drifted since it was
-        taken) is moved to where its ``map`` pose now lies in ``odom``, and the octree is
-        rebuilt (module docstring)."""
+        Each keyframe's content would move by ``D = map_from_odom⁻¹ ∘ anchor`` (a motion of
+        ``odom``) if it were placed by the current correction. Where ``D`` moves the content
+        by at most ``reanchor_distance_m`` / ``reanchor_angle_rad`` nothing is re-inserted,
+        so the octree version, and with it the planning region's cached labels, stays. A
+        keyframe beyond it (the odometry drifted since it was taken) is moved to where its
+        ``map`` pose now lies in ``odom``, and the octree is rebuilt (module docstring).
+
+        Args:
+            map_from_odom: The localisation's current correction.
+            base_odom: The base's current ``odom`` pose: the displacement is measured there,
+                where planning reads the octree (a yaw jitter of the localisation turns
+                ``map → odom`` about the robot, which moves a keyframe taken 7 m away by
+                a centimetre at its own pose but not at all where the arm plans). None:
+                measured at each keyframe's own base pose.
+        """
         c = self.config
         self.map_from_odom = map_from_odom
         first = not self._anchored
         self._anchored = True
         moved = 0
+        inverse = map_from_odom.inverse()
         for keyframe in self.keyframes:
             if first or keyframe.anchor is None:
                 keyframe.anchor = map_from_odom  # taken before any localisation: adopt
                 continue
-            # The keyframe's odom pose now: same map pose under the current correction.
-            placed = map_from_odom.inverse() * keyframe.anchor * keyframe.odom_pose
-            shift = keyframe.odom_pose.inverse() * placed
-            if (
-                math.hypot(shift.x, shift.y) > c.reanchor_distance_m
-                or _angle(shift.yaw) > c.reanchor_angle_rad
-            ):
-                keyframe.odom_pose = placed
+            motion = inverse * keyframe.anchor
+            at = keyframe.odom_pose if base_odom is None else base_odom
+            here = np.array([[at.x, at.y]])
+            displacement = float(np.linalg.norm(motion.apply(here)[0] - here[0]))
+            if displacement > c.reanchor_distance_m or _angle(motion.yaw) > c.reanchor_angle_rad:
+                keyframe.odom_pose = motion * keyframe.odom_pose
                 keyframe.anchor = map_from_odom
                 moved += 1
         if moved:
