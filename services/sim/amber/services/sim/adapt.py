@@ -184,6 +184,7 @@ class PaceHoldConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 class _Hold:
     since_wall: float
     expires_wall: float
+    overlong: bool = False  # held past max_hold_wall_s: ignored until released
 
 
 class PaceHolds:
@@ -197,7 +198,6 @@ class PaceHolds:
         self.config = config
         self._holds: dict[str, _Hold] = {}
         self._lock = threading.Lock()  # hold() runs on bus callbacks, active() on the sim
-        self.holds_received = 0
         self.overlong = 0
 
     def hold(self, source: str, holding: bool, lease_s: float, wall: float) -> None:
@@ -205,14 +205,15 @@ class PaceHolds:
         if not self.config.enabled:
             return
         with self._lock:
-            self.holds_received += 1
             if not holding:
                 self._holds.pop(source, None)
                 return
             lease = min(max(lease_s, 0.0), self.config.max_lease_s)
             previous = self._holds.get(source)
-            since = previous.since_wall if previous is not None else wall
-            self._holds[source] = _Hold(since, wall + lease)
+            if previous is None:
+                self._holds[source] = _Hold(wall, wall + lease)
+            else:
+                previous.expires_wall = wall + lease
 
     def active(self, wall: float) -> list[str]:
         """The sources whose holds are in force at ``wall`` (lapsed ones are dropped;
@@ -222,11 +223,11 @@ class PaceHolds:
                 del self._holds[source]
             live = []
             for source, hold in self._holds.items():
-                if wall - hold.since_wall <= self.config.max_hold_wall_s:
-                    live.append(source)
-                elif hold.since_wall != -math.inf:
+                if not hold.overlong and wall - hold.since_wall > self.config.max_hold_wall_s:
+                    hold.overlong = True
                     self.overlong += 1
-                    hold.since_wall = -math.inf  # counted once; ignored until released
+                if not hold.overlong:
+                    live.append(source)
             return live
 
     def cap(self, factor: float, wall: float) -> float:
@@ -237,8 +238,3 @@ class PaceHolds:
         if factor <= 0.0:
             return self.config.factor
         return min(factor, self.config.factor)
-
-    def reset(self) -> None:
-        """Forget every hold."""
-        with self._lock:
-            self._holds.clear()
